@@ -1,0 +1,160 @@
+"""Configuration of the Lite3 locomotion env: one small dataclass per concern, validated on creation.
+
+Every invalid value raises ``ValueError`` naming the field (e.g. ``SimCfg.num_envs must be > 0, got 0``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_ROBOT_USD = REPO_ROOT / "robots" / "lite3.usd"
+
+
+def _require(cond: bool, cls: object, name: str, msg: str, value: object) -> None:
+    if not cond:
+        raise ValueError(f"{type(cls).__name__}.{name} {msg}, got {value!r}")
+
+
+def _check_range(cls: object, name: str, rng: tuple[float, float]) -> None:
+    _require(len(rng) == 2 and rng[0] <= rng[1], cls, name, "must be a (low, high) pair with low <= high", rng)
+
+
+@dataclass
+class SimCfg:
+    """Simulation: worlds, device and rates. PD runs at 1/physics_dt, the policy every ``decimation`` steps."""
+
+    num_envs: int = 16
+    device: str = "cpu"
+    physics_dt: float = 0.005  # s (200 Hz PD)
+    decimation: int = 4  # policy at 50 Hz
+    use_graph: bool = True  # capture the physics substeps in one Warp graph
+    seed: int = 0
+    njmax: int = 96  # MuJoCo constraint rows per world
+    nconmax: int = 32  # MuJoCo contacts per world
+    solver_iterations: int = 10  # Newton-solver iterations of MuJoCo-Warp
+    ls_iterations: int = 10  # line-search iterations
+    contact_gap: float = 0.01  # m, contact detection distance beyond touching (Newton's default 0.1 floods MuJoCo)
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.num_envs, int) and self.num_envs > 0, self, "num_envs", "must be an int > 0", self.num_envs)
+        _require(self.physics_dt > 0, self, "physics_dt", "must be > 0", self.physics_dt)
+        _require(isinstance(self.decimation, int) and self.decimation >= 1, self, "decimation", "must be an int >= 1", self.decimation)
+        dev = str(self.device)
+        _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
+        _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
+
+    @property
+    def policy_dt(self) -> float:
+        return self.physics_dt * self.decimation
+
+
+@dataclass
+class RobotCfg:
+    """The robot asset and its explicit PD law tau = Kp (q_default + scale a - q) - Kd qd, clipped to effort limits."""
+
+    usd_path: Path = DEFAULT_ROBOT_USD
+    kp: float = 30.0  # N m / rad
+    kd: float = 1.0  # N m s / rad
+    action_scale: float = 0.25  # rad per unit action
+    action_clip: float = 100.0  # |a| bound before scaling
+    spawn_height_margin: float = 0.0  # m above the standing height at reset
+    friction: float = 1.0  # Coulomb coefficient of the robot's shapes (randomization overrides it per env)
+
+    def __post_init__(self) -> None:
+        self.usd_path = Path(self.usd_path)
+        if not self.usd_path.is_file():
+            raise FileNotFoundError(f"RobotCfg.usd_path: robot file {self.usd_path} does not exist")
+        _require(self.kp >= 0 and self.kd >= 0, self, "kp/kd", "must be >= 0", (self.kp, self.kd))
+        _require(self.action_scale > 0, self, "action_scale", "must be > 0", self.action_scale)
+        _require(self.action_clip > 0, self, "action_clip", "must be > 0", self.action_clip)
+
+
+@dataclass
+class CommandsCfg:
+    """Velocity commands (vx, vy in m/s, yaw rate in rad/s in the base frame), resampled per env."""
+
+    lin_vel_x: tuple[float, float] = (-1.0, 1.0)
+    lin_vel_y: tuple[float, float] = (-0.5, 0.5)
+    ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
+    resample_time_s: float = 10.0
+    small_command_threshold: float = 0.2  # |v_xy| below this is set to zero (stand still)
+
+    def __post_init__(self) -> None:
+        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw"):
+            _check_range(self, name, getattr(self, name))
+        _require(self.resample_time_s > 0, self, "resample_time_s", "must be > 0", self.resample_time_s)
+
+
+@dataclass
+class TerminationCfg:
+    """Episode end: time-out, illegal contacts, attitude bounds; NaN/inf states always terminate."""
+
+    episode_length_s: float = 20.0
+    max_roll: float = 1.0  # rad
+    max_pitch: float = 1.0  # rad
+    contact_force_threshold: float = 1.0  # N, a body counts as "in contact" above this
+    terminate_on_base_contact: bool = True
+    terminate_on_thigh_contact: bool = True
+
+    def __post_init__(self) -> None:
+        _require(self.episode_length_s > 0, self, "episode_length_s", "must be > 0", self.episode_length_s)
+        _require(0 < self.max_roll <= math.pi and 0 < self.max_pitch <= math.pi, self, "max_roll/max_pitch", "must be in (0, pi]", (self.max_roll, self.max_pitch))
+
+
+@dataclass
+class ObservationCfg:
+    """Scales and noise of the 45-d proprioception o_t, and the history length of o^H."""
+
+    ang_vel_scale: float = 0.25
+    joint_vel_scale: float = 0.05
+    command_scale: tuple[float, float, float] = (2.0, 2.0, 0.25)
+    history_length: int = 10
+    noise: bool = True
+    noise_ang_vel: float = 0.2  # rad/s, uniform +-
+    noise_gravity: float = 0.05
+    noise_joint_pos: float = 0.01  # rad
+    noise_joint_vel: float = 1.5  # rad/s
+    height_scan_clip: tuple[float, float] = (-1.0, 1.0)  # m, relative heights
+
+    def __post_init__(self) -> None:
+        _require(self.history_length >= 1, self, "history_length", "must be >= 1", self.history_length)
+        _check_range(self, "height_scan_clip", self.height_scan_clip)
+
+
+@dataclass
+class TerrainSceneCfg:
+    """Ground: ``flat`` (a plane) or ``generated`` (the procedural curriculum terrain of ``terrains``)."""
+
+    kind: str = "flat"
+    generator: object | None = None  # terrains.TerrainCfg when kind == "generated" (None: its defaults)
+    curriculum: bool = True
+    flat_size: float = 200.0  # m, extent of the flat ground seen by the ray-casters
+    spawn_spread: float = 0.0  # m, half-width of random xy offsets around the spawn point
+    friction: float = 0.3  # terrain Coulomb coefficient (MuJoCo combines geoms by max: the robot's value wins)
+
+    def __post_init__(self) -> None:
+        _require(self.kind in ("flat", "generated"), self, "kind", "must be 'flat' or 'generated'", self.kind)
+        _require(self.flat_size > 0, self, "flat_size", "must be > 0", self.flat_size)
+
+
+@dataclass
+class EnvCfg:
+    """Everything the env needs; sensors, rewards and randomization are filled in by their modules."""
+
+    sim: SimCfg = field(default_factory=SimCfg)
+    robot: RobotCfg = field(default_factory=RobotCfg)
+    commands: CommandsCfg = field(default_factory=CommandsCfg)
+    termination: TerminationCfg = field(default_factory=TerminationCfg)
+    observations: ObservationCfg = field(default_factory=ObservationCfg)
+    terrain: TerrainSceneCfg = field(default_factory=TerrainSceneCfg)
+    rewards: object | None = None  # sim.newton_env.rewards.RewardsCfg (None: the paper's table)
+    randomization: object | None = None  # sim.newton_env.randomization.RandomizationCfg (None: the paper's table)
+    sensors: object | None = None  # sim.newton_env.sensors.SensorsCfg (None: sensors off)
+
+    @property
+    def max_episode_length(self) -> int:
+        """Episode length in policy steps."""
+        return int(math.ceil(self.termination.episode_length_s / self.sim.policy_dt))

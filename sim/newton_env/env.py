@@ -1,0 +1,431 @@
+"""The Lite3 locomotion env on Newton: N worlds, explicit PD at 200 Hz, policy at 50 Hz, torch in and out.
+
+``KiViEnv`` implements ``rsl_rl.env.VecEnv``. All per-step work is device-side: the physics substeps
+(PD law + MuJoCo-Warp step + contact sensing) are one captured Warp graph; everything else is batched
+torch on zero-copy views of Newton's arrays; resets are masked (no ``nonzero``/``.item()`` host syncs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import warp as wp
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+import newton
+from newton.sensors import SensorContact
+from sim import lite3
+from sim.newton_env.config import EnvCfg
+from sim.newton_env.observations import ObservationBuilder
+from sim.newton_env.pd_control import pd_torque_kernel
+from sim.newton_env.quaternion import quat_from_yaw, quat_rotate_inverse, roll_pitch_yaw
+from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
+from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
+from sim.newton_env.scene import build_model
+
+
+class SimulationError(RuntimeError):
+    """The simulator produced an unusable state that resets could not contain."""
+
+
+class KiViEnv(VecEnv):
+    """Vectorized Lite3 env. Public torch views (``N = num_envs``), refreshed every ``step``:
+
+    - ``joint_pos``, ``joint_vel`` ``(N, 12)`` rad, rad/s (canonical joint order)
+    - ``base_pos`` ``(N, 3)`` m world; ``base_quat`` ``(N, 4)`` xyzw; ``base_lin_vel``/``base_ang_vel`` ``(N, 3)`` base frame
+    - ``projected_gravity`` ``(N, 3)``; ``foot_pos`` ``(N, 4, 3)`` m world; ``foot_forces`` ``(N, 4, 3)`` N world
+    - ``torques`` ``(N, 12)`` N m (last substep); ``actions``, ``last_actions`` ``(N, 12)``; ``commands`` ``(N, 3)``
+    """
+
+    def __init__(self, cfg: EnvCfg, terrain=None):
+        self.cfg = cfg
+        sim = cfg.sim
+        self.num_envs = sim.num_envs
+        self.num_actions = 12
+        self.max_episode_length = cfg.max_episode_length
+        self.wp_device = wp.get_device(sim.device)
+        self.device = torch.device("cpu" if self.wp_device.is_cpu else f"cuda:{self.wp_device.ordinal}")
+        self.dt = sim.policy_dt
+        self.rewards_cfg = cfg.rewards if cfg.rewards is not None else RewardsCfg()
+        self.rand_cfg = cfg.randomization if cfg.randomization is not None else RandomizationCfg()
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(sim.seed)
+
+        self.terrain = self._make_terrain(terrain)
+        with wp.ScopedDevice(self.wp_device):
+            self._build_physics()
+        self._build_buffers()
+        self.curriculum = self._make_curriculum()
+        self.sensors = self._make_sensors()
+        self.obs_builder = ObservationBuilder(self)
+        self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
+        self.randomizer = DomainRandomizer(self.rand_cfg, self.num_envs, sim.physics_dt, sim.decimation, self.device, self.generator)
+
+        self.graph = None
+        with wp.ScopedDevice(self.wp_device):
+            self._simulate()  # compile kernels and allocate solver buffers before capture
+            if sim.use_graph:
+                with wp.ScopedCapture(device=self.wp_device) as capture:
+                    self._simulate()
+                self.graph = capture.graph
+        self.reset_all()
+
+    # ------------------------------------------------------------------ construction
+    def _make_terrain(self, terrain):
+        if self.cfg.terrain.kind == "flat":
+            return None
+        if terrain is None:
+            from terrains import TerrainCfg, generate_terrain
+
+            gen_cfg = self.cfg.terrain.generator if self.cfg.terrain.generator is not None else TerrainCfg()
+            terrain = generate_terrain(gen_cfg)
+        return terrain
+
+    def _build_physics(self) -> None:
+        cfg = self.cfg
+        self.model, self.layout = build_model(cfg, self.terrain)
+        self.solver = newton.solvers.SolverMuJoCo(
+            self.model,
+            use_mujoco_contacts=True,
+            solver="newton",
+            integrator="implicitfast",
+            cone="pyramidal",
+            iterations=cfg.sim.solver_iterations,
+            ls_iterations=cfg.sim.ls_iterations,
+            njmax=cfg.sim.njmax,
+            nconmax=cfg.sim.nconmax,
+        )
+        self.state = self.model.state()
+        self.control = self.model.control()
+        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state)
+        self.contact_sensor = SensorContact(
+            self.model, sensing_bodies=list(range(self.model.body_count)), request_contact_attributes=False
+        )
+        pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=self.solver.get_max_contact_count(), soft_contact_max=0)
+        self.contacts = pipeline.contacts()
+        self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
+
+    def _build_buffers(self) -> None:
+        n, dev, L = self.num_envs, self.device, self.layout
+        desc = lite3.lite3_description()
+        wpdev = self.wp_device
+        # Zero-copy torch views of Newton state.
+        self._q = wp.to_torch(self.state.joint_q).view(n, L.coords_per_world)
+        self._qd = wp.to_torch(self.state.joint_qd).view(n, L.dofs_per_world)
+        self._body_q = wp.to_torch(self.state.body_q).view(n, L.bodies_per_world, 7)
+        self._contact_force = wp.to_torch(self.contact_sensor.total_force).view(n, L.bodies_per_world, 3)
+        self.joint_pos = self._q[:, 7:19]
+        self.joint_vel = self._qd[:, 6:18]
+        self.base_pos = self._q[:, 0:3]
+        self.base_quat = self._q[:, 3:7]
+        # PD inputs/outputs (Warp arrays with torch views).
+        self._wp_action = wp.zeros((n, 12), dtype=float, device=wpdev)
+        self._wp_prev_action = wp.zeros((n, 12), dtype=float, device=wpdev)
+        self._wp_kp = wp.full((n, 12), self.cfg.robot.kp, dtype=float, device=wpdev)
+        self._wp_kd = wp.full((n, 12), self.cfg.robot.kd, dtype=float, device=wpdev)
+        self._wp_delay = wp.zeros(n, dtype=wp.int32, device=wpdev)
+        self._wp_torque = wp.zeros((n, 12), dtype=float, device=wpdev)
+        self._wp_default_q = wp.array(np.asarray(desc.default_joint_pos, dtype=np.float32), device=wpdev)
+        self._wp_effort = wp.array(np.asarray([j.effort for j in desc.revolute_joints], dtype=np.float32), device=wpdev)
+        self.actions = wp.to_torch(self._wp_action)
+        self.last_actions = wp.to_torch(self._wp_prev_action)
+        self.last_last_actions = torch.zeros(n, 12, device=dev)
+        self.torques = wp.to_torch(self._wp_torque)
+        self.kp = wp.to_torch(self._wp_kp)
+        self.kd = wp.to_torch(self._wp_kd)
+        self.delay_substeps = wp.to_torch(self._wp_delay)
+        self.default_joint_pos = torch.tensor(desc.default_joint_pos, device=dev)
+        self.joint_lower = torch.tensor([j.lower for j in desc.revolute_joints], device=dev)
+        self.joint_upper = torch.tensor([j.upper for j in desc.revolute_joints], device=dev)
+        self.effort_limits = torch.tensor([j.effort for j in desc.revolute_joints], device=dev)
+        # Derived per-step quantities.
+        self.base_lin_vel = torch.zeros(n, 3, device=dev)
+        self.base_ang_vel = torch.zeros(n, 3, device=dev)
+        self.projected_gravity = torch.zeros(n, 3, device=dev)
+        self.foot_pos = torch.zeros(n, 4, 3, device=dev)
+        self.foot_forces = torch.zeros(n, 4, 3, device=dev)
+        self.last_joint_vel = torch.zeros(n, 12, device=dev)
+        self.joint_acc = torch.zeros(n, 12, device=dev)
+        self.commands = torch.zeros(n, 3, device=dev)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
+        self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.time_out_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.spawn_pos = torch.zeros(n, 3, device=dev)
+        self.common_step_counter = 0
+        self.nan_resets = torch.zeros((), dtype=torch.long, device=dev)
+        self._gravity_w = torch.tensor([0.0, 0.0, -1.0], device=dev).expand(n, 3)
+        # Masks as Warp views for eval_fk (per articulation) and solver.reset (per world + global).
+        self._reset_mask_ext = torch.zeros(n + 1, dtype=torch.bool, device=dev)
+        self._wp_world_mask = wp.from_torch(self._reset_mask_ext, dtype=wp.bool)
+        self._wp_artic_mask = wp.from_torch(self._reset_mask_ext[:n], dtype=wp.bool)
+        # Model arrays touched by randomization, with nominal copies.
+        self._body_mass = wp.to_torch(self.model.body_mass).view(n, L.bodies_per_world)
+        self._body_inv_mass = wp.to_torch(self.model.body_inv_mass).view(n, L.bodies_per_world)
+        self._body_com = wp.to_torch(self.model.body_com).view(n, L.bodies_per_world, 3)
+        self._body_inertia = wp.to_torch(self.model.body_inertia).view(n, L.bodies_per_world, 3, 3)
+        self._body_inv_inertia = wp.to_torch(self.model.body_inv_inertia).view(n, L.bodies_per_world, 3, 3)
+        self._nominal_base_mass = self._body_mass[:, L.base_body].clone()
+        self._nominal_base_com = self._body_com[:, L.base_body].clone()
+        self._nominal_base_inertia = self._body_inertia[:, L.base_body].clone()
+        shape_mu = wp.to_torch(self.model.shape_material_mu)
+        self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
+        self._feet = list(L.foot_bodies)
+        self._non_feet = list(L.non_foot_bodies)
+        self._thighs = list(L.thigh_bodies)
+
+    def _make_curriculum(self):
+        if self.terrain is None or not self.cfg.terrain.curriculum:
+            return None
+        from terrains import TerrainCurriculum
+
+        return TerrainCurriculum(self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed)
+
+    def _make_sensors(self):
+        if self.cfg.sensors is None:
+            return None
+        from sim.newton_env.sensors import SensorSuite
+
+        return SensorSuite(self.cfg.sensors, self.cfg.terrain, self.terrain, self.num_envs, self.wp_device, self.device)
+
+    # ------------------------------------------------------------------ physics
+    def _simulate(self) -> None:
+        """One policy step of physics: ``decimation`` x (PD law, MuJoCo-Warp step), then contact forces."""
+        cfg, L = self.cfg, self.layout
+        dec = cfg.sim.decimation
+        for k in range(dec):
+            wp.launch(
+                pd_torque_kernel,
+                dim=(self.num_envs, 12),
+                inputs=[
+                    self.state.joint_q, self.state.joint_qd, self._wp_action, self._wp_prev_action, self._wp_default_q,
+                    self._wp_kp, self._wp_kd, self._wp_effort, self._wp_delay, cfg.robot.action_scale, k,
+                    L.coords_per_world, L.dofs_per_world, 7, 6,
+                ],
+                outputs=[self.control.joint_f, self._wp_torque],
+                device=self.wp_device,
+            )
+            self.solver.step(
+                self.state, self.state, self.control, self.contacts, cfg.sim.physics_dt,
+                observables=self.observables if k == dec - 1 else None,
+            )
+        self.contact_sensor.update(self.state, self.contacts, observables=self.observables)
+
+    def _run_physics(self) -> None:
+        if self.graph is not None:
+            wp.capture_launch(self.graph)
+        else:
+            with wp.ScopedDevice(self.wp_device):
+                self._simulate()
+
+    def _refresh_derived(self) -> None:
+        """Base-frame velocities, projected gravity, feet and contact forces from the current state."""
+        q = self.base_quat
+        lin_w = self._qd[:, 0:3]
+        ang_w = self._qd[:, 3:6]
+        self.base_lin_vel.copy_(quat_rotate_inverse(q, lin_w))
+        self.base_ang_vel.copy_(quat_rotate_inverse(q, ang_w))
+        self.projected_gravity.copy_(quat_rotate_inverse(q, self._gravity_w))
+        self.foot_pos.copy_(self._body_q[:, self._feet, 0:3])
+        self.foot_forces.copy_(self._contact_force[:, self._feet])
+
+    # ------------------------------------------------------------------ VecEnv API
+    def get_observations(self) -> TensorDict:
+        return self.obs_builder.observations()
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Apply ``actions (N, 12)`` for one policy step (``decimation`` physics substeps)."""
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape {(self.num_envs, self.num_actions)}, got {tuple(actions.shape)}")
+        clip = self.cfg.robot.action_clip
+        actions = torch.nan_to_num(actions.to(self.device), nan=0.0, posinf=clip, neginf=-clip).clamp(-clip, clip)
+        self.last_last_actions.copy_(self.last_actions)
+        self.last_actions.copy_(self.actions)
+        self.actions.copy_(actions)
+        self.last_joint_vel.copy_(self.joint_vel)
+
+        self._run_physics()
+        self.episode_length_buf += 1
+        self.common_step_counter += 1
+        finite = torch.isfinite(self._q).all(dim=1) & torch.isfinite(self._qd).all(dim=1)
+        # Keep NaNs out of every downstream tensor: non-finite worlds are terminated and reset below.
+        self._q.copy_(torch.where(finite[:, None], self._q, 0.0))
+        self._qd.copy_(torch.where(finite[:, None], self._qd, 0.0))
+        self._refresh_derived()
+        self.joint_acc.copy_((self.joint_vel - self.last_joint_vel) / self.dt)
+        if self.sensors is not None:
+            self.sensors.update(self.common_step_counter, self.base_pos, self.base_quat, self.foot_pos)
+
+        in_contact = torch.norm(self._contact_force, dim=-1) > self.cfg.termination.contact_force_threshold
+        rewards = self.reward_manager.compute(
+            RewardState(
+                lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, command=self.commands,
+                joint_vel=self.joint_vel, joint_acc=self.joint_acc, torque=self.torques, action=self.actions,
+                prev_action=self.last_actions, prev_prev_action=self.last_last_actions,
+                body_in_contact=in_contact[:, self._non_feet],
+            )
+        )
+        rewards = torch.where(finite, rewards, 0.0)
+        terminated = self._check_termination(in_contact, finite)
+        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        self.reset_buf = terminated | self.time_out_buf
+        self.nan_resets += (~finite).sum()
+
+        extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated, finite)}
+        self._reset_envs(self.reset_buf)
+        self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
+        obs = self.obs_builder.observations(step=True)
+        return obs, rewards, self.reset_buf.clone(), extras
+
+    @property
+    def _resample_steps(self) -> int:
+        return max(1, int(round(self.cfg.commands.resample_time_s / self.dt)))
+
+    def _check_termination(self, in_contact: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
+        t = self.cfg.termination
+        done = ~finite
+        if t.terminate_on_base_contact:
+            done |= in_contact[:, self.layout.base_body]
+        if t.terminate_on_thigh_contact:
+            done |= in_contact[:, self._thighs].any(dim=1)
+        roll, pitch, _ = roll_pitch_yaw(self.base_quat)
+        done |= (torch.abs(roll) > t.max_roll) | (torch.abs(pitch) > t.max_pitch)
+        self._term_counts = {
+            "Episode_Termination/non_finite": (~finite).sum(),
+            "Episode_Termination/base_contact": in_contact[:, self.layout.base_body].sum(),
+        }
+        return done
+
+    def _episode_log(self, terminated: torch.Tensor, finite: torch.Tensor) -> dict:
+        done = terminated | self.time_out_buf
+        log = self.reward_manager.pop_episode_means(done, self.cfg.termination.episode_length_s)
+        log.update(self._term_counts)
+        log["Episode_Termination/time_out"] = self.time_out_buf.sum()
+        log["Episode_Termination/terminated"] = terminated.sum()
+        if self.curriculum is not None:
+            self._update_curriculum(done)
+            for name, level in self.curriculum.mean_level_per_type().items():
+                log[f"Curriculum/terrain_level_{name}"] = level
+            log["Curriculum/terrain_level"] = self.curriculum.levels.float().mean()
+        return log
+
+    def _update_curriculum(self, done: torch.Tensor) -> None:
+        distance = torch.norm(self.base_pos[:, :2] - self.spawn_pos[:, :2], dim=1)
+        commanded = torch.norm(self.commands[:, :2], dim=1) * self.cfg.termination.episode_length_s
+        self.curriculum.update_masked(done, distance, commanded)
+
+    # ------------------------------------------------------------------ resets
+    def reset(self) -> tuple[TensorDict, dict]:
+        self.reset_all()
+        return self.get_observations(), {}
+
+    def reset_all(self) -> None:
+        self._reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self._resample_commands(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self.obs_builder.observations(step=True)
+
+    def reset_envs(self, env_ids) -> None:
+        """Reset a subset given as indices or a bool mask ``(N,)``; other worlds are left untouched."""
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        ids = torch.as_tensor(env_ids, device=self.device)
+        if ids.dtype == torch.bool:
+            mask = ids
+        else:
+            mask[ids.long()] = True
+        self._reset_envs(mask)
+        self._resample_commands(mask)
+        self.obs_builder.observations(step=True, reset_mask=mask)
+
+    def _reset_envs(self, mask: torch.Tensor) -> None:
+        """Masked reset: spawn pose, joint positions x [0.5, 1.5] default, zero velocities, new randomization."""
+        n, dev = self.num_envs, self.device
+        m1, m2 = mask, mask[:, None]
+        self.randomizer.sample(mask)
+        self._apply_randomization(mask)
+        spawn = self._spawn_points(mask)
+        self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
+        yaw = (2.0 * torch.rand(n, generator=self.generator, device=dev) - 1.0) * math.pi
+        base_q = torch.zeros(n, 7, device=dev)
+        base_q[:, 0:3] = spawn
+        base_q[:, 2] += lite3.standing_base_height() + self.cfg.robot.spawn_height_margin
+        base_q[:, 3:7] = quat_from_yaw(yaw)
+        joints = self.default_joint_pos * self.randomizer.init_joint_factor(mask)
+        joints = torch.clamp(joints, self.joint_lower, self.joint_upper)
+        self._q.copy_(torch.where(m2, torch.cat([base_q, joints], dim=1), self._q))
+        self._qd.masked_fill_(m2, 0.0)
+        self.actions.masked_fill_(m2, 0.0)
+        self.last_actions.masked_fill_(m2, 0.0)
+        self.last_last_actions.masked_fill_(m2, 0.0)
+        self.last_joint_vel.masked_fill_(m2, 0.0)
+        self.joint_acc.masked_fill_(m2, 0.0)
+        self.episode_length_buf.masked_fill_(m1, 0)
+        self._reset_mask_ext[:n].copy_(mask)
+        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
+        self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
+        self._contact_force.masked_fill_(mask[:, None, None], 0.0)
+        self._refresh_derived()
+        if self.sensors is not None:
+            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos, self.randomizer.params.camera_shake_deg)
+
+    def _spawn_points(self, mask: torch.Tensor) -> torch.Tensor:
+        """World spawn points ``(N, 3)`` (z = ground height) for the envs in ``mask``."""
+        n, dev = self.num_envs, self.device
+        if self.curriculum is not None:
+            spawn = self.curriculum.spawn_positions(torch.arange(n, device=dev))
+        elif self.terrain is not None:
+            origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), device=dev)
+            spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
+        else:
+            spawn = torch.zeros(n, 3, device=dev)
+        spread = self.cfg.terrain.spawn_spread
+        if spread > 0:
+            offset = (2.0 * torch.rand(n, 2, generator=self.generator, device=dev) - 1.0) * spread
+            spawn = spawn.clone()
+            spawn[:, :2] += offset
+        return spawn
+
+    def _apply_randomization(self, mask: torch.Tensor) -> None:
+        """Write the sampled parameters of the envs in ``mask`` into the PD law and the model."""
+        p, L = self.randomizer.params, self.layout
+        m2 = mask[:, None]
+        self.kp.copy_(torch.where(m2, self.cfg.robot.kp * p.kp_factor, self.kp))
+        self.kd.copy_(torch.where(m2, self.cfg.robot.kd * p.kd_factor, self.kd))
+        self.delay_substeps.copy_(torch.where(mask, p.delay_substeps, self.delay_substeps))
+        if not self.rand_cfg.enabled:
+            return
+        b = L.base_body
+        mass = self._nominal_base_mass + p.payload
+        scale = (mass / self._nominal_base_mass)[:, None, None]
+        self._body_mass[:, b] = torch.where(mask, mass, self._body_mass[:, b])
+        self._body_inv_mass[:, b] = torch.where(mask, 1.0 / mass, self._body_inv_mass[:, b])
+        self._body_com[:, b] = torch.where(m2, self._nominal_base_com + p.com_shift, self._body_com[:, b])
+        inertia = self._nominal_base_inertia * scale
+        m3 = mask[:, None, None]
+        self._body_inertia[:, b] = torch.where(m3, inertia, self._body_inertia[:, b])
+        self._body_inv_inertia[:, b] = torch.where(m3, torch.linalg.inv(inertia), self._body_inv_inertia[:, b])
+        mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
+        self._robot_shape_mu.copy_(torch.where(m2, mu, self._robot_shape_mu))
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+
+    def _resample_commands(self, mask: torch.Tensor) -> None:
+        c, n, g, dev = self.cfg.commands, self.num_envs, self.generator, self.device
+        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
+        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
+        cmd = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=dev)
+        small = torch.norm(cmd[:, :2], dim=1, keepdim=True) < c.small_command_threshold
+        cmd[:, :2] = torch.where(small, 0.0, cmd[:, :2])
+        self.commands.copy_(torch.where(mask[:, None], cmd, self.commands))
+
+    # ------------------------------------------------------------------ checkpointable state
+    def state_dict(self) -> dict:
+        out = {"common_step_counter": self.common_step_counter}
+        if self.curriculum is not None:
+            out["curriculum"] = self.curriculum.state_dict()
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        self.common_step_counter = int(state.get("common_step_counter", 0))
+        if self.curriculum is not None and "curriculum" in state:
+            self.curriculum.load_state_dict(state["curriculum"])

@@ -1,0 +1,136 @@
+"""The paper's domain-randomization table, sampled per env at reset and applied on the device.
+
+| parameter               | range              | applied to                                         |
+|-------------------------|--------------------|----------------------------------------------------|
+| payload                 | [-1, 3] kg         | base mass (inertia scaled with it)                 |
+| kp_factor               | [0.9, 1.1]         | Kp of the explicit PD law (per env, per joint)     |
+| kd_factor               | [0.9, 1.1]         | Kd of the explicit PD law                          |
+| com_shift               | [-50, 50] mm       | base centre of mass, x/y/z                         |
+| static_friction         | [0.5, 1.25]        | see note                                           |
+| dynamic_friction        | [0.3, 1.1]         | Coulomb coefficient of the robot's shapes          |
+| init_joint_pos_factor   | [0.5, 1.5]         | x default joint positions at reset                 |
+| system_delay            | [0, 20] ms         | action latency, in physics substeps (0..4)         |
+| camera_shake            | [-2, 2] deg        | depth camera rotation (sim.raycast_depth)          |
+| depth noise             | sensor config      | sim.raycast_depth disturbances                     |
+
+Note on friction: MuJoCo has one Coulomb coefficient per contact (no static/dynamic split). Both values
+are sampled as in the table (so the table stays the paper's); ``friction_applied`` chooses which one
+becomes MuJoCo's coefficient ("dynamic" by default: the one that bounds a slipping foot).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class RandomizationCfg:
+    """Ranges of the paper's table; ``enabled=False`` gives the nominal robot."""
+
+    enabled: bool = True
+    payload_kg: tuple[float, float] = (-1.0, 3.0)
+    kp_factor: tuple[float, float] = (0.9, 1.1)
+    kd_factor: tuple[float, float] = (0.9, 1.1)
+    com_shift_m: tuple[float, float] = (-0.05, 0.05)
+    static_friction: tuple[float, float] = (0.5, 1.25)
+    dynamic_friction: tuple[float, float] = (0.3, 1.1)
+    friction_applied: str = "dynamic"
+    init_joint_pos_factor: tuple[float, float] = (0.5, 1.5)
+    system_delay_s: tuple[float, float] = (0.0, 0.020)
+    camera_shake_deg: tuple[float, float] = (-2.0, 2.0)
+
+    def __post_init__(self) -> None:
+        for name in ("payload_kg", "kp_factor", "kd_factor", "com_shift_m", "static_friction", "dynamic_friction",
+                     "init_joint_pos_factor", "system_delay_s", "camera_shake_deg"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"RandomizationCfg.{name} must be (low, high) with low <= high, got {(lo, hi)}")
+        if self.friction_applied not in ("static", "dynamic"):
+            raise ValueError(f"RandomizationCfg.friction_applied must be 'static' or 'dynamic', got {self.friction_applied!r}")
+        if self.system_delay_s[0] < 0:
+            raise ValueError(f"RandomizationCfg.system_delay_s must be >= 0, got {self.system_delay_s}")
+
+    @classmethod
+    def nominal(cls) -> "RandomizationCfg":
+        return cls(enabled=False)
+
+
+def uniform(lo: float, hi: float, shape: tuple[int, ...], generator: torch.Generator, device) -> torch.Tensor:
+    """Uniform samples in [lo, hi] on ``device``."""
+    return lo + (hi - lo) * torch.rand(shape, generator=generator, device=device)
+
+
+@dataclass
+class RandomizedParams:
+    """Per-env samples (``N = num_envs``); the env writes them into the model and the PD law."""
+
+    payload: torch.Tensor  # (N,) kg
+    com_shift: torch.Tensor  # (N, 3) m
+    kp_factor: torch.Tensor  # (N, 12)
+    kd_factor: torch.Tensor  # (N, 12)
+    static_friction: torch.Tensor  # (N,)
+    dynamic_friction: torch.Tensor  # (N,)
+    delay_substeps: torch.Tensor  # (N,) int32
+    camera_shake_deg: torch.Tensor  # (N,) max shake amplitude handed to the depth sensor
+
+    @property
+    def friction(self) -> torch.Tensor:
+        return self.dynamic_friction
+
+
+class DomainRandomizer:
+    """Samples the table for the envs being reset (masked, no host sync)."""
+
+    def __init__(self, cfg: RandomizationCfg, num_envs: int, physics_dt: float, decimation: int, device, generator):
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.device = device
+        self.generator = generator
+        self.max_delay = decimation
+        self.physics_dt = physics_dt
+        n = num_envs
+        self.params = RandomizedParams(
+            payload=torch.zeros(n, device=device),
+            com_shift=torch.zeros(n, 3, device=device),
+            kp_factor=torch.ones(n, 12, device=device),
+            kd_factor=torch.ones(n, 12, device=device),
+            static_friction=torch.ones(n, device=device),
+            dynamic_friction=torch.ones(n, device=device),
+            delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
+            camera_shake_deg=torch.zeros(n, device=device),
+        )
+
+    def sample(self, mask: torch.Tensor) -> None:
+        """Resample every parameter of the envs where ``mask`` (bool (N,)) is set."""
+        if not self.cfg.enabled:
+            return
+        c, n, g, d = self.cfg, self.num_envs, self.generator, self.device
+        p = self.params
+        m1 = mask
+        m2 = mask[:, None]
+        p.payload.copy_(torch.where(m1, uniform(*c.payload_kg, (n,), g, d), p.payload))
+        p.com_shift.copy_(torch.where(m2, uniform(*c.com_shift_m, (n, 3), g, d), p.com_shift))
+        p.kp_factor.copy_(torch.where(m2, uniform(*c.kp_factor, (n, 12), g, d), p.kp_factor))
+        p.kd_factor.copy_(torch.where(m2, uniform(*c.kd_factor, (n, 12), g, d), p.kd_factor))
+        sf = uniform(*c.static_friction, (n,), g, d)
+        df = uniform(*c.dynamic_friction, (n,), g, d)
+        p.static_friction.copy_(torch.where(m1, sf, p.static_friction))
+        p.dynamic_friction.copy_(torch.where(m1, df, p.dynamic_friction))
+        lo = c.system_delay_s[0] / self.physics_dt
+        hi = c.system_delay_s[1] / self.physics_dt
+        delay = torch.round(uniform(lo, hi, (n,), g, d)).clamp(0, self.max_delay).to(torch.int32)
+        p.delay_substeps.copy_(torch.where(m1, delay, p.delay_substeps))
+        shake = torch.full((n,), float(max(abs(c.camera_shake_deg[0]), abs(c.camera_shake_deg[1]))), device=d)
+        p.camera_shake_deg.copy_(torch.where(m1, shake, p.camera_shake_deg))
+
+    def applied_friction(self) -> torch.Tensor:
+        p = self.params
+        return p.dynamic_friction if self.cfg.friction_applied == "dynamic" else p.static_friction
+
+    def init_joint_factor(self, mask: torch.Tensor) -> torch.Tensor:
+        """Factors ``(N, 12)`` on the default joint positions for a reset (1 where randomization is off)."""
+        if not self.cfg.enabled:
+            return torch.ones(self.num_envs, 12, device=self.device)
+        return uniform(*self.cfg.init_joint_pos_factor, (self.num_envs, 12), self.generator, self.device)
