@@ -29,6 +29,12 @@ def heightfield_top_triangles(nx: int, ny: int) -> np.ndarray:
     return np.concatenate([t1, t2], axis=0).astype(np.int32)
 
 
+def heightfield_triangle_count(nx: int, ny: int) -> int:
+    """Triangles of ``heightfield_to_mesh`` for an ``(nx, ny)`` grid: top, four side walls, bottom fan."""
+    boundary = 2 * (nx - 1) + 2 * (ny - 1)
+    return 2 * (nx - 1) * (ny - 1) + 2 * boundary + boundary
+
+
 def heightfield_to_mesh(
     heights: np.ndarray,
     horizontal_scale: float,

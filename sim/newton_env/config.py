@@ -36,6 +36,7 @@ class SimCfg:
     nconmax: int = 32  # MuJoCo contacts per world
     solver_iterations: int = 10  # Newton-solver iterations of MuJoCo-Warp
     ls_iterations: int = 10  # line-search iterations
+    model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float = 0.01  # m, contact detection distance beyond touching (Newton's default 0.1 floods MuJoCo)
 
     def __post_init__(self) -> None:
@@ -44,6 +45,7 @@ class SimCfg:
         _require(isinstance(self.decimation, int) and self.decimation >= 1, self, "decimation", "must be an int >= 1", self.decimation)
         dev = str(self.device)
         _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
+        _require(self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property

@@ -170,6 +170,8 @@ class KiViEnv(VecEnv):
         self._nominal_base_mass = self._body_mass[:, L.base_body].clone()
         self._nominal_base_com = self._body_com[:, L.base_body].clone()
         self._nominal_base_inertia = self._body_inertia[:, L.base_body].clone()
+        self._nominal_base_inv_inertia = self._body_inv_inertia[:, L.base_body].clone()
+        self._model_dirty = False
         shape_mu = wp.to_torch(self.model.shape_material_mu)
         self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
         self._feet = list(L.foot_bodies)
@@ -186,9 +188,18 @@ class KiViEnv(VecEnv):
     def _make_sensors(self):
         if self.cfg.sensors is None:
             return None
+        from dataclasses import replace
+
         from sim.newton_env.sensors import SensorSuite
 
-        return SensorSuite(self.cfg.sensors, self.cfg.terrain, self.terrain, self.num_envs, self.wp_device, self.device)
+        sensors_cfg = self.cfg.sensors
+        shake = sensors_cfg.depth.disturbances.shake
+        if self.rand_cfg.enabled and shake.prob > 0:
+            # The randomization table owns the camera-shake range; the depth sensor applies it.
+            max_deg = max(abs(v) for v in self.rand_cfg.camera_shake_deg)
+            dist = replace(sensors_cfg.depth.disturbances, shake=replace(shake, max_deg=max_deg))
+            sensors_cfg = replace(sensors_cfg, depth=replace(sensors_cfg.depth, disturbances=dist))
+        return SensorSuite(sensors_cfg, self.cfg.terrain, self.terrain, self.num_envs, self.wp_device, self.device)
 
     # ------------------------------------------------------------------ physics
     def _simulate(self) -> None:
@@ -275,6 +286,7 @@ class KiViEnv(VecEnv):
 
         extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated, finite)}
         self._reset_envs(self.reset_buf)
+        self._push_model_changes()
         self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
         obs = self.obs_builder.observations(step=True)
         return obs, rewards, self.reset_buf.clone(), extras
@@ -323,6 +335,7 @@ class KiViEnv(VecEnv):
 
     def reset_all(self) -> None:
         self._reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self._push_model_changes(force=True)
         self._resample_commands(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         self.obs_builder.observations(step=True)
 
@@ -367,7 +380,7 @@ class KiViEnv(VecEnv):
         self._contact_force.masked_fill_(mask[:, None, None], 0.0)
         self._refresh_derived()
         if self.sensors is not None:
-            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos, self.randomizer.params.camera_shake_deg)
+            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
 
     def _spawn_points(self, mask: torch.Tensor) -> torch.Tensor:
         """World spawn points ``(N, 3)`` (z = ground height) for the envs in ``mask``."""
@@ -387,7 +400,13 @@ class KiViEnv(VecEnv):
         return spawn
 
     def _apply_randomization(self, mask: torch.Tensor) -> None:
-        """Write the sampled parameters of the envs in ``mask`` into the PD law and the model."""
+        """Write the sampled parameters of the envs in ``mask`` into the PD law and the model arrays.
+
+        Gains and delay act at once. Mass, centre of mass and friction are written into Newton's model now
+        and pushed to MuJoCo-Warp by ``_push_model_changes`` every ``model_update_interval`` policy steps:
+        the push recomputes MuJoCo's derived constants for all worlds (hundreds of launches), too costly
+        for every step. Every episode still runs with a draw from the table.
+        """
         p, L = self.randomizer.params, self.layout
         m2 = mask[:, None]
         self.kp.copy_(torch.where(m2, self.cfg.robot.kp * p.kp_factor, self.kp))
@@ -398,16 +417,22 @@ class KiViEnv(VecEnv):
         b = L.base_body
         mass = self._nominal_base_mass + p.payload
         scale = (mass / self._nominal_base_mass)[:, None, None]
+        m3 = mask[:, None, None]
         self._body_mass[:, b] = torch.where(mask, mass, self._body_mass[:, b])
         self._body_inv_mass[:, b] = torch.where(mask, 1.0 / mass, self._body_inv_mass[:, b])
         self._body_com[:, b] = torch.where(m2, self._nominal_base_com + p.com_shift, self._body_com[:, b])
-        inertia = self._nominal_base_inertia * scale
-        m3 = mask[:, None, None]
-        self._body_inertia[:, b] = torch.where(m3, inertia, self._body_inertia[:, b])
-        self._body_inv_inertia[:, b] = torch.where(m3, torch.linalg.inv(inertia), self._body_inv_inertia[:, b])
+        self._body_inertia[:, b] = torch.where(m3, self._nominal_base_inertia * scale, self._body_inertia[:, b])
+        self._body_inv_inertia[:, b] = torch.where(m3, self._nominal_base_inv_inertia / scale, self._body_inv_inertia[:, b])
         mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
         self._robot_shape_mu.copy_(torch.where(m2, mu, self._robot_shape_mu))
-        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        self._model_dirty = True
+
+    def _push_model_changes(self, force: bool = False) -> None:
+        """Hand changed masses/friction to the solver (every ``model_update_interval`` steps, or now)."""
+        interval = self.cfg.sim.model_update_interval
+        if self._model_dirty and (force or self.common_step_counter % interval == 0):
+            self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+            self._model_dirty = False
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
         c, n, g, dev = self.cfg.commands, self.num_envs, self.generator, self.device

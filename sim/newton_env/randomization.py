@@ -10,7 +10,7 @@
 | dynamic_friction        | [0.3, 1.1]         | Coulomb coefficient of the robot's shapes          |
 | init_joint_pos_factor   | [0.5, 1.5]         | x default joint positions at reset                 |
 | system_delay            | [0, 20] ms         | action latency, in physics substeps (0..4)         |
-| camera_shake            | [-2, 2] deg        | depth camera rotation (sim.raycast_depth)          |
+| camera_shake            | [-2, 2] deg        | depth camera rotation per render (sensor's shake)  |
 | depth noise             | sensor config      | sim.raycast_depth disturbances                     |
 
 Note on friction: MuJoCo has one Coulomb coefficient per contact (no static/dynamic split). Both values
@@ -73,7 +73,6 @@ class RandomizedParams:
     static_friction: torch.Tensor  # (N,)
     dynamic_friction: torch.Tensor  # (N,)
     delay_substeps: torch.Tensor  # (N,) int32
-    camera_shake_deg: torch.Tensor  # (N,) max shake amplitude handed to the depth sensor
 
     @property
     def friction(self) -> torch.Tensor:
@@ -99,7 +98,6 @@ class DomainRandomizer:
             static_friction=torch.ones(n, device=device),
             dynamic_friction=torch.ones(n, device=device),
             delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
-            camera_shake_deg=torch.zeros(n, device=device),
         )
 
     def sample(self, mask: torch.Tensor) -> None:
@@ -122,8 +120,6 @@ class DomainRandomizer:
         hi = c.system_delay_s[1] / self.physics_dt
         delay = torch.round(uniform(lo, hi, (n,), g, d)).clamp(0, self.max_delay).to(torch.int32)
         p.delay_substeps.copy_(torch.where(m1, delay, p.delay_substeps))
-        shake = torch.full((n,), float(max(abs(c.camera_shake_deg[0]), abs(c.camera_shake_deg[1]))), device=d)
-        p.camera_shake_deg.copy_(torch.where(m1, shake, p.camera_shake_deg))
 
     def applied_friction(self) -> torch.Tensor:
         p = self.params

@@ -1,0 +1,173 @@
+"""Throughput benchmark of the KiVi env: physics, sensors, full env step, rollout and training.
+
+    python scripts/benchmark.py --device cpu|cuda --num-envs N --steps K [--terrain flat|default]
+                                [--sensors on|off] [--train-iterations I] [--out FILE]
+
+Steps the env with random actions after a warm-up and prints, as its last stdout line, one JSON object:
+``device``, ``num_envs``, ``env_steps_per_s`` (full env step: physics + sensors + rewards + resets),
+``physics_steps_per_s`` (200 Hz substeps per second, all worlds), ``physics_only_env_steps_per_s`` (the
+captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``terrain_generation_s``,
+``terrain_triangles``, ``depth_rays_per_s``, ``scan_rays_per_s``, ``depth_resolution``, and with
+``--train-iterations`` ``rollout_env_steps_per_s`` and ``train_env_steps_per_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import sim  # noqa: E402,F401  (sets thread policy before torch)
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+
+def device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"CPU: {line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return f"CPU: {platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
+
+def peak_memory_mb(device: str) -> float:
+    if device.startswith("cuda"):
+        free, total = torch.cuda.mem_get_info(torch.device(device))
+        return round((total - free) / 2**20, 1)  # device-wide: Warp's and torch's allocations together
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+
+
+def sync(device: str) -> None:
+    wp.synchronize_device(device)
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def build_env(args):
+    from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
+    from sim.newton_env.sensors import SensorsCfg
+
+    terrain = None
+    terrain_info = {"terrain": args.terrain, "terrain_generation_s": 0.0, "terrain_triangles": 2}
+    if args.terrain == "default":
+        from terrains import TerrainCfg, generate_terrain
+        from terrains.heightfield_mesh import heightfield_triangle_count
+
+        gen_cfg = TerrainCfg(num_rows=args.terrain_rows, num_cols=args.terrain_cols)
+        t0 = time.perf_counter()
+        terrain = generate_terrain(gen_cfg)
+        terrain_info["terrain_generation_s"] = round(time.perf_counter() - t0, 3)
+        terrain_info["terrain_triangles"] = heightfield_triangle_count(*terrain.heights.shape)
+        terrain_cfg = TerrainSceneCfg(kind="generated", generator=gen_cfg)
+    else:
+        terrain_cfg = TerrainSceneCfg(kind="flat")
+    cfg = EnvCfg(
+        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed),
+        terrain=terrain_cfg,
+        sensors=SensorsCfg() if args.sensors == "on" else None,
+    )
+    return KiViEnv(cfg, terrain=terrain), terrain_info
+
+
+def time_env_steps(env, steps: int, device: str) -> float:
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    actions = torch.randn(steps, env.num_envs, 12, generator=gen, device=env.device) * 0.5
+    sync(device)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        env.step(actions[k])
+    sync(device)
+    return time.perf_counter() - t0
+
+
+def time_physics_only(env, steps: int, device: str) -> float:
+    sync(device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env._run_physics()
+    sync(device)
+    return time.perf_counter() - t0
+
+
+def time_training(env, args) -> dict:
+    from learning.runner_cfg import make_runner
+
+    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device))
+    runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # warm-up
+    sync(args.device)
+    t0 = time.perf_counter()
+    runner.learn(num_learning_iterations=args.train_iterations)
+    sync(args.device)
+    dt = time.perf_counter() - t0
+    steps = args.train_iterations * runner.cfg["num_steps_per_env"] * env.num_envs
+    return {"train_env_steps_per_s": round(steps / dt, 1), "train_iterations": args.train_iterations, "variant": args.variant}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--warmup", type=int, default=10)
+    p.add_argument("--terrain", choices=["flat", "default"], default="flat")
+    p.add_argument("--terrain-rows", type=int, default=10)
+    p.add_argument("--terrain-cols", type=int, default=20)
+    p.add_argument("--sensors", choices=["on", "off"], default="on")
+    p.add_argument("--train-iterations", type=int, default=0)
+    p.add_argument("--variant", default="kivi")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    if args.num_envs <= 0 or args.steps <= 0:
+        p.error("--num-envs and --steps must be > 0")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        p.error("--device cuda requested but torch sees no CUDA device")
+    wp.config.quiet = True
+
+    t0 = time.perf_counter()
+    env, result = build_env(args)
+    build_s = time.perf_counter() - t0
+    time_env_steps(env, args.warmup, args.device)
+    env_dt = time_env_steps(env, args.steps, args.device)
+    phys_dt = time_physics_only(env, args.steps, args.device)
+    n = env.num_envs
+    result.update(
+        device=device_name(args.device),
+        num_envs=n,
+        steps=args.steps,
+        sensors=args.sensors,
+        build_s=round(build_s, 2),
+        env_steps_per_s=round(args.steps * n / env_dt, 1),
+        physics_steps_per_s=round(args.steps * n * env.cfg.sim.decimation / phys_dt, 1),
+        physics_only_env_steps_per_s=round(args.steps * n / phys_dt, 1),
+    )
+    if env.sensors is not None:
+        from sim.raycast_depth import measure_sensor_throughput
+
+        sens = measure_sensor_throughput(env.sensors.scene, n, args.device, iters=max(5, min(args.steps, 20)))
+        result.update({k: sens[k] for k in ("depth_rays_per_s", "scan_rays_per_s", "depth_resolution")})
+    if args.train_iterations > 0:
+        result.update(time_training(env, args))
+    result["peak_memory_mb"] = peak_memory_mb(args.device)
+    line = json.dumps(result)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(line + "\n")
+    print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

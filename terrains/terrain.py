@@ -1,0 +1,121 @@
+"""The generated terrain: one heightfield (single source of geometry) plus per-tile metadata."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import TERRAIN_TYPES, TerrainCfg
+from .heightfield_mesh import heightfield_surface_height, heightfield_surface_mesh, heightfield_to_mesh
+
+
+@dataclass
+class Terrain:
+    """A grid of tiles baked into one heightfield.
+
+    ``heights[i, j]`` is the surface height (m) at world ``x = origin[0] + i * horizontal_scale``,
+    ``y = origin[1] + j * horizontal_scale``. Tile ``(r, c)`` covers world ``x in [r * tile_size, (r + 1) *
+    tile_size]``, ``y in [c * tile_size, (c + 1) * tile_size]``; the flat border lies outside, so
+    ``origin = (-border, -border)``. Rows are difficulty levels (along x), columns are types (along y); the goal
+    direction of every tile is +x. Cells are split along the ``(i, j) -> (i+1, j+1)`` diagonal
+    (see ``heightfield_mesh``).
+
+    Attributes:
+        heights: ``np.float32 (nx, ny)``, multiples of ``vertical_scale``.
+        horizontal_scale, vertical_scale: m.
+        origin: world ``(x0, y0)`` of ``heights[0, 0]``.
+        tile_size: m. num_rows, num_cols: tile grid. border_cells: samples of border on each side.
+        tile_origins: ``np.float32 (num_rows, num_cols, 3)`` spawn point (tile centre, z on the surface).
+        tile_type_names: ``list[str]`` per column. tile_type_ids: ``np.int64 (num_cols,)`` into TERRAIN_TYPES.
+        tile_difficulty: ``np.float32 (num_rows,)``.
+        tile_params: ``tile_params[r][c]`` dict of the realised parameters of that tile (plus ``obstacles``).
+        cfg: the generating config.
+    """
+
+    heights: np.ndarray
+    horizontal_scale: float
+    vertical_scale: float
+    origin: tuple[float, float]
+    tile_size: float
+    num_rows: int
+    num_cols: int
+    border_cells: int
+    tile_origins: np.ndarray
+    tile_type_names: list[str]
+    tile_type_ids: np.ndarray
+    tile_difficulty: np.ndarray
+    tile_params: list[list[dict]]
+    cfg: TerrainCfg = field(repr=False)
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """``(Lx, Ly)`` metres covered by the grid (first to last sample)."""
+        nx, ny = self.heights.shape
+        return ((nx - 1) * self.horizontal_scale, (ny - 1) * self.horizontal_scale)
+
+    @property
+    def tile_cells(self) -> int:
+        return int(round(self.tile_size / self.horizontal_scale))
+
+    def height_at(self, x, y) -> np.ndarray:
+        """Height (m) of the piecewise-linear surface at world points ``x, y`` (any matching shapes; clamped)."""
+        return heightfield_surface_height(self.heights, self.horizontal_scale, self.origin, x, y)
+
+    def triangle_mesh(self, bottom: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Watertight mesh: ``vertices np.float32 (V, 3)``, ``triangles np.int32 (T, 3)``; top = heightfield.
+
+        Not cached (the default 10 x 20 field is ~12 M triangles, ~220 MB).
+        """
+        return heightfield_to_mesh(self.heights, self.horizontal_scale, self.origin, bottom)
+
+    def tile_index_range(self, row: int, col: int) -> tuple[int, int, int, int]:
+        """Sample range ``(i0, i1, j0, j1)`` (inclusive, sharing the boundary samples) of tile ``(row, col)``."""
+        if not (0 <= row < self.num_rows and 0 <= col < self.num_cols):
+            raise ValueError(f"tile (row={row}, col={col}) outside {self.num_rows} x {self.num_cols}")
+        n, b = self.tile_cells, self.border_cells
+        return b + row * n, b + (row + 1) * n, b + col * n, b + (col + 1) * n
+
+    def surface_pieces(self) -> list[tuple[str, tuple[int, int, int, int]]]:
+        """Named sample ranges ``(i0, i1, j0, j1)`` (inclusive) that tile the whole surface exactly once.
+
+        One piece per tile plus up to four border strips (``border_x0``, ``border_x1`` spanning the full
+        width in y, ``border_y0``, ``border_y1`` between them). Neighbouring pieces share boundary samples.
+        """
+        nx, ny = self.heights.shape
+        n, b = self.tile_cells, self.border_cells
+        xi0, xi1 = b, b + self.num_rows * n
+        yj0, yj1 = b, b + self.num_cols * n
+        pieces = []
+        for r in range(self.num_rows):
+            for c in range(self.num_cols):
+                pieces.append((self.tile_name(r, c), self.tile_index_range(r, c)))
+        if b > 0:
+            pieces += [
+                ("border_x0", (0, xi0, 0, ny - 1)),
+                ("border_x1", (xi1, nx - 1, 0, ny - 1)),
+                ("border_y0", (xi0, xi1, 0, yj0)),
+                ("border_y1", (xi0, xi1, yj1, ny - 1)),
+            ]
+        return [(name, rng) for name, rng in pieces if rng[1] > rng[0] and rng[3] > rng[2]]
+
+    def piece_mesh(self, index_range: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Open surface mesh of the samples ``i0..i1, j0..j1`` (inclusive), world coordinates."""
+        i0, i1, j0, j1 = index_range
+        hs = self.horizontal_scale
+        return heightfield_surface_mesh(
+            self.heights[i0:i1 + 1, j0:j1 + 1], hs, (self.origin[0] + i0 * hs, self.origin[1] + j0 * hs)
+        )
+
+    def tile_name(self, row: int, col: int) -> str:
+        """e.g. ``tile_r03_c05_stairs_L3``."""
+        return f"tile_r{row:02d}_c{col:02d}_{self.tile_type_names[col]}_L{row}"
+
+    def tile_heights(self, row: int, col: int) -> np.ndarray:
+        """``(n, n)`` view of the tile's own samples (without the shared far boundary)."""
+        i0, i1, j0, j1 = self.tile_index_range(row, col)
+        return self.heights[i0:i1, j0:j1]
+
+    @staticmethod
+    def type_id(name: str) -> int:
+        return TERRAIN_TYPES.index(name)
