@@ -133,6 +133,7 @@ class TerrainSceneCfg:
     kind: str = "flat"
     generator: object | None = None  # terrains.TerrainCfg when kind == "generated" (None: its defaults)
     curriculum: bool = True
+    max_init_level: int = 4  # initial curriculum levels are uniform in [0, max_init_level] (legged_gym: 5 of 10)
     flat_size: float = 200.0  # m, extent of the flat ground seen by the ray-casters
     spawn_spread: float = 0.0  # m, half-width of random xy offsets around the spawn point
     friction: float = 0.3  # terrain Coulomb coefficient (MuJoCo combines geoms by max: the robot's value wins)

@@ -183,7 +183,9 @@ class KiViEnv(VecEnv):
             return None
         from terrains import TerrainCurriculum
 
-        return TerrainCurriculum(self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed)
+        return TerrainCurriculum(
+            self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed, max_init_level=self.cfg.terrain.max_init_level
+        )
 
     def _make_sensors(self):
         if self.cfg.sensors is None:

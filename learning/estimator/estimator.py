@@ -1,0 +1,124 @@
+"""The estimator: kinesthetic + visuospatial modules, run over sequences with a per-env recurrent state."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from rsl_rl.modules import EmpiricalNormalization
+
+from learning.estimator.config import EstimatorCfg, EstimatorDims
+from learning.estimator.kinesthetic import KinestheticModule
+from learning.estimator.visuospatial import VisuospatialModule
+
+
+class Estimator(nn.Module):
+    """Maps ``o^H (.., L, D)`` (+ ``depth (.., C, H, W)`` and a recurrent state) to the actor features.
+
+    Outputs of :meth:`forward_sequence` (all ``(T, B, ...)``):
+      ``e_hat (E)``, ``z_mu (Z)``, ``z_logvar (Z)``, ``o_next_hat (D)`` (decoded from a reparameterised sample in
+      train mode, from the mean in eval mode) and with vision ``z_s (12)``, ``z_f (8)``, ``s_hat (P)``, ``f_hat (4K)``.
+    Actor features: ``[e_hat, z_mu]`` (+ ``[z_s, z_f]``), width ``cfg.feature_dim`` (96 - 45 = 51 for kivi).
+    The history is normalised by a running normaliser (updated by the algorithm from rollout data).
+    """
+
+    def __init__(self, cfg: EstimatorCfg, dims: EstimatorDims) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.dims = dims
+        self.history_normalizer = EmpiricalNormalization(dims.obs_dim)
+        hist_dim = dims.history_len * dims.obs_dim
+        self.visuospatial = VisuospatialModule(cfg, dims) if cfg.use_vision else None
+        if cfg.fused_kinesthetic:
+            kin_in, kin_hidden = self.visuospatial.fused_dim, cfg.fused_kin_hidden_dims  # type: ignore[union-attr]
+        else:
+            kin_in, kin_hidden = hist_dim, cfg.kin_hidden_dims
+        self.kinesthetic = KinestheticModule(
+            kin_in, kin_hidden, cfg.explicit_dim, cfg.latent_dim, cfg.decoder_hidden_dims, dims.obs_dim
+        )
+
+    @property
+    def feature_dim(self) -> int:
+        return self.cfg.feature_dim
+
+    @property
+    def state_shape(self) -> tuple[int, ...] | None:
+        """Per-env recurrent state shape (memory tokens (3, 32), GRU hidden (64,)) or None if stateless."""
+        return self.visuospatial.state_shape if self.visuospatial is not None else None
+
+    def initial_state(self, batch: int) -> torch.Tensor | None:
+        return self.visuospatial.initial_state(batch) if self.visuospatial is not None else None
+
+    def reset_state(self, state: torch.Tensor | None, dones: torch.Tensor) -> torch.Tensor | None:
+        """Reset the state of envs with ``dones (B,)`` != 0 to the (learned) initial state."""
+        return self.visuospatial.reset_state(state, dones) if self.visuospatial is not None else None
+
+    def forward_sequence(
+        self,
+        history: torch.Tensor,
+        depth: torch.Tensor | None,
+        state: torch.Tensor | None,
+        dones: torch.Tensor | None = None,
+        decode: bool = True,
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+        """Run ``T`` steps for ``B`` envs.
+
+        Args:
+            history: ``(T, B, L, D)`` raw o^H.
+            depth: ``(T, B, C, H, W)`` depth in [0, 1] (float), None for blind.
+            state: ``(B, *state_shape)`` state before step 0, None if stateless.
+            dones: ``(T, B)``; where ``dones[t]`` != 0 the state is reset after step ``t``.
+            decode: also compute the decoder outputs (o_next_hat, s_hat, f_hat) needed for the loss.
+
+        Returns:
+            ``(outputs, state after the last step)``; outputs are ``(T, B, ...)``.
+        """
+        T, B = history.shape[:2]
+        h = self.history_normalizer(history).reshape(T * B, -1)
+        out: dict[str, torch.Tensor] = {}
+        kin_in = h
+        if self.visuospatial is not None:
+            if depth is None:
+                raise ValueError("Estimator with use_vision=True needs depth (T, B, C, H, W)")
+            vs = self.visuospatial
+            proprio, visual = vs.tokenize(h, depth.reshape(T * B, *depth.shape[2:]))
+            if vs.state_shape is None:  # stateless transformer: all steps at once
+                fused, _ = vs.step(proprio, visual, None)
+            else:
+                proprio = proprio.view(T, B, *proprio.shape[1:])
+                visual = visual.view(T, B, *visual.shape[1:])
+                steps = []
+                for t in range(T):
+                    fused_t, state = vs.step(proprio[t], visual[t], state)
+                    steps.append(fused_t)
+                    if dones is not None:
+                        state = vs.reset_state(state, dones[t])
+                fused = torch.stack(steps).flatten(0, 1)
+            out["z_s"], out["z_f"] = vs.encode_heads(fused)
+            if decode:
+                out["s_hat"], out["f_hat"] = vs.decode_heads(out["z_s"], out["z_f"])
+            if self.cfg.fused_kinesthetic:
+                kin_in = fused
+        out["e_hat"], out["z_mu"], out["z_logvar"] = self.kinesthetic(kin_in)
+        if decode:
+            out["o_next_hat"] = self.kinesthetic.decode(out["z_mu"], out["z_logvar"], sample=self.training)
+        return {k: v.view(T, B, *v.shape[1:]) for k, v in out.items()}, state
+
+    def features(self, out: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Actor features ``(..., feature_dim)`` = [e_hat, z_mu(, z_s, z_f)] (z mean, never the sample)."""
+        parts = [out["e_hat"], out["z_mu"]]
+        if self.visuospatial is not None:
+            parts += [out["z_s"], out["z_f"]]
+        return torch.cat(parts, dim=-1)
+
+    def step(
+        self, history: torch.Tensor, depth: torch.Tensor | None, state: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """One step for the policy: ``history (B, L, D)``, ``depth (B, C, H, W)`` -> ``(features (B, F), state)``."""
+        out, state = self.forward_sequence(
+            history.unsqueeze(0), depth.unsqueeze(0) if depth is not None else None, state, decode=False
+        )
+        return self.features(out)[0], state
+
+    def update_normalization(self, history: torch.Tensor) -> None:
+        """Update the history normaliser from ``history (..., D)`` (no-op in eval mode)."""
+        self.history_normalizer.update(history.reshape(-1, history.shape[-1]))

@@ -1,0 +1,64 @@
+"""Estimator optimisation: separate optimizer, truncated BPTT over whole rollout segments."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from learning.estimator.config import EstimatorTrainCfg
+from learning.estimator.estimator import Estimator
+from learning.estimator.losses import estimator_loss
+from learning.estimator.rollout import EstimatorRollout
+
+
+class EstimatorTrainer:
+    """Trains an :class:`Estimator` on :class:`EstimatorRollout` data.
+
+    Each mini-batch is a set of envs; the estimator is re-run over their full ``T``-step segments from the stored
+    segment-start state, resetting the state where an episode ended, so a loss at step t+1 back-propagates into the
+    memory written at step t (truncated at the segment start).
+    """
+
+    def __init__(self, estimator: Estimator, cfg: EstimatorTrainCfg, world_size: int = 1,
+                 grad_reduce_bucket_mb: float = 25) -> None:
+        self.estimator = estimator
+        self.cfg = cfg
+        self.world_size = world_size
+        self.grad_reduce_bucket_mb = grad_reduce_bucket_mb
+        self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate)
+
+    def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Forward one mini-batch of segments and return ``(total loss, terms)``."""
+        out, _ = self.estimator.forward_sequence(
+            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True
+        )
+        return estimator_loss(out, batch, self.cfg.loss)
+
+    def update(self, rollout: EstimatorRollout) -> dict[str, float]:
+        """Run ``num_learning_epochs`` x ``num_mini_batches`` gradient steps; return the mean loss terms."""
+        n = rollout.num_envs
+        num_mb = max(1, min(self.cfg.num_mini_batches, n))
+        mb = n // num_mb
+        device = rollout.history.device
+        sums: dict[str, torch.Tensor] = {}
+        count = 0
+        for _ in range(self.cfg.num_learning_epochs):
+            perm = torch.randperm(n, device=device)
+            for i in range(num_mb):
+                total, terms = self.loss_on(rollout.mini_batch(perm[i * mb : (i + 1) * mb]))
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                if self.world_size > 1:
+                    from rsl_rl.utils import reduce_gradients_in_buckets
+
+                    reduce_gradients_in_buckets(self.estimator.parameters(), self.world_size,
+                                                self.grad_reduce_bucket_mb)
+                nn.utils.clip_grad_norm_(self.estimator.parameters(), self.cfg.max_grad_norm)
+                self.optimizer.step()
+                # Leave no stale gradients behind (PPO's grad-norm clipping iterates over the actor's parameters).
+                self.optimizer.zero_grad(set_to_none=True)
+                terms["total"] = total.detach()
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v.detach()
+                count += 1
+        return {k: float(v) / count for k, v in sums.items()}

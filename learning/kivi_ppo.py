@@ -1,0 +1,144 @@
+"""PPO + estimator: rsl-rl's PPO with the estimator update, its rollout side buffer and its optimizer."""
+
+from __future__ import annotations
+
+from itertools import chain
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import PPO
+from rsl_rl.env import VecEnv
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
+
+from learning.estimator.config import EstimatorTrainCfg
+from learning.estimator.rollout import EstimatorRollout
+from learning.estimator.trainer import EstimatorTrainer
+from learning.models import FEATURE_KEY, KiViActor
+
+
+class KiViPPO(PPO):
+    """PPO whose actor is a :class:`KiViActor`; the estimator is trained after each PPO update.
+
+    - ``act``: runs the estimator (no grad, advances its state), records estimator inputs/targets (and the segment
+      start state) into :class:`EstimatorRollout`, caches the detached features in the stored observations
+      (``FEATURE_KEY``) so the PPO update uses exactly what the policy saw.
+    - ``process_env_step``: records o_{t+1} and dones; the actor resets its estimator state on dones.
+    - ``update``: PPO (optimizer over actor-without-estimator + critic), then :class:`EstimatorTrainer` (own Adam,
+      truncated BPTT over the rollout segments), then the estimator's history normaliser. Estimator loss terms
+      are returned as ``estimator_*`` (logged by rsl-rl as ``Loss/estimator_*``).
+
+    rsl-rl's RolloutStorage only keeps the actor/critic groups + cached features; depth and the estimator targets
+    live in the side buffer (depth as ``estimator_cfg['depth_dtype']``, float16 by default).
+    """
+
+    actor: KiViActor
+
+    def __init__(
+        self,
+        actor: KiViActor,
+        critic,
+        storage: RolloutStorage,
+        estimator_rollout: EstimatorRollout,
+        estimator_cfg: dict | EstimatorTrainCfg | None = None,
+        optimizer: str = "adam",
+        learning_rate: float = 1e-3,
+        **kwargs,
+    ) -> None:
+        if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
+            raise ValueError("KiViPPO does not support rnd_cfg / symmetry_cfg")
+        super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **kwargs)
+        # PPO optimises everything but the estimator (no shared gradients, separate optimizer below).
+        self.optimizer = resolve_optimizer(optimizer)(
+            chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters()), lr=learning_rate
+        )  # type: ignore
+        if not isinstance(estimator_cfg, EstimatorTrainCfg):
+            estimator_cfg = EstimatorTrainCfg(**(estimator_cfg or {}))
+        self.estimator_cfg = estimator_cfg
+        self.est_rollout = estimator_rollout
+        self.est_trainer = EstimatorTrainer(
+            self._raw_actor.estimator, estimator_cfg, self.gpu_world_size, self.grad_reduce_bucket_mb
+        )
+        self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
+        self.completed_iterations = 0
+        """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
+
+    # --- rollout ---------------------------------------------------------------------------------------------
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        actor = self._raw_actor
+        state = actor.state_for(obs.batch_size[0])
+        self.est_rollout.record_obs(self.storage.step, obs, state)
+        features = actor.estimate(obs)
+        stored = obs.select(*self.storage_keys)
+        stored[FEATURE_KEY] = features
+        return super().act(stored)
+
+    def process_env_step(
+        self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
+    ) -> None:
+        self.est_rollout.record_next(self.storage.step, obs, dones)
+        super().process_env_step(obs, rewards, dones, extras)
+
+    # --- update ----------------------------------------------------------------------------------------------
+    def update(self) -> dict[str, float]:
+        loss_dict = super().update()
+        est_losses = self.update_estimator()
+        loss_dict.update({f"estimator_{k}": v for k, v in est_losses.items()})
+        self.completed_iterations += 1
+        return loss_dict
+
+    def update_estimator(self) -> dict[str, float]:
+        """Estimator epochs on the current rollout, then its history normaliser update."""
+        losses = self.est_trainer.update(self.est_rollout)
+        self._raw_actor.estimator.update_normalization(self.est_rollout.history)
+        return losses
+
+    # --- persistence -----------------------------------------------------------------------------------------
+    def save(self) -> dict:
+        saved = super().save()
+        saved["estimator_optimizer_state_dict"] = self.est_trainer.optimizer.state_dict()
+        saved["completed_iterations"] = self.completed_iterations
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("optimizer"):
+            self.est_trainer.optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
+        if load_iteration:
+            self.completed_iterations = int(loaded_dict.get("completed_iterations", loaded_dict["iter"]))
+        return load_iteration
+
+    # --- construction ----------------------------------------------------------------------------------------
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> KiViPPO:
+        """Build actor, critic, RolloutStorage (actor/critic groups + features), the estimator side buffer, KiViPPO."""
+        alg_class, alg_cfg = resolve_class(cfg["algorithm"])
+        actor_class, actor_cfg = resolve_class(cfg["actor"])
+        critic_class, critic_cfg = resolve_class(cfg["critic"])
+        cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], ["actor", "critic"])
+        obs_groups = cfg["obs_groups"]
+
+        actor: KiViActor = actor_class(obs, obs_groups, "actor", env.num_actions, **actor_cfg).to(device)
+        if not isinstance(actor, KiViActor):
+            raise TypeError(f"KiViPPO needs a KiViActor actor, got {type(actor).__name__}")
+        critic = critic_class(obs, obs_groups, "critic", 1, **critic_cfg).to(device)
+        print(f"Actor Model: {actor}\nCritic Model: {critic}")
+
+        n, steps = env.num_envs, cfg["num_steps_per_env"]
+        keys = list(dict.fromkeys(obs_groups["actor"] + obs_groups["critic"]))
+        template = TensorDict({k: obs[k] for k in keys}, batch_size=[n], device=obs.device)
+        template[FEATURE_KEY] = torch.zeros(n, actor.estimator.feature_dim, device=obs.device)
+        storage = RolloutStorage("rl", n, steps, template, [env.num_actions], device)
+
+        est_cfg = EstimatorTrainCfg(**alg_cfg.pop("estimator_cfg", None) or {})
+        rollout = EstimatorRollout(
+            n, steps, actor.estimator.dims, actor.estimator_groups, actor.estimator.state_shape,
+            est_cfg.depth_dtype, device,
+        )
+        alg: KiViPPO = alg_class(
+            actor, critic, storage, estimator_rollout=rollout, estimator_cfg=est_cfg, device=device, **alg_cfg,
+            multi_gpu_cfg=cfg["multi_gpu"],
+        )
+        alg.compile(cfg.get("torch_compile_mode"))
+        return alg

@@ -1,0 +1,183 @@
+"""rsl-rl runner config for a variant, and the runner (OnPolicyRunner + checkpoint metadata/atomic save/env hook).
+
+Usage::
+
+    from learning import make_runner
+    runner = make_runner(env, "kivi", log_dir="logs/kivi", device="cuda:0")
+    runner.learn(num_learning_iterations=10000)
+    runner = make_runner(env, "kivi", log_dir=..., device=..., resume="logs/kivi/model_500.pt")
+"""
+
+from __future__ import annotations
+
+import copy
+from itertools import chain
+
+import torch
+
+from rsl_rl.env import VecEnv
+from rsl_rl.runners import OnPolicyRunner
+
+from learning.checkpoint import (
+    ENV_STATE_KEY,
+    META_KEY,
+    build_meta,
+    check_compatible,
+    env_state_dict,
+    load_env_state,
+    save_atomic,
+)
+from learning.estimator.config import EstimatorTrainCfg
+from learning.variants import get_variant, obs_groups_for
+
+
+def _merge(base: dict, overrides: dict | None) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in (overrides or {}).items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def make_train_cfg(
+    variant: str = "kivi",
+    num_steps_per_env: int = 24,
+    save_interval: int = 50,
+    experiment_name: str = "kivi",
+    actor_hidden_dims: tuple[int, ...] = (512, 256, 128),
+    critic_hidden_dims: tuple[int, ...] = (512, 256, 128),
+    activation: str = "elu",
+    init_noise_std: float = 1.0,
+    estimator_overrides: dict | None = None,
+    estimator_train: dict | None = None,
+    algorithm_overrides: dict | None = None,
+    obs_groups: dict[str, list[str]] | None = None,
+    logger: str | dict = "tensorboard",
+) -> dict:
+    """The rsl-rl runner config dict of ``variant`` (standard PPO defaults, KiVi actor/algorithm classes).
+
+    Args:
+        estimator_overrides: :class:`EstimatorCfg` field overrides (architecture).
+        estimator_train: :class:`EstimatorTrainCfg` fields (lr, epochs, mini-batches, depth_dtype, loss weights).
+        algorithm_overrides: PPO keyword overrides (e.g. ``{"num_learning_epochs": 2}``).
+        obs_groups: replaces the default ``obs_groups`` (see :func:`learning.variants.obs_groups_for`).
+    """
+    est_cfg = get_variant(variant, estimator_overrides)  # validates name and overrides
+    train = EstimatorTrainCfg(**(estimator_train or {}))
+    algorithm = {
+        "class_name": "learning.kivi_ppo:KiViPPO",
+        "num_learning_epochs": 5,
+        "num_mini_batches": 4,
+        "learning_rate": 1e-3,
+        "schedule": "adaptive",
+        "desired_kl": 0.01,
+        "gamma": 0.99,
+        "lam": 0.95,
+        "clip_param": 0.2,
+        "entropy_coef": 0.01,
+        "value_loss_coef": 1.0,
+        "use_clipped_value_loss": True,
+        "max_grad_norm": 1.0,
+        "optimizer": "adam",
+        "estimator_cfg": train.to_dict(),
+    }
+    return {
+        "num_steps_per_env": num_steps_per_env,
+        "save_interval": save_interval,
+        "experiment_name": experiment_name,
+        "run_name": variant,
+        "logger": logger,
+        "check_for_nan": True,
+        "torch_compile_mode": None,
+        "obs_groups": copy.deepcopy(obs_groups) if obs_groups is not None else obs_groups_for(
+            variant, estimator_overrides=estimator_overrides
+        ),
+        "actor": {
+            "class_name": "learning.models:KiViActor",
+            "variant": variant,
+            "estimator_cfg": {k: v for k, v in (estimator_overrides or {}).items()},
+            "hidden_dims": list(actor_hidden_dims),
+            "activation": activation,
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": init_noise_std,
+                                 "std_type": "scalar"},
+        },
+        "critic": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(critic_hidden_dims),
+            "activation": activation,
+            "obs_normalization": True,
+        },
+        "algorithm": _merge(algorithm, algorithm_overrides),
+        "kivi": {"variant": variant, "estimator": est_cfg.to_dict()},
+    }
+
+
+class KiViRunner(OnPolicyRunner):
+    """rsl-rl ``OnPolicyRunner`` with KiVi checkpoints.
+
+    - ``save``: atomic (tmp + ``os.replace``); adds ``checkpoint["kivi"]`` = {format, variant, obs_shapes, config}
+      and ``checkpoint["env_state"] = env.state_dict()`` when the env has one; ``iter`` is the number of completed
+      iterations, so a resumed run continues with the next iteration instead of repeating the last one.
+    - ``load``: refuses another variant / other obs-group shapes (:class:`CheckpointMismatchError`), restores
+      models, normalisers, PPO + estimator optimizers, learning rate, iteration and ``env.load_state_dict``.
+    """
+
+    def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
+        super().__init__(env, train_cfg, log_dir, device)
+        self.variant: str = self.cfg["actor"]["variant"]
+        obs = self.env.get_observations()
+        used = dict.fromkeys(chain.from_iterable(self.cfg["obs_groups"].values()))
+        self.obs_shapes = {g: tuple(obs[g].shape[1:]) for g in used}
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        self.current_learning_iteration = self.alg.completed_iterations
+        super().learn(num_learning_iterations, init_at_random_ep_len)
+
+    def checkpoint_dict(self, infos: dict | None = None) -> dict:
+        saved = self.alg.save()
+        saved["iter"] = self.alg.completed_iterations
+        saved["infos"] = infos
+        saved[META_KEY] = build_meta(self.variant, self.obs_shapes, self.cfg)
+        saved[ENV_STATE_KEY] = env_state_dict(self.env)
+        return saved
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        saved = self.checkpoint_dict(infos)
+        save_atomic(saved, path)
+        self.logger.save_model(path, saved["iter"])
+
+    def load(
+        self,
+        path: str,
+        load_cfg: dict | None = None,
+        strict: bool = True,
+        map_location: str | None = None,
+        load_env_state_dict: bool = True,
+    ) -> dict:
+        loaded = torch.load(path, weights_only=False, map_location=map_location or self.device)
+        check_compatible(loaded, self.variant, self.obs_shapes, path)
+        if self.alg.load(loaded, load_cfg, strict):
+            self.current_learning_iteration = loaded["iter"]
+        if load_env_state_dict:
+            load_env_state(self.env, loaded.get(ENV_STATE_KEY))
+        return loaded["infos"]
+
+
+def make_runner(
+    env: VecEnv,
+    variant: str = "kivi",
+    log_dir: str | None = None,
+    device: str = "cpu",
+    train_cfg: dict | None = None,
+    resume: str | None = None,
+    **cfg_kwargs,
+) -> KiViRunner:
+    """Build a :class:`KiViRunner` for ``variant`` (config from :func:`make_train_cfg` with ``cfg_kwargs`` unless
+    ``train_cfg`` is given); ``resume``: checkpoint path to load (refused if incompatible)."""
+    cfg = copy.deepcopy(train_cfg) if train_cfg is not None else make_train_cfg(variant, **cfg_kwargs)
+    if cfg["actor"].get("variant") != variant:
+        raise ValueError(f"train_cfg actor variant '{cfg['actor'].get('variant')}' != requested '{variant}'")
+    runner = KiViRunner(env, cfg, log_dir=log_dir, device=device)
+    if resume is not None:
+        runner.load(resume)
+    return runner

@@ -1,0 +1,70 @@
+"""The env on the generated terrain: robots rest on every terrain type; curriculum levels are logged."""
+
+import numpy as np
+import pytest
+import torch
+
+from sim import lite3
+from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerrainSceneCfg
+from sim.newton_env.sensors import SensorsCfg
+from terrains import TERRAIN_TYPES, TerrainCfg, generate_terrain
+
+
+@pytest.fixture(scope="module")
+def terrain_env() -> KiViEnv:
+    gen = TerrainCfg(num_rows=2, num_cols=len(TERRAIN_TYPES), tile_size=4.0, border_size=1.0, seed=1)
+    terrain = generate_terrain(gen)
+    cfg = EnvCfg(
+        sim=SimCfg(num_envs=len(TERRAIN_TYPES)),
+        terrain=TerrainSceneCfg(kind="generated", generator=gen, max_init_level=1),
+        randomization=RandomizationCfg.nominal(),
+        sensors=SensorsCfg.clean(),
+    )
+    return KiViEnv(cfg, terrain=terrain)
+
+
+def test_robot_rests_on_every_terrain_type(terrain_env):
+    env = terrain_env
+    types = [env.terrain.tile_type_names[c] for c in env.curriculum.cols.tolist()]
+    assert sorted(types) == sorted(TERRAIN_TYPES), "one env per terrain type"
+    spawn = env.spawn_pos.clone()
+    ground = env.terrain.height_at(spawn[:, 0].numpy(), spawn[:, 1].numpy())
+    assert np.allclose(spawn[:, 2].numpy(), ground, atol=1e-4), "spawn z is the surface height"
+    for _ in range(75):  # 1.5 s, zero actions
+        _, _, done, _ = env.step(torch.zeros(env.num_envs, 12))
+        assert not done.any(), f"a robot fell on {[t for t, d in zip(types, done.tolist()) if d]}"
+    feet = env.foot_pos.numpy()
+    surface = env.terrain.height_at(feet[..., 0], feet[..., 1])
+    clearance = feet[..., 2] - surface - lite3.FOOT_RADIUS
+    for k, name in enumerate(types):
+        assert np.all(np.abs(clearance[k]) < 0.01), f"{name}: feet neither sink nor float, got {clearance[k]}"
+        base_above = env.base_pos[k, 2].item() - env.terrain.height_at(env.base_pos[k, 0].item(), env.base_pos[k, 1].item())
+        assert 0.15 < base_above < 0.35, f"{name}: base height above ground {base_above}"
+
+
+def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
+    env = terrain_env
+    obs = env.get_observations()
+    assert obs["depth"].shape == (env.num_envs, 2, 48, 64)
+    assert torch.all((obs["depth"] >= 0) & (obs["depth"] <= 1))
+    # Standing on flat spawn squares, the scan just below the base reads minus the base height.
+    p = env.sensors.scanner.num_base_points
+    centre = obs["est_height_scan"][:, p // 2]
+    base_h = env.base_pos[:, 2] - torch.as_tensor(
+        env.terrain.height_at(env.base_pos[:, 0].numpy(), env.base_pos[:, 1].numpy()), dtype=torch.float32)
+    assert torch.allclose(centre, -base_h, atol=0.01)
+    env.reset_buf[:] = False
+    _, _, _, extras = env.step(torch.zeros(env.num_envs, 12))
+    log = extras["log"]
+    for name in TERRAIN_TYPES:
+        assert f"Curriculum/terrain_level_{name}" in log
+    assert "Curriculum/terrain_level" in log
+
+
+def test_curriculum_state_round_trips(terrain_env):
+    env = terrain_env
+    state = env.state_dict()
+    levels = env.curriculum.levels.clone()
+    env.curriculum.levels.zero_()
+    env.load_state_dict(state)
+    assert torch.equal(env.curriculum.levels, levels)
