@@ -9,11 +9,14 @@ run() {  # run NAME ARGS...
   local name=$1; shift
   echo "=== $name: $*"
   local t0=$(date +%s)
-  timeout 240 python3 scripts/benchmark.py --device cuda "$@" --out "$out/$name.json" > "$out/$name.log" 2>&1
+  timeout ${BENCH_TIMEOUT:-150} python3 scripts/benchmark.py --device cuda "$@" --out "$out/$name.json" > "$out/$name.log" 2>&1
   echo "rc=$? $(( $(date +%s) - t0 ))s"; tail -1 "$out/$name.json" 2>/dev/null || tail -5 "$out/$name.log"
   cat "$out/$name.json" >> "$out/bench.jsonl" 2>/dev/null
 }
 run flat_4096_nosens --num-envs 4096 --steps 200 --terrain flat --sensors off
+echo "=== train smoke (CUDA path): 256 envs, 2 iterations"
+timeout 200 python3 scripts/train.py --num-envs 256 --max-iterations 2 --terrain small --log-dir /tmp/smoke > "$out/train_smoke.log" 2>&1
+echo "rc=$?"; grep -E "Steps per second|Mean reward|done|Error|error" "$out/train_smoke.log" | tail -8
 run flat_4096_sens --num-envs 4096 --steps 200 --terrain flat --sensors on
 run default_4096_sens --num-envs 4096 --steps 200 --terrain default --sensors on
 run default_4096_nosens --num-envs 4096 --steps 200 --terrain default --sensors off

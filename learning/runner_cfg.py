@@ -27,6 +27,7 @@ from learning.checkpoint import (
     load_env_state,
     save_atomic,
 )
+from learning.distributed import ReducingLogger, dist_info, init_process_group
 from learning.estimator.config import EstimatorTrainCfg
 from learning.variants import get_variant, obs_groups_for
 
@@ -120,10 +121,22 @@ class KiViRunner(OnPolicyRunner):
       iterations, so a resumed run continues with the next iteration instead of repeating the last one.
     - ``load``: refuses another variant / other obs-group shapes (:class:`CheckpointMismatchError`), restores
       models, normalisers, PPO + estimator optimizers, learning rate, iteration and ``env.load_state_dict``.
+    - distributed (torchrun, ``WORLD_SIZE > 1``): process group NCCL on ``cuda:LOCAL_RANK`` / gloo on ``cpu``
+      (:mod:`learning.distributed`); rsl-rl broadcasts rank 0's parameters at the start of ``learn``, averages the
+      PPO gradients (KiViPPO: also the estimator's), logs and saves on rank 0 only; the ``Curriculum/*`` env log
+      entries are all-reduced means over ranks (:class:`learning.distributed.ReducingLogger`).
     """
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         super().__init__(env, train_cfg, log_dir, device)
+        # Same logger, plus the all-reduced Curriculum/* means in a distributed run (see ReducingLogger).
+        self.logger = ReducingLogger(
+            log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank, device=self.device,
+        )
+        self.saved_checkpoints: list[str] = []
+        """Paths this process saved (in a distributed run only rank 0 saves)."""
         self.variant: str = self.cfg["actor"]["variant"]
         obs = self.env.get_observations()
         used = dict.fromkeys(chain.from_iterable(self.cfg["obs_groups"].values()))
@@ -144,7 +157,28 @@ class KiViRunner(OnPolicyRunner):
     def save(self, path: str, infos: dict | None = None) -> None:
         saved = self.checkpoint_dict(infos)
         save_atomic(saved, path)
+        self.saved_checkpoints.append(path)
         self.logger.save_model(path, saved["iter"])
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU set-up (``WORLD_SIZE``/``RANK``/``LOCAL_RANK`` from torchrun, ``cfg['multi_gpu']``),
+        except that the process group is NCCL on ``cuda:LOCAL_RANK`` and gloo on the CPU (rsl-rl hard-codes NCCL
+        and CUDA), and a group already initialised by the caller (e.g. ``scripts/train.py``) is reused."""
+        info = dist_info()
+        self.gpu_world_size = info.world_size
+        self.is_distributed = info.is_distributed
+        if not self.is_distributed:
+            self.gpu_local_rank = self.gpu_global_rank = 0
+            self.cfg["multi_gpu"] = None
+            return
+        self.gpu_local_rank, self.gpu_global_rank = info.local_rank, info.rank
+        self.cfg["multi_gpu"] = {
+            "global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size,
+        }
+        if str(self.device) not in ("cpu", f"cuda:{info.local_rank}"):
+            raise ValueError(f"Device '{self.device}' does not match expected device for local rank "
+                             f"'{info.local_rank}' (cuda:{info.local_rank}, or cpu with the gloo backend).")
+        init_process_group(self.device, info)
 
     def load(
         self,

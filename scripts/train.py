@@ -3,10 +3,18 @@
     python scripts/train.py                      # GPU if present, else a CPU run that finishes in minutes
     python scripts/train.py --num-envs 4096      # the paper's scale (GPU)
     python scripts/train.py --variant gru --max-iterations 2000 --resume logs/kivi/gru/model_500.pt
+    torchrun --nproc-per-node N scripts/train.py --distributed --num-envs 4096   # N GPUs, 4096 envs each
 
 On a CPU-only machine the defaults shrink (16 envs, a 2 x 6 tile terrain, 10 iterations) and the script
 says so. Checkpoints (atomic, with config and curriculum state) go to ``--log-dir`` every
 ``--save-interval`` iterations and at the end; TensorBoard logs go there too.
+
+``--distributed`` (under torchrun): one process per GPU (``cuda:LOCAL_RANK``; on a CPU-only machine every rank
+uses the CPU and the gloo backend), each with its own Newton model and ``--num-envs`` envs; rsl-rl averages the
+gradients (PPO and estimator) and starts from rank 0's parameters. Rank r seeds torch and the sim with
+``seed + r``; the terrain uses ``seed`` on every rank (identical terrain). Logs and checkpoints: rank 0 only;
+``Curriculum/*`` is the mean over ranks. ``--sync-report DIR`` makes every rank write ``DIR/rank<r>.json``
+(parameter/terrain digests, seeds, saved checkpoints) at the end, for tests.
 """
 
 from __future__ import annotations
@@ -41,11 +49,35 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
                    help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
+                        "(one process per GPU, --num-envs per process; gloo on CPU)")
+    p.add_argument("--sync-report", type=Path, default=None,
+                   help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)")
     args = p.parse_args(argv)
     return args
 
 
-def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+def resolve_distributed(args: argparse.Namespace):
+    """Rank/world of this process (``DistInfo``); with ``--distributed`` sets ``args.device`` to this rank's device."""
+    from learning.distributed import DistInfo, device_for_rank, dist_info, launched_by_torchrun
+
+    if not args.distributed:
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            raise SystemExit("train.py: launched with WORLD_SIZE > 1 (torchrun) but without --distributed")
+        return DistInfo()
+    if not launched_by_torchrun():
+        raise SystemExit("train.py: --distributed needs the torchrun environment (WORLD_SIZE, LOCAL_RANK); "
+                         "launch with: torchrun --nproc-per-node N scripts/train.py --distributed ...")
+    info = dist_info()
+    try:
+        args.device = device_for_rank(args.device, info.local_rank)
+    except ValueError as e:
+        raise SystemExit(f"train.py: {e}") from None
+    return info
+
+
+def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse.Namespace:
     if args.device is None:
         args.device = "cuda" if torch.cuda.is_available() else "cpu"
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -69,15 +101,19 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
     if args.resume is not None and not args.resume.is_file():
         raise SystemExit(f"train.py: --resume checkpoint {args.resume} does not exist")
-    if cpu and shrunk:
+    if cpu and shrunk and verbose:
         print(f"[train] no GPU: CPU defaults {', '.join(shrunk)} (a smoke-scale run that finishes in minutes)")
     return args
 
 
-def make_env(args):
+def make_env(args, sim_seed: int | None = None):
+    """The env of ``args``; ``sim_seed`` (default ``args.seed``) seeds the sim (``seed + rank`` when distributed),
+    the terrain always uses ``args.seed`` so that every rank trains on the same terrain."""
     from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
     from sim.newton_env.sensors import SensorsCfg
     from terrains import TerrainCfg
+
+    sim_seed = args.seed if sim_seed is None else sim_seed
 
     if args.terrain == "flat":
         terrain = TerrainSceneCfg(kind="flat")
@@ -87,33 +123,110 @@ def make_env(args):
     else:
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed),
+        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )
     return KiViEnv(cfg)
 
 
-def main(argv=None) -> int:
-    args = resolve_defaults(parse_args(argv))
-    wp.config.quiet = True
-    torch.manual_seed(args.seed)
-    from learning import make_runner
+def terrain_digest(env) -> str:
+    """SHA-256 of the env's terrain (heights, tile origins and types); ``"flat"`` for the plane."""
+    terrain = getattr(env, "terrain", None)
+    if terrain is None:
+        return "flat"
+    from learning.distributed import tensor_digest
 
-    t0 = time.perf_counter()
-    env = make_env(args)
-    log_dir = args.log_dir / args.variant
-    print(f"[train] env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
-          f"terrain={args.terrain}, variant={args.variant}; logs and checkpoints in {log_dir}")
-    runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
-                         save_interval=args.save_interval,
-                         resume=str(args.resume) if args.resume is not None else None)
-    if args.resume is not None:
-        print(f"[train] resumed {args.resume} at iteration {runner.current_learning_iteration}")
-    runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=args.resume is None)
-    checkpoints = sorted(log_dir.glob("model_*.pt"), key=lambda p: p.stat().st_mtime)
-    last = checkpoints[-1] if checkpoints else None
-    print(f"[train] done: {runner.alg.completed_iterations} iterations completed; last checkpoint {last}")
+    return tensor_digest((name, torch.as_tensor(getattr(terrain, name)))
+                         for name in ("heights", "tile_origins", "tile_type_ids"))
+
+
+def model_digests(runner) -> dict:
+    """Digests of the actor (without estimator), estimator and critic parameters, and of their full state
+    (parameters + normaliser buffers), plus the plain parameter sum."""
+    from learning.distributed import state_digest, tensor_digest
+
+    actor, critic = runner.alg._raw_actor, runner.alg._raw_critic
+    named = dict(actor.named_parameters())
+    params = list(named.values()) + list(critic.parameters())
+    return {
+        "policy_params": tensor_digest((n, p) for n, p in named.items() if not n.startswith("estimator.")),
+        "estimator_params": tensor_digest((n, p) for n, p in named.items() if n.startswith("estimator.")),
+        "critic_params": tensor_digest(critic.named_parameters()),
+        "actor_state": state_digest(actor.state_dict()),
+        "critic_state": state_digest(critic.state_dict()),
+        "param_sum": float(sum(p.detach().double().sum() for p in params)),
+    }
+
+
+def write_sync_report(path: Path, info, args, env, runner, sim_seed: int, initial: dict) -> None:
+    import json
+
+    from learning.distributed import backend_for
+
+    path.mkdir(parents=True, exist_ok=True)
+    report = {
+        "rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size, "pid": os.getpid(),
+        "device": str(env.device), "backend": backend_for(env.device) if info.is_distributed else None,
+        "seed": args.seed, "sim_seed": sim_seed, "terrain_digest": terrain_digest(env),
+        "initial": initial, "final": model_digests(runner),
+        "learning_rate": float(runner.alg.learning_rate),
+        "completed_iterations": runner.alg.completed_iterations,
+        "has_writer": runner.logger.writer is not None,
+        "saved_checkpoints": list(runner.saved_checkpoints),
+        "curriculum_local": runner.logger.last_local, "curriculum_reduced": runner.logger.last_reduced,
+    }
+    tmp = path / f"rank{info.rank}.json.tmp"
+    tmp.write_text(json.dumps(report, indent=1))
+    os.replace(tmp, path / f"rank{info.rank}.json")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    info = resolve_distributed(args)
+    args = resolve_defaults(args, verbose=info.is_main)
+    wp.config.quiet = True
+    tag = f"[train rank {info.rank}/{info.world_size}]" if info.is_distributed else "[train]"
+    sim_seed = args.seed + info.rank  # per-rank torch / sim seed; the terrain keeps args.seed
+    torch.manual_seed(sim_seed)
+    from learning import distributed, make_runner
+
+    if info.is_distributed:
+        # Before the env: makes cuda:LOCAL_RANK current; NCCL on CUDA, gloo on CPU (KiViRunner reuses the group).
+        distributed.init_process_group(args.device, info)
+        if args.device.startswith("cuda"):
+            wp.set_device(args.device)  # Warp allocations outside the env's ScopedDevice go to this rank's GPU too
+        print(f"{tag} process group: backend={distributed.backend_for(args.device)}, device={args.device}, "
+              f"seed={sim_seed} (terrain seed {args.seed})")
+    try:
+        t0 = time.perf_counter()
+        env = make_env(args, sim_seed=sim_seed)
+        log_dir = args.log_dir / args.variant
+        print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
+              f"terrain={args.terrain}, variant={args.variant}; logs and checkpoints in {log_dir}"
+              + (" (rank 0 writes them)" if info.is_distributed else ""))
+        runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
+                             save_interval=args.save_interval,
+                             resume=str(args.resume) if args.resume is not None else None)
+        if args.resume is not None:
+            print(f"{tag} resumed {args.resume} at iteration {runner.current_learning_iteration}")
+            curriculum = getattr(env, "curriculum", None)
+            if info.rank > 0 and curriculum is not None:
+                # The checkpoint holds rank 0's curriculum (levels + generator); keep this rank's random stream its own.
+                curriculum.generator.manual_seed(sim_seed * 1_000_003 + runner.current_learning_iteration)
+        initial = model_digests(runner) if args.sync_report is not None else {}
+        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=args.resume is None)
+        if args.sync_report is not None:
+            write_sync_report(args.sync_report, info, args, env, runner, sim_seed, initial)
+        distributed.barrier()  # rank 0 has written its final checkpoint
+        if info.is_main:
+            checkpoints = sorted(log_dir.glob("model_*.pt"), key=lambda p: p.stat().st_mtime)
+            last = checkpoints[-1] if checkpoints else None
+            print(f"{tag} done: {runner.alg.completed_iterations} iterations completed; last checkpoint {last}")
+        else:
+            print(f"{tag} done: {runner.alg.completed_iterations} iterations completed")
+    finally:
+        distributed.destroy_process_group()
     return 0
 
 

@@ -151,6 +151,17 @@ def test_non_finite_state_is_reset_and_counted(env4):
     assert torch.isfinite(env4._q).all() and torch.isfinite(env4._qd).all()
 
 
+def test_diverged_state_is_terminated_before_it_poisons_rewards(env4):
+    env4.reset_all()
+    run(env4, 3)
+    env4._qd[1, 10] = 1.0e7  # a solver blow-up: finite but absurd
+    obs, rew, done, extras = env4.step(torch.zeros(4, 12))
+    assert bool(done[1]) and not done[[0, 2, 3]].any()
+    assert torch.isfinite(rew).all() and rew.abs().max() < 1.0
+    assert env4.joint_vel.abs().max() < 100.0
+    assert int(extras["log"]["Episode_Termination/diverged"]) == 1
+
+
 def test_observation_groups_and_time_outs():
     env = make_env(num_envs=2, termination=TerminationCfg(episode_length_s=0.2))
     obs = env.get_observations()

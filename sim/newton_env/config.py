@@ -32,8 +32,8 @@ class SimCfg:
     decimation: int = 4  # policy at 50 Hz
     use_graph: bool = True  # capture the physics substeps in one Warp graph
     seed: int = 0
-    njmax: int = 96  # MuJoCo constraint rows per world
-    nconmax: int = 32  # MuJoCo contacts per world
+    njmax: int = 256  # MuJoCo constraint rows per world (pyramidal cone: 4 rows per contact + limits)
+    nconmax: int = 48  # MuJoCo contacts per world (heightfield contacts come several per geom)
     solver_iterations: int = 10  # Newton-solver iterations of MuJoCo-Warp
     ls_iterations: int = 10  # line-search iterations
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
@@ -100,6 +100,8 @@ class TerminationCfg:
     contact_force_threshold: float = 1.0  # N, a body counts as "in contact" above this
     terminate_on_base_contact: bool = True
     terminate_on_thigh_contact: bool = True
+    max_joint_speed: float = 100.0  # rad/s; beyond (4x the motors' limit) the solver has diverged: terminate
+    max_base_speed: float = 20.0  # m/s, likewise
 
     def __post_init__(self) -> None:
         _require(self.episode_length_s > 0, self, "episode_length_s", "must be > 0", self.episode_length_s)

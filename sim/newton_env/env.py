@@ -262,8 +262,8 @@ class KiViEnv(VecEnv):
         self._run_physics()
         self.episode_length_buf += 1
         self.common_step_counter += 1
-        finite = torch.isfinite(self._q).all(dim=1) & torch.isfinite(self._qd).all(dim=1)
-        # Keep NaNs out of every downstream tensor: non-finite worlds are terminated and reset below.
+        finite = self._healthy_worlds()
+        # Keep NaNs and diverged states out of every downstream tensor: such worlds are terminated and reset below.
         self._q.copy_(torch.where(finite[:, None], self._q, 0.0))
         self._qd.copy_(torch.where(finite[:, None], self._qd, 0.0))
         self._refresh_derived()
@@ -297,6 +297,15 @@ class KiViEnv(VecEnv):
     def _resample_steps(self) -> int:
         return max(1, int(round(self.cfg.commands.resample_time_s / self.dt)))
 
+    def _healthy_worlds(self) -> torch.Tensor:
+        """``(N,) bool``: state finite and velocities below the divergence bounds (a solver blow-up is not NaN
+        at first: it shows as joint speeds of 1e3-1e9 rad/s that would poison rewards and value targets)."""
+        t = self.cfg.termination
+        finite = torch.isfinite(self._q).all(dim=1) & torch.isfinite(self._qd).all(dim=1)
+        qd = torch.nan_to_num(self._qd, nan=0.0, posinf=0.0, neginf=0.0).abs()
+        bounded = (qd[:, 6:].amax(dim=1) < t.max_joint_speed) & (qd[:, :3].amax(dim=1) < t.max_base_speed)
+        return finite & bounded
+
     def _check_termination(self, in_contact: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
         t = self.cfg.termination
         done = ~finite
@@ -307,7 +316,7 @@ class KiViEnv(VecEnv):
         roll, pitch, _ = roll_pitch_yaw(self.base_quat)
         done |= (torch.abs(roll) > t.max_roll) | (torch.abs(pitch) > t.max_pitch)
         self._term_counts = {
-            "Episode_Termination/non_finite": (~finite).sum(),
+            "Episode_Termination/diverged": (~finite).sum(),
             "Episode_Termination/base_contact": in_contact[:, self.layout.base_body].sum(),
         }
         return done

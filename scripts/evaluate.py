@@ -1,0 +1,151 @@
+"""Evaluate KiVi policies: joint power under corrupted vision, and the scenario tests (paper Table III).
+
+    python scripts/evaluate.py power --checkpoint logs/ [--variants kivi,gru,blind] [--num-envs 16 --seconds 10]
+    python scripts/evaluate.py power --checkpoint kivi=logs/kivi/model_1500.pt --checkpoint gru=logs/gru/model_1500.pt
+    python scripts/evaluate.py scenarios --checkpoint logs/ [--scenarios high_platform,obstacle] [--num-envs 20 --seconds 20]
+
+``--checkpoint`` (repeatable): ``variant=file``, a checkpoint file (variant read from it) or a directory
+(searched for ``model_<iter>.pt``). Requested variants without a checkpoint are reported as "not trained".
+Outputs go to ``--out`` (default ``logs/eval/<command>``): power -> power.png, power_summary.csv, power.json;
+scenarios -> scenarios.md (successes/trials table + criteria) and scenarios.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import sim  # noqa: E402,F401  (thread policy before torch)
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp, envs: int, seconds: float, vx: float):
+        sp.add_argument("--checkpoint", action="append", default=[],
+                        help="variant=path, a checkpoint file, or a directory to search (repeatable)")
+        sp.add_argument("--variants", default=None, help="comma-separated variants (default: all known)")
+        sp.add_argument("--num-envs", type=int, default=envs)
+        sp.add_argument("--seconds", type=float, default=seconds)
+        sp.add_argument("--vx", type=float, default=vx, help="constant forward command (m/s)")
+        sp.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
+        sp.add_argument("--seed", type=int, default=0)
+        sp.add_argument("--out", type=Path, default=None, help="output directory (default logs/eval/<command>)")
+
+    pw = sub.add_parser("power", help="joint power under corrupted vision on rough terrain")
+    common(pw, envs=16, seconds=10.0, vx=0.8)
+    pw.add_argument("--warmup", type=float, default=1.0,
+                    help="seconds excluded from the summary statistics (spawn transient; at most half the run)")
+    sc = sub.add_parser("scenarios", help="scenario tests (high platform, obstacle, tall grass, blocked camera)")
+    common(sc, envs=20, seconds=20.0, vx=0.6)
+    sc.add_argument("--scenarios", default=None, help="comma-separated subset (default: all)")
+    sc.add_argument("--platform-height", type=float, default=0.28, help="high-platform height (m)")
+    return p.parse_args(argv)
+
+
+def _fail(msg: str) -> int:
+    print(f"evaluate.py: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
+
+    wp.config.quiet = True
+    if args.device is None:
+        args.device = "cuda" if torch.cuda.is_available() else "cpu"
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        return _fail("--device cuda requested but torch sees no CUDA device")
+    if args.num_envs <= 0:
+        return _fail(f"--num-envs must be > 0, got {args.num_envs}")
+    if not args.seconds > 0:
+        return _fail(f"--seconds must be > 0, got {args.seconds}")
+    try:
+        variants = parse_variants(args.variants)
+        ckpts = resolve_checkpoints(args.checkpoint, variants)
+    except EvalInputError as exc:
+        return _fail(str(exc))
+    out = args.out if args.out is not None else ROOT / "logs" / "eval" / args.command
+    for v, p in ckpts.items():
+        print(f"[evaluate] {v:10s} {p if p is not None else 'not trained (no checkpoint)'}")
+    try:
+        if args.command == "power":
+            return _power(args, variants, ckpts, out)
+        return _scenarios(args, variants, ckpts, out)
+    except EvalInputError as exc:
+        return _fail(str(exc))
+
+
+def _power(args, variants, ckpts, out: Path) -> int:
+    from sim.evaluation.power import evaluate_power_variant, not_trained, power_terrain, write_power_outputs
+
+    terrain = power_terrain(args.seed)
+    results = []
+    for v in variants:
+        if ckpts[v] is None:
+            results.append(not_trained(v))
+            continue
+        t0 = time.perf_counter()
+        r = evaluate_power_variant(v, ckpts[v], args.num_envs, args.seconds, args.vx, args.device, args.seed, terrain,
+                                   warmup_s=args.warmup)
+        results.append(r)
+        print(f"[power] {v:10s} P mean {r['power_mean_w']:.3g} W, peak {r['power_peak_w']:.3g} W, p95 "
+              f"{r['power_p95_w']:.3g} W | var mean {r['power_var_mean']:.3g}, p95 {r['power_var_p95']:.3g} W^2 | "
+              f"falls {r['falls']}/{r['num_envs']} ({time.perf_counter() - t0:.1f} s)")
+    meta = dict(command="power", vx=args.vx, warmup_s=args.warmup, num_envs=args.num_envs, seconds=args.seconds, device=args.device,
+                seed=args.seed, terrain="rough only, amplitude 0.05-0.08 m", disturbances="corrupted_vision_cfg()")
+    paths = write_power_outputs(results, out, meta)
+    for v in variants:
+        if ckpts[v] is None:
+            print(f"[power] {v:10s} not trained")
+    print("[power] wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def _scenarios(args, variants, ckpts, out: Path) -> int:
+    from sim.evaluation.policy_io import EvalInputError
+    from sim.evaluation.scenarios import SCENARIOS, ScenarioCfg, build_scenario, markdown_table, run_scenario
+    from sim.evaluation.scenarios import write_scenario_outputs
+
+    names = list(SCENARIOS) if args.scenarios in (None, "", "all") else [s.strip() for s in args.scenarios.split(",")]
+    for s in names:
+        if s not in SCENARIOS:
+            raise EvalInputError(f"unknown scenario '{s}'; known scenarios: {', '.join(SCENARIOS)}")
+    cfg = ScenarioCfg(num_trials=args.num_envs, seconds=args.seconds, vx=args.vx, platform_height=args.platform_height,
+                      seed=args.seed, device=args.device)
+    results, criteria = [], {}
+    print(f"[scenarios] {args.num_envs} trials per test and variant, {args.seconds:g} s, vx = {args.vx} m/s")
+    for s in names:
+        scn = build_scenario(s, cfg)
+        criteria[s] = scn.criterion
+        print(f"[scenarios] {s}: success = {scn.criterion}")
+        for v in variants:
+            if ckpts[v] is None:
+                results.append(dict(scenario=s, variant=v, status="not trained", checkpoint=None))
+                continue
+            t0 = time.perf_counter()
+            r = run_scenario(scn, v, ckpts[v], cfg)
+            results.append(r)
+            print(f"[scenarios]   {v:10s} {r['successes']}/{r['trials']} (falls {r['falls']}, mean distance "
+                  f"{r['mean_distance_m']:.2f} m, {time.perf_counter() - t0:.1f} s)")
+    meta = dict(command="scenarios", vx=args.vx, num_trials=args.num_envs, seconds=args.seconds, device=args.device,
+                seed=args.seed, platform_height=args.platform_height)
+    paths = write_scenario_outputs(results, variants, names, criteria, out, meta)
+    print(markdown_table(results, variants, names))
+    print("[scenarios] wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,199 @@
+"""Run a policy for a few envs and look at it: per-env progress, a chase-camera video, an animated USD.
+
+    python scripts/play.py --checkpoint logs/kivi/model_100.pt [--num-envs 4 --seconds 5 --device cpu]
+        [--command 0.6,0,0] [--terrain small|default|flat|high_platform|obstacle|tall_grass|blocked_camera]
+        [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
+
+``--video``: left, a chase camera rendered by our own Warp ray caster (shaded heightfield + the robot's
+collision primitives, 320x240); right, the robot's own depth view (newest delivered frame, colormapped; near =
+red). Written with OpenCV (mp4v). ``--usd``: Newton's ViewerUSD, time-sampled transforms of every shape.
+Robots spawn facing +x (the terrain's goal direction); the command is constant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import sim  # noqa: E402,F401  (thread policy before torch)
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+TERRAINS = ("small", "default", "flat", "high_platform", "obstacle", "tall_grass", "blocked_camera")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file (model_<iter>.pt)")
+    p.add_argument("--variant", default=None, help="expected variant (default: read from the checkpoint)")
+    p.add_argument("--num-envs", type=int, default=4)
+    p.add_argument("--seconds", type=float, default=5.0)
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
+    p.add_argument("--command", default="0.6,0,0", help="vx,vy,yaw_rate (m/s, m/s, rad/s), constant")
+    p.add_argument("--terrain", default="small", help=f"one of {', '.join(TERRAINS)}")
+    p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
+    p.add_argument("--follow", type=int, default=0, help="env the video follows")
+    p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
+    p.add_argument("--usd", type=Path, default=None, help="write an animated USD stage (.usda / .usdc)")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def _fail(msg: str) -> int:
+    print(f"play.py: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def make_terrain(name: str, seed: int, seconds: float, vx: float):
+    """``(terrain or None, curriculum?)`` for a --terrain name."""
+    from terrains import TerrainCfg, generate_terrain
+
+    if name == "flat":
+        return None, False
+    if name == "small":
+        return generate_terrain(TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=seed)), True
+    if name == "default":
+        return generate_terrain(TerrainCfg(seed=seed)), True
+    from sim.evaluation.scenarios import ScenarioCfg, build_scenario
+
+    return build_scenario(name, ScenarioCfg(seconds=seconds, vx=vx, seed=seed)), False
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
+
+    wp.config.quiet = True
+    if args.device is None:
+        args.device = "cuda" if torch.cuda.is_available() else "cpu"
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        return _fail("--device cuda requested but torch sees no CUDA device")
+    if not args.checkpoint.is_file():
+        return _fail(f"--checkpoint {args.checkpoint} does not exist")
+    if args.variant is not None and args.variant not in known_variants():
+        return _fail(f"--variant: unknown variant '{args.variant}'; known variants: {', '.join(known_variants())}")
+    if args.terrain not in TERRAINS:
+        return _fail(f"--terrain: unknown terrain '{args.terrain}'; choose one of {', '.join(TERRAINS)}")
+    try:
+        command = tuple(float(x) for x in args.command.split(","))
+    except ValueError:
+        command = ()
+    if len(command) != 3:
+        return _fail(f"--command must be vx,vy,yaw_rate (three numbers), got {args.command!r}")
+    if args.num_envs <= 0 or not args.seconds > 0:
+        return _fail(f"--num-envs and --seconds must be > 0, got {args.num_envs}, {args.seconds}")
+    if not 0 <= args.follow < args.num_envs:
+        return _fail(f"--follow must be in [0, {args.num_envs - 1}], got {args.follow}")
+    if not 0 < args.fps <= 50:
+        return _fail(f"--fps must be in (0, 50], got {args.fps}")
+    try:
+        variant = read_meta(args.checkpoint)["variant"]
+    except EvalInputError as exc:
+        return _fail(str(exc))
+    if args.variant is not None and args.variant != variant:
+        return _fail(f"--checkpoint {args.checkpoint} is a checkpoint of variant '{variant}', not '{args.variant}'")
+
+    from sim.evaluation.eval_env import make_eval_env
+    from sim.evaluation.policy_io import load_policy
+
+    terrain, curriculum = make_terrain(args.terrain, args.seed, args.seconds, command[0])
+    scenario = None
+    if hasattr(terrain, "criterion"):  # a Scenario
+        scenario, terrain = terrain, terrain.terrain
+    t0 = time.perf_counter()
+    env = make_eval_env(variant, terrain, args.num_envs, args.seconds, command=command,
+                        disturbances=scenario.disturbances if scenario is not None else None, device=args.device,
+                        seed=args.seed, spawn_spread=0.1 if scenario is not None else 0.0, curriculum=curriculum,
+                        depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None)
+    try:
+        policy = load_policy(env, variant, args.checkpoint, args.device)
+    except EvalInputError as exc:
+        return _fail(str(exc))
+    print(f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
+          f"terrain {args.terrain}, command {command}; ready in {time.perf_counter() - t0:.1f} s")
+    return run(env, policy, args)
+
+
+def run(env, policy, args) -> int:
+    import numpy as np
+
+    steps = max(1, int(round(args.seconds / env.dt)))
+    every = max(1, int(round(1.0 / (args.fps * env.dt))))
+    fps = 1.0 / (every * env.dt)
+    writer = cam = usd = None
+    if args.video is not None:
+        import cv2
+
+        from sim.render import ChaseCamera, depth_panel
+
+        args.video.parent.mkdir(parents=True, exist_ok=True)
+        cam = ChaseCamera(env)
+        size = (cam.cfg.width * 2, cam.cfg.height)
+        writer = cv2.VideoWriter(str(args.video), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+        if not writer.isOpened():
+            return _fail(f"--video: OpenCV cannot write {args.video} (mp4v)")
+    if args.usd is not None:
+        from sim.render.usd_recorder import UsdRecorder
+
+        usd = UsdRecorder(env.model, args.usd, fps)
+    n = env.num_envs
+    env.reset()
+    policy.reset(torch.ones(n, dtype=torch.bool, device=env.device))
+    obs = env.get_observations()
+    start = env.base_pos.clone()
+    falls = torch.zeros(n, dtype=torch.long, device=env.device)
+    frames = 0
+
+    def frame(k: int) -> None:
+        nonlocal frames
+        if writer is not None:
+            chase = cam.render(args.follow)
+            depth = depth_panel(env, args.follow, (cam.cfg.width, cam.cfg.height))
+            img = np.ascontiguousarray(np.hstack([chase, depth])[:, :, ::-1])
+            cv2.putText(img, f"t={k * env.dt:4.1f}s env {args.follow}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                        (255, 255, 255), 1)
+            writer.write(img)
+        if usd is not None:
+            usd.record(env.state, frames * every * env.dt)
+        frames += 1
+
+    t0 = time.perf_counter()
+    report_every = max(1, int(round(1.0 / env.dt)))
+    with torch.no_grad():
+        frame(0)
+        for k in range(1, steps + 1):
+            obs, _, dones, extras = env.step(policy(obs))
+            policy.reset(dones)
+            fell = dones & ~extras["time_outs"]
+            falls += fell.long()
+            start = torch.where(dones[:, None], env.base_pos, start)  # distance restarts after a reset
+            if k % every == 0:
+                frame(k)
+            if k % report_every == 0 or k == steps:
+                dist = torch.norm(env.base_pos[:, :2] - start[:, :2], dim=1)
+                speed = torch.norm(env.base_lin_vel[:, :2], dim=1)
+                lvl = env.curriculum.levels if env.curriculum is not None else None
+                print(f"[play] t={k * env.dt:5.2f} s")
+                for i in range(n):
+                    level = f"{int(lvl[i])}" if lvl is not None else "-"
+                    print(f"    env {i}: distance {float(dist[i]):5.2f} m  |v_xy| {float(speed[i]):4.2f} m/s  "
+                          f"vx_b {float(env.base_lin_vel[i, 0]):+5.2f}  terrain level {level}  falls {int(falls[i])}")
+    if writer is not None:
+        writer.release()
+        print(f"[play] video: {args.video} ({frames} frames at {fps:g} fps, {2 * cam.cfg.width}x{cam.cfg.height})")
+    if usd is not None:
+        usd.close()
+        print(f"[play] usd: {args.usd} ({usd.frames} time samples at {fps:g} fps)")
+    print(f"[play] {steps} steps in {time.perf_counter() - t0:.1f} s; falls per env {falls.tolist()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""Evaluation env: ``KiViEnv`` with a fixed spawn heading, constant commands, no time-outs during a trial, and
+an optional per-env depth hook (e.g. tall grass only while the robot is inside a grass stretch).
+
+Nothing in ``sim/newton_env`` is changed: ``EvalEnv`` subclasses ``KiViEnv`` and, after the parent's masked
+reset, turns the freshly spawned robots to ``spawn_yaw +- yaw_jitter`` (the parent draws a uniform random yaw,
+which would make a constant forward command point anywhere). The re-pose uses the same steps as the parent's
+reset (write joint_q, masked ``eval_fk``, masked ``solver.reset``, refresh, sensor reset).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import torch
+
+import newton
+from sim.newton_env import CommandsCfg, EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerminationCfg, TerrainSceneCfg
+from sim.newton_env.quaternion import quat_from_yaw
+from sim.raycast_depth import DepthDisturbanceCfg
+from sim.raycast_depth.disturbances import (
+    DropoutCfg,
+    FullBlockCfg,
+    LatencyCfg,
+    NoiseCfg,
+    OcclusionCfg,
+    ShakeCfg,
+    TallGrassCfg,
+    apply_disturbances,
+)
+
+
+def corrupted_vision_cfg() -> DepthDisturbanceCfg:
+    """Depth corruption beyond ``DepthDisturbanceCfg.eval()`` (and far beyond training):
+
+    Gaussian noise std 0.06 m (eval 0.03, train 0.01), 6 occlusion patches up to 0.5 of the image side on 60 %
+    of renders (eval 4 x 0.4 on 30 %), camera jitter +-8 deg per render (eval 5, train 2), 10 % pixel dropout,
+    5 % fully blocked frames, up to 3 steps extra latency, tall grass on 30 % of renders.
+    """
+    return DepthDisturbanceCfg(
+        noise=NoiseCfg(prob=1.0, std=0.06),
+        shake=ShakeCfg(prob=1.0, max_deg=8.0),
+        occlusion=OcclusionCfg(prob=0.6, num_patches=6, max_size=0.5),
+        dropout=DropoutCfg(prob=1.0, rate=0.10),
+        full_block=FullBlockCfg(prob=0.05),
+        latency=LatencyCfg(prob=1.0, max_extra_steps=3),
+        tall_grass=TallGrassCfg(prob=0.3, num_blades=12, max_width_px=3),
+    )
+
+
+def tall_grass_cfg() -> TallGrassCfg:
+    """The structured tall-grass occluder used inside the grass stretch of the scenario (every render)."""
+    return TallGrassCfg(prob=1.0, num_blades=24, max_width_px=4, height_frac=(0.4, 1.0), depth_range=(0.1, 0.5))
+
+
+class EvalEnv(KiViEnv):
+    """``KiViEnv`` whose resets face ``spawn_yaw`` (+x by default) up to ``+- yaw_jitter`` rad.
+
+    ``depth_hook(env, depth_m (N, H, W)) -> depth_m`` (optional) runs on every metric depth render of all envs,
+    before the configured disturbances (for position-dependent disturbances such as a grass stretch).
+    """
+
+    def __init__(self, cfg: EnvCfg, terrain=None, spawn_yaw: float = 0.0, yaw_jitter: float = 0.0, depth_hook=None):
+        self.spawn_yaw = float(spawn_yaw)
+        self.yaw_jitter = float(yaw_jitter)
+        self._depth_hook = None
+        super().__init__(cfg, terrain)
+        if depth_hook is not None:
+            self.set_depth_hook(depth_hook)
+
+    def set_depth_hook(self, hook) -> None:
+        """Install ``hook`` into the depth sensor (instance attribute; the sensor class is untouched)."""
+        if self.sensors is None:
+            raise ValueError("EvalEnv.set_depth_hook: this env has no sensors (blind variant)")
+        sensor = self.sensors.depth_sensor
+        env = self
+        original = type(sensor)._disturb_normalise
+
+        def _disturb_normalise(depth, out):
+            if depth.shape[0] == env.num_envs:  # full-batch renders (step, masked reset)
+                depth = hook(env, depth)
+            return original(sensor, depth, out)
+
+        sensor._disturb_normalise = _disturb_normalise
+        self._depth_hook = hook
+
+    def reseed(self, seed: int) -> None:
+        """Re-seed the env's and the depth sensor's generators (same trial draws for every variant)."""
+        self.generator.manual_seed(int(seed))
+        if self.sensors is not None:
+            self.sensors.depth_sensor.generator.manual_seed(int(seed) + 1)
+
+    def _reset_envs(self, mask: torch.Tensor) -> None:
+        super()._reset_envs(mask)
+        n = self.num_envs
+        jitter = (2.0 * torch.rand(n, generator=self.generator, device=self.device) - 1.0) * self.yaw_jitter
+        q = quat_from_yaw(self.spawn_yaw + jitter)
+        self._q[:, 3:7] = torch.where(mask[:, None], q, self._q[:, 3:7])
+        # _reset_mask_ext still holds ``mask`` (set by the parent): same masked FK + solver reset as the parent.
+        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
+        self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
+        self._refresh_derived()
+        if self.sensors is not None:
+            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
+
+    @property
+    def body_pose(self) -> torch.Tensor:
+        """``(N, bodies, 7)`` world poses ``(p, q xyzw)`` of every body (Newton state, zero-copy)."""
+        return self._body_q
+
+    @property
+    def body_pos(self) -> torch.Tensor:
+        """``(N, bodies, 3)`` world positions of every body (Newton state, zero-copy)."""
+        return self._body_q[:, :, 0:3]
+
+
+def make_eval_env(
+    variant: str,
+    terrain,
+    num_envs: int,
+    seconds: float,
+    command: tuple[float, float, float] = (0.8, 0.0, 0.0),
+    disturbances: DepthDisturbanceCfg | None = None,
+    device: str = "cpu",
+    seed: int = 0,
+    spawn_spread: float = 0.0,
+    yaw_jitter: float = math.radians(5.0),
+    randomize: bool = True,
+    depth_hook=None,
+    curriculum: bool = False,
+) -> EvalEnv:
+    """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
+
+    Commands are the constant ``command`` (vx, vy, yaw rate; never resampled within ``seconds``), episodes are
+    longer than ``seconds`` (no time-out inside a trial), the spawn is ``terrain.tile_origins`` (unless ``curriculum``: the training curriculum's tiles);
+    thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
+    ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
+    ``disturbances.shake``.
+    """
+    from sim.newton_env.sensors import SensorsCfg
+
+    vx, vy, wz = (float(c) for c in command)
+    dist = disturbances if disturbances is not None else DepthDisturbanceCfg.none()
+    sensors = None
+    if variant != "blind":
+        base = SensorsCfg()
+        sensors = replace(base, depth=replace(base.depth, disturbances=dist, seed=seed + 1))
+    shake = dist.shake.max_deg
+    rand = RandomizationCfg(enabled=randomize, camera_shake_deg=(-shake, shake))
+    long = float(seconds) + 10.0
+    cfg = EnvCfg(
+        sim=SimCfg(num_envs=num_envs, device=device, seed=seed),
+        commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
+                             small_command_threshold=0.0),
+        termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
+        terrain=TerrainSceneCfg(kind="flat") if terrain is None else TerrainSceneCfg(
+            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread),
+        randomization=rand,
+        sensors=sensors,
+    )
+    return EvalEnv(cfg, terrain, spawn_yaw=0.0, yaw_jitter=yaw_jitter, depth_hook=depth_hook)
+
+
+def region_tall_grass_hook(x_range: tuple[float, float], grass: TallGrassCfg | None = None, seed: int = 0):
+    """A depth hook: tall grass on the renders of envs whose base x lies in ``x_range`` (m, world)."""
+    grass = grass or tall_grass_cfg()
+    only_grass = DepthDisturbanceCfg(tall_grass=grass)
+    gen: dict[str, torch.Generator] = {}
+
+    def hook(env, depth):
+        g = gen.get("g")
+        if g is None:
+            g = gen["g"] = torch.Generator(device=depth.device)
+            g.manual_seed(seed + 7)
+        x = env.base_pos[:, 0]
+        inside = (x >= x_range[0]) & (x <= x_range[1])
+        cam = env.cfg.sensors.depth.camera
+        grassy = apply_disturbances(depth.clone(), only_grass, g, cam.near, cam.far, cam.near_value)
+        return torch.where(inside.view(-1, 1, 1), grassy, depth)
+
+    return hook

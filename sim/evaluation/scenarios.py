@@ -1,0 +1,218 @@
+"""Scenario tests in simulation (the paper's Table III): successes / trials per test and variant.
+
+Every test: trials = parallel envs (default 20) on a small custom heightfield (``scenario_terrain``), each
+with its own draw of the training domain randomization, spawn offset (+-0.1 m) and heading (+-5 deg about +x),
+a constant forward command (vx, default 0.6 m/s; vy = yaw rate = 0), for T seconds (default 20 s). A *fall*
+is an env termination (base contact, |roll| or |pitch| > 1 rad, non-finite state). Success criteria:
+
+- ``high_platform``: flat ground, then from x = 1.5 m a platform of height h (default 0.28 m, near the Lite3's
+  limit). Success: no fall, and at the end the base is past the edge (x >= 2.0 m) and on top
+  (base z >= h + 0.18 m).
+- ``obstacle``: flat ground, a 0.4 x 0.6 m (x by y) box, 0.6 m tall, centred at (2.2, 0) in the path.
+  Success: no fall, no collision (no body origin, foot centre or base-box corner ever within 0.03 m of the box
+  footprint below its top), and the base ends past the box (x >= 2.4 + 0.3 m).
+- ``tall_grass``: rough ground (amplitude 0.06 m) over x in [0.5, 5.0] m covered by tall grass (the structured
+  grass occluder on every depth render while the base is over the stretch: 24 blades, 0.1-0.5 m depth, up to
+  60 % of the image height), then a 0.15 m platform from x = 5.5 m. Success: no fall, and the base ends on the
+  platform (x >= 6.0 m, z >= 0.15 + 0.18 m).
+- ``blocked_camera``: rough ground (amplitude 0.04 m), depth fully occluded on every frame (all pixels at the
+  near value). Success: no fall during the T = 20 s walk (the distance walked is reported as well).
+
+Blind variants see the same terrains (they have no camera, so grass / blocking do not affect them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sim.evaluation.eval_env import make_eval_env, region_tall_grass_hook
+from sim.evaluation.policy_io import load_policy
+from sim.evaluation.rollout import run_policy
+from sim.evaluation.scenario_terrain import FieldBuilder
+from sim.raycast_depth import DepthDisturbanceCfg
+from sim.raycast_depth.disturbances import FullBlockCfg
+
+SCENARIOS = ("high_platform", "obstacle", "tall_grass", "blocked_camera")
+TITLES = {
+    "high_platform": "High platform",
+    "obstacle": "Obstacle avoidance",
+    "tall_grass": "Tall grass",
+    "blocked_camera": "Blocked camera",
+}
+STANDING_CLEARANCE = 0.18  # m, base height above a surface that counts as "standing on it"
+COLLISION_MARGIN = 0.03  # m
+
+
+@dataclass
+class ScenarioCfg:
+    num_trials: int = 20
+    seconds: float = 20.0
+    vx: float = 0.6
+    platform_height: float = 0.28
+    seed: int = 0
+    device: str = "cpu"
+
+
+@dataclass
+class Scenario:
+    name: str
+    criterion: str
+    terrain: object
+    disturbances: DepthDisturbanceCfg = field(default_factory=DepthDisturbanceCfg.none)
+    depth_hook: object = None
+    info: dict = field(default_factory=dict)
+
+
+def _length(cfg: ScenarioCfg, minimum: float) -> float:
+    return float(max(minimum, math.ceil(abs(cfg.vx) * cfg.seconds * 1.3 + 3.0)))
+
+
+def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
+    rng = np.random.default_rng(cfg.seed)
+    if name == "high_platform":
+        f = FieldBuilder(_length(cfg, 8.0))
+        edge, h = 1.5, cfg.platform_height
+        f.platform(edge, h)
+        return Scenario(name, f"no fall; end: base x >= {edge + 0.5:.1f} m and base z >= {h:.2f} + {STANDING_CLEARANCE} m "
+                              f"(on the {h:.2f} m platform)", f.finish("platforms"),
+                        info=dict(edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE))
+    if name == "obstacle":
+        f = FieldBuilder(_length(cfg, 8.0))
+        box = f.box((2.2, 0.0), (0.4, 0.6), 0.6)
+        far = box["x_range"][1]
+        return Scenario(name, f"no fall; no collision with the 0.4x0.6x0.6 m box at x=2.2 m (margin {COLLISION_MARGIN} m); "
+                              f"end: base x >= {far + 0.3:.1f} m", f.finish("walls"), info=dict(box=box, goal_x=far + 0.3))
+    if name == "tall_grass":
+        f = FieldBuilder(_length(cfg, 10.0))
+        grass, edge, h = (0.5, 5.0), 5.5, 0.15
+        f.rough(grass, 0.06, rng)
+        f.platform(edge, h)
+        f.flatten_pad()
+        hook = region_tall_grass_hook(grass, seed=cfg.seed)
+        return Scenario(name, f"no fall; tall grass over rough x in [{grass[0]}, {grass[1]}] m; end: base x >= {edge + 0.5} m "
+                              f"and z >= {h} + {STANDING_CLEARANCE} m (on the {h} m platform)", f.finish("rough"),
+                        depth_hook=hook, info=dict(grass_x=list(grass), edge_x=edge, height=h, goal_x=edge + 0.5,
+                                                   goal_z=h + STANDING_CLEARANCE))
+    if name == "blocked_camera":
+        f = FieldBuilder(_length(cfg, 10.0))
+        f.rough((0.5, f.x[-1] + 1.0), 0.04, rng)
+        f.flatten_pad()
+        dist = DepthDisturbanceCfg(full_block=FullBlockCfg(prob=1.0, value="near"))
+        return Scenario(name, f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded",
+                        f.finish("rough"), disturbances=dist, info={})
+    raise ValueError(f"unknown scenario '{name}'; known: {', '.join(SCENARIOS)}")
+
+
+def _base_box_corners(env) -> torch.Tensor:
+    """``(C, 3)`` corners of the base's box colliders in the base frame (cached on the env)."""
+    cached = getattr(env, "_eval_base_corners", None)
+    if cached is not None:
+        return cached
+    L = env.layout
+    spw = L.shapes_per_world
+    shape_body = env.model.shape_body.numpy()[:spw]
+    shape_type = env.model.shape_type.numpy()[:spw]
+    scale = env.model.shape_scale.numpy()[:spw]
+    xf = env.model.shape_transform.numpy()[:spw]
+    local = [np.zeros((0, 3))]
+    for s in range(spw):
+        if shape_body[s] != L.base_body or int(shape_type[s]) != 7:  # GeoType.BOX
+            continue
+        hx, hy, hz = scale[s]
+        corners = np.array([[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        local.append(corners @ _quat_to_mat(xf[s][3:7]).T + xf[s][:3])
+    env._eval_base_corners = torch.as_tensor(np.concatenate(local), dtype=torch.float32, device=env.device)
+    return env._eval_base_corners
+
+
+def _collision_points(env) -> torch.Tensor:
+    """``(N, P, 3)`` world points checked against obstacles: body origins, foot centres, base-box corners."""
+    from sim.newton_env.quaternion import quat_rotate
+
+    corners = _base_box_corners(env)
+    n, c = env.num_envs, corners.shape[0]
+    base = env.body_pose[:, env.layout.base_body]
+    q = base[:, None, 3:7].expand(n, c, 4).reshape(-1, 4)
+    w = quat_rotate(q, corners[None].expand(n, c, 3).reshape(-1, 3)).view(n, c, 3) + base[:, None, 0:3]
+    return torch.cat([env.body_pos, env.foot_pos, w], dim=1)
+
+
+def _quat_to_mat(q) -> np.ndarray:
+    x, y, z, w = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
+    """Run the trials of one scenario for one variant; returns counts and per-trial details."""
+    env = make_eval_env(variant, scn.terrain, cfg.num_trials, cfg.seconds, command=(cfg.vx, 0.0, 0.0),
+                        disturbances=scn.disturbances, device=cfg.device, seed=cfg.seed, spawn_spread=0.1,
+                        depth_hook=scn.depth_hook if variant != "blind" else None)
+    policy = load_policy(env, variant, path, cfg.device)
+    steps = max(1, int(round(cfg.seconds / env.dt)))
+    collided = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+    box = scn.info.get("box")
+
+    def on_step(k, tracker, alive):
+        if box is None:
+            return
+        p = _collision_points(env)
+        m = COLLISION_MARGIN
+        inside = ((p[..., 0] > box["x_range"][0] - m) & (p[..., 0] < box["x_range"][1] + m)
+                  & (p[..., 1] > box["y_range"][0] - m) & (p[..., 1] < box["y_range"][1] + m)
+                  & (p[..., 2] < box["top"] + m)).any(dim=1)
+        collided.logical_or_(inside & (alive | (tracker.fell_step == k)))
+
+    tracker = run_policy(env, policy, steps, on_step)
+    pos = tracker.last_pos
+    fell = tracker.fallen
+    ok = ~fell
+    if scn.name in ("high_platform", "tall_grass"):
+        ok &= (pos[:, 0] >= scn.info["goal_x"]) & (pos[:, 2] >= scn.info["goal_z"])
+    elif scn.name == "obstacle":
+        ok &= ~collided & (pos[:, 0] >= scn.info["goal_x"])
+    dist = tracker.distance()
+    return dict(
+        scenario=scn.name, variant=variant, status="ok", checkpoint=str(path), iteration=policy.iteration,
+        successes=int(ok.sum()), trials=int(env.num_envs), falls=int(fell.sum()),
+        collisions=int(collided.sum()) if box is not None else None,
+        mean_distance_m=float(dist.mean()), seconds=steps * env.dt, criterion=scn.criterion,
+        per_trial=dict(success=ok.cpu().tolist(), fell=fell.cpu().tolist(),
+                       final_x=[round(float(v), 3) for v in pos[:, 0].cpu()],
+                       final_z=[round(float(v), 3) for v in pos[:, 2].cpu()]),
+    )
+
+
+def markdown_table(results: list[dict], variants: list[str], scenarios: list[str]) -> str:
+    """Paper-style table: rows = tests, columns = variants, cells = successes/trials (or 'not trained')."""
+    by = {(r["scenario"], r["variant"]): r for r in results}
+    lines = ["| Test | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
+    for s in scenarios:
+        cells = []
+        for v in variants:
+            r = by.get((s, v))
+            cells.append("not trained" if r is None or r["status"] != "ok" else f"{r['successes']}/{r['trials']}")
+        lines.append(f"| {TITLES[s]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_scenario_outputs(results: list[dict], variants: list[str], scenarios: list[str], criteria: dict,
+                           out_dir: Path, meta: dict) -> dict[str, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = dict(md=out_dir / "scenarios.md", json=out_dir / "scenarios.json")
+    table = markdown_table(results, variants, scenarios)
+    crit = "\n".join(f"- **{TITLES[s]}**: {criteria[s]}" for s in scenarios)
+    paths["md"].write_text(f"{table}\nSuccess criteria (trials = parallel envs, {meta.get('seconds')} s, "
+                           f"vx = {meta.get('vx')} m/s):\n\n{crit}\n")
+    with open(paths["json"], "w") as f:
+        json.dump(dict(meta=meta, criteria=criteria, table=table, results=results), f, indent=1)
+    return paths
