@@ -135,6 +135,7 @@ def main(argv=None) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device cuda requested but torch sees no CUDA device")
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
 
     t0 = time.perf_counter()
     env, result = build_env(args)

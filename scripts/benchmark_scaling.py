@@ -74,6 +74,7 @@ def worker(args: argparse.Namespace) -> int:
     import train as train_script
 
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     info = distributed.dist_info()
     device = distributed.device_for_rank(args.device, info.local_rank) if info.is_distributed else (
         "cuda:0" if args.device == "cuda" else "cpu")

@@ -63,6 +63,7 @@ def main(argv=None) -> int:
     from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
 
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     if args.device is None:
         args.device = "cuda" if torch.cuda.is_available() else "cpu"
     if args.device.startswith("cuda") and not torch.cuda.is_available():

@@ -186,6 +186,7 @@ def main(argv=None) -> int:
     info = resolve_distributed(args)
     args = resolve_defaults(args, verbose=info.is_main)
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     tag = f"[train rank {info.rank}/{info.world_size}]" if info.is_distributed else "[train]"
     sim_seed = args.seed + info.rank  # per-rank torch / sim seed; the terrain keeps args.seed
     torch.manual_seed(sim_seed)

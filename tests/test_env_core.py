@@ -162,6 +162,19 @@ def test_diverged_state_is_terminated_before_it_poisons_rewards(env4):
     assert int(extras["log"]["Episode_Termination/diverged"]) == 1
 
 
+def test_solver_capacity_overflow_is_counted():
+    # A collapsed robot (no PD) lies on the ground with many contacts: 16 constraint rows per world overflow.
+    env = make_env(
+        num_envs=2, njmax=16, nconmax=8, robot=RobotCfg(kp=0.0, kd=0.0),
+        termination=TerminationCfg(terminate_on_base_contact=False, terminate_on_thigh_contact=False,
+                                   max_roll=math.pi, max_pitch=math.pi),
+    )
+    counts = [int(env.step(torch.zeros(2, 12))[3]["log"]["Solver/overflow_worlds"]) for _ in range(50)]
+    assert max(counts) == 2
+    healthy = make_env(num_envs=2)
+    assert all(int(healthy.step(torch.zeros(2, 12))[3]["log"]["Solver/overflow_worlds"]) == 0 for _ in range(50))
+
+
 def test_observation_groups_and_time_outs():
     env = make_env(num_envs=2, termination=TerminationCfg(episode_length_s=0.2))
     obs = env.get_observations()

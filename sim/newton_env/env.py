@@ -104,9 +104,13 @@ class KiViEnv(VecEnv):
         self.contact_sensor = SensorContact(
             self.model, sensing_bodies=list(range(self.model.body_count)), request_contact_attributes=False
         )
-        pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=self.solver.get_max_contact_count(), soft_contact_max=0)
-        self.contacts = pipeline.contacts()
-        self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
+        # MuJoCo-Warp runs its own collision detection; this buffer only receives its contacts for the sensor.
+        self.contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.model.device)
+        kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
+        self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
+        # Capacity overflows (constraint rows, heightfield contacts, solver iterations) are counted per world in
+        # extras["log"]["Solver/overflow_worlds"] instead of being printed by MuJoCo-Warp at every substep.
+        self.solver.mjw_model.opt.warn_overflow = 0
 
     def _build_buffers(self) -> None:
         n, dev, L = self.num_envs, self.device, self.layout
@@ -117,6 +121,7 @@ class KiViEnv(VecEnv):
         self._qd = wp.to_torch(self.state.joint_qd).view(n, L.dofs_per_world)
         self._body_q = wp.to_torch(self.state.body_q).view(n, L.bodies_per_world, 7)
         self._contact_force = wp.to_torch(self.contact_sensor.total_force).view(n, L.bodies_per_world, 3)
+        self._overflow = wp.to_torch(self.observables.overflow)[:n]
         self.joint_pos = self._q[:, 7:19]
         self.joint_vel = self._qd[:, 6:18]
         self.base_pos = self._q[:, 0:3]
@@ -326,6 +331,7 @@ class KiViEnv(VecEnv):
         log = self.reward_manager.pop_episode_means(done, self.cfg.termination.episode_length_s)
         log.update(self._term_counts)
         log["Episode_Termination/time_out"] = self.time_out_buf.sum()
+        log["Solver/overflow_worlds"] = (self._overflow != 0).sum()
         log["Episode_Termination/terminated"] = terminated.sum()
         if self.curriculum is not None:
             self._update_curriculum(done)

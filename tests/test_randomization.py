@@ -1,0 +1,82 @@
+"""Every range of the paper's randomization table is honoured, in the samples and in the simulator."""
+
+import numpy as np
+import pytest
+import torch
+
+from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg
+from sim.newton_env.randomization import DomainRandomizer
+
+N = 12
+
+
+@pytest.fixture(scope="module")
+def env() -> KiViEnv:
+    return KiViEnv(EnvCfg(sim=SimCfg(num_envs=N, seed=7), randomization=RandomizationCfg()))
+
+
+def test_samples_cover_the_table():
+    cfg = RandomizationCfg()
+    g = torch.Generator().manual_seed(0)
+    r = DomainRandomizer(cfg, 4096, physics_dt=0.005, decimation=4, device="cpu", generator=g)
+    r.sample(torch.ones(4096, dtype=torch.bool))
+    p = r.params
+    for values, (lo, hi) in (
+        (p.payload, cfg.payload_kg), (p.com_shift, cfg.com_shift_m), (p.kp_factor, cfg.kp_factor),
+        (p.kd_factor, cfg.kd_factor), (p.static_friction, cfg.static_friction), (p.dynamic_friction, cfg.dynamic_friction),
+    ):
+        assert values.min() >= lo and values.max() <= hi
+        span = hi - lo
+        assert values.min() < lo + 0.05 * span and values.max() > hi - 0.05 * span, "the whole range is used"
+    assert set(p.delay_substeps.unique().tolist()) == {0, 1, 2, 3, 4}  # [0, 20] ms at 5 ms substeps
+    f = r.init_joint_factor(torch.ones(4096, dtype=torch.bool))
+    assert f.min() >= 0.5 and f.max() <= 1.5
+
+
+def test_masked_sampling_leaves_other_envs(env):
+    r = env.randomizer
+    before = r.params.payload.clone()
+    mask = torch.zeros(N, dtype=torch.bool)
+    mask[[2, 5]] = True
+    r.sample(mask)
+    assert torch.equal(r.params.payload[~mask], before[~mask])
+    assert not torch.equal(r.params.payload[mask], before[mask])
+
+
+def test_env_applies_the_samples_to_pd_model_and_solver(env):
+    env.reset_all()
+    p, L = env.randomizer.params, env.layout
+    assert torch.allclose(env.kp, 30.0 * p.kp_factor) and torch.allclose(env.kd, 1.0 * p.kd_factor)
+    assert torch.all((env.kp >= 27.0 - 1e-4) & (env.kp <= 33.0 + 1e-4))
+    assert torch.equal(env.delay_substeps, p.delay_substeps)
+    base_mass = env._body_mass[:, L.base_body]
+    assert torch.allclose(base_mass, env._nominal_base_mass + p.payload)
+    assert torch.all((base_mass - 5.6056 >= -1.0 - 1e-4) & (base_mass - 5.6056 <= 3.0 + 1e-4))
+    shift = env._body_com[:, L.base_body] - env._nominal_base_com
+    assert torch.allclose(shift, p.com_shift) and shift.abs().max() <= 0.05 + 1e-6
+    mu = env._robot_shape_mu
+    assert torch.allclose(mu, p.dynamic_friction[:, None].expand_as(mu))
+    # The solver sees the new masses (pushed by notify_model_changed at reset_all).
+    mj_mass = env.solver.mjw_model.body_mass.numpy()  # (worlds, mujoco bodies) incl. the world body
+    totals = np.sort(mj_mass.sum(axis=1))
+    expected = np.sort((env._body_mass.sum(dim=1)).numpy())
+    assert np.allclose(totals, expected, atol=1e-4)
+
+
+def test_initial_joint_positions_follow_the_factor(env):
+    env.reset_all()
+    q, q0 = env.joint_pos, env.default_joint_pos
+    nonzero = q0 != 0
+    ratio = q[:, nonzero] / q0[nonzero]
+    # [0.5, 1.5] x default, clamped to the joint limits (1.5 x 1.6 rad knee = 2.4 < 2.792, so no clamp here).
+    assert torch.all((ratio >= 0.5 - 1e-5) & (ratio <= 1.5 + 1e-5))
+    assert ratio.std() > 0.1, "joint factors are random per env and joint"
+    assert torch.all(q[:, ~nonzero] == 0.0)
+
+
+def test_nominal_config_switches_everything_off():
+    cfg = RandomizationCfg.nominal()
+    r = DomainRandomizer(cfg, 8, physics_dt=0.005, decimation=4, device="cpu", generator=torch.Generator())
+    r.sample(torch.ones(8, dtype=torch.bool))
+    assert torch.all(r.params.kp_factor == 1.0) and torch.all(r.params.payload == 0.0)
+    assert torch.all(r.init_joint_factor(torch.ones(8, dtype=torch.bool)) == 1.0)
