@@ -26,6 +26,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
+from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
@@ -117,7 +118,7 @@ def time_training(env, args) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--warmup", type=int, default=10)
@@ -132,10 +133,11 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
         p.error("--num-envs and --steps must be > 0")
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        p.error("--device cuda requested but torch sees no CUDA device")
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
+    try:
+        args.device = resolve_device(args.device)
+    except ValueError as err:
+        p.error(str(err))
+    quiet_warp()
 
     t0 = time.perf_counter()
     env, result = build_env(args)

@@ -23,8 +23,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401  (thread policy before torch)
-import torch  # noqa: E402
-import warp as wp  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -60,14 +58,14 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from sim.runtime import quiet_warp, resolve_device
     from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
 
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
-    if args.device is None:
-        args.device = "cuda" if torch.cuda.is_available() else "cpu"
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        return _fail("--device cuda requested but torch sees no CUDA device")
+    quiet_warp()
+    try:
+        args.device = resolve_device(args.device)
+    except ValueError as err:
+        return _fail(str(err))
     if args.num_envs <= 0:
         return _fail(f"--num-envs must be > 0, got {args.num_envs}")
     if not args.seconds > 0:

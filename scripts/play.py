@@ -24,7 +24,6 @@ sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401  (thread policy before torch)
 import torch  # noqa: E402
-import warp as wp  # noqa: E402
 
 TERRAINS = ("small", "default", "flat", "high_platform", "obstacle", "tall_grass", "blocked_camera")
 
@@ -68,14 +67,14 @@ def make_terrain(name: str, seed: int, seconds: float, vx: float):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from sim.runtime import quiet_warp, resolve_device
     from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
 
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
-    if args.device is None:
-        args.device = "cuda" if torch.cuda.is_available() else "cpu"
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        return _fail("--device cuda requested but torch sees no CUDA device")
+    quiet_warp()
+    try:
+        args.device = resolve_device(args.device)
+    except ValueError as err:
+        return _fail(str(err))
     if not args.checkpoint.is_file():
         return _fail(f"--checkpoint {args.checkpoint} does not exist")
     if args.variant is not None and args.variant not in known_variants():

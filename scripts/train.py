@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401  (thread policy before torch)
+from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
@@ -78,10 +79,10 @@ def resolve_distributed(args: argparse.Namespace):
 
 
 def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse.Namespace:
-    if args.device is None:
-        args.device = "cuda" if torch.cuda.is_available() else "cpu"
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise SystemExit("train.py: --device cuda requested but torch sees no CUDA device")
+    try:
+        args.device = resolve_device(args.device)
+    except ValueError as err:
+        raise SystemExit(f"train.py: {err}") from None
     cpu = args.device == "cpu"
     shrunk = []
     if args.num_envs is None:
@@ -185,8 +186,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     info = resolve_distributed(args)
     args = resolve_defaults(args, verbose=info.is_main)
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
+    quiet_warp()
     tag = f"[train rank {info.rank}/{info.world_size}]" if info.is_distributed else "[train]"
     sim_seed = args.seed + info.rank  # per-rank torch / sim seed; the terrain keeps args.seed
     torch.manual_seed(sim_seed)

@@ -28,3 +28,24 @@ def reference_urdf() -> Path:
     if not REFERENCE_URDF.is_file():
         pytest.skip(f"reference URDF not found at {REFERENCE_URDF} (../shared is absent): comparison skipped")
     return REFERENCE_URDF
+
+
+def load_script(name: str):
+    """Import ``scripts/<name>.py`` as a module (the scripts are not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"_kivi_script_{name}", ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def kivi_ckpt(tmp_path_factory) -> Path:
+    """An untrained 1-iteration kivi checkpoint made by scripts/train.py on the small terrain (CPU)."""
+    log = tmp_path_factory.mktemp("train")
+    assert load_script("train").main(["--max-iterations", "1", "--num-envs", "2", "--device", "cpu",
+                                      "--log-dir", str(log)]) == 0
+    ckpts = sorted((log / "kivi").glob("model_*.pt"))
+    assert ckpts
+    return ckpts[-1]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import os
@@ -14,29 +13,12 @@ import sim  # noqa: E402,F401
 
 import pytest  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(f"_kivi_{name}", ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="module")
-def kivi_ckpt(tmp_path_factory) -> Path:
-    log = tmp_path_factory.mktemp("train")
-    assert _script("train").main(["--max-iterations", "1", "--num-envs", "2", "--device", "cpu",
-                                  "--log-dir", str(log)]) == 0
-    ckpts = sorted((log / "kivi").glob("model_*.pt"))
-    assert ckpts
-    return ckpts[-1]
+from tests.conftest import load_script  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def evaluate():
-    return _script("evaluate")
+    return load_script("evaluate")
 
 
 def test_power_outputs(evaluate, kivi_ckpt, tmp_path):

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
-from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import sim  # noqa: E402,F401
@@ -12,27 +10,12 @@ import sim  # noqa: E402,F401
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(f"_kivi_{name}", ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="module")
-def kivi_ckpt(tmp_path_factory) -> Path:
-    log = tmp_path_factory.mktemp("train")
-    assert _script("train").main(["--max-iterations", "1", "--num-envs", "2", "--device", "cpu",
-                                  "--log-dir", str(log)]) == 0
-    return sorted((log / "kivi").glob("model_*.pt"))[-1]
+from tests.conftest import load_script  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def play():
-    return _script("play")
+    return load_script("play")
 
 
 def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):

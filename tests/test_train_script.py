@@ -1,16 +1,12 @@
 """scripts/train.py end to end on the real env (CPU, tiny): train, checkpoint, resume, refuse a mismatch."""
 
-import sys
-
 import pytest
 import torch
 
-from tests.conftest import ROOT
+from learning import CheckpointMismatchError
+from tests.conftest import load_script
 
-sys.path.insert(0, str(ROOT / "scripts"))
-import train  # noqa: E402
-
-from learning import CheckpointMismatchError  # noqa: E402
+train = load_script("train")
 
 
 def _args(tmp_path, *extra):

@@ -8,7 +8,6 @@ import numpy as np
 import torch
 
 from sim.raycast_depth import (
-    DepthCameraCfg,
     DepthDisturbanceCfg,
     DepthSensor,
     DepthSensorCfg,

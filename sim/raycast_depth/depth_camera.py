@@ -8,7 +8,7 @@ import warp as wp
 from .camera_model import DepthCameraCfg
 from .heightfield_raycast import heightfield_depth_kernel
 from .mesh_raycast import mesh_depth_kernel
-from .scene import RaycastScene
+from .scene import RaycastScene, check_sensor_args
 
 
 _STREAMS: dict[int, wp.Stream] = {}
@@ -50,15 +50,7 @@ class DepthCamera:
     """
 
     def __init__(self, cfg: DepthCameraCfg, scene: RaycastScene, num_envs: int, device: str | None = None):
-        if not isinstance(cfg, DepthCameraCfg):
-            raise ValueError(f"cfg must be a DepthCameraCfg, got {type(cfg).__name__}")
-        if not isinstance(scene, RaycastScene):
-            raise ValueError(f"scene must be a RaycastScene, got {type(scene).__name__}")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs <= 0:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        device = scene.device if device is None else str(device)
-        if wp.get_device(device) != scene.wp_device:
-            raise ValueError(f"device {device!r} differs from the scene's device {scene.device!r}")
+        device = check_sensor_args(cfg, DepthCameraCfg, scene, num_envs, device)
         self.cfg = cfg
         self.scene = scene
         self.num_envs = num_envs

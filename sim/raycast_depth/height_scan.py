@@ -14,7 +14,7 @@ import torch
 import warp as wp
 
 from .depth_camera import check_tensor, warp_stream
-from .scene import RaycastScene
+from .scene import RaycastScene, check_sensor_args
 
 wp.set_module_options({"enable_backward": False})
 
@@ -140,15 +140,7 @@ class HeightScanner:
     """Base and foot height scans for ``num_envs`` envs (outputs preallocated, overwritten per call)."""
 
     def __init__(self, cfg: HeightScanCfg, scene: RaycastScene, num_envs: int, device: str | None = None):
-        if not isinstance(cfg, HeightScanCfg):
-            raise ValueError(f"cfg must be a HeightScanCfg, got {type(cfg).__name__}")
-        if not isinstance(scene, RaycastScene):
-            raise ValueError(f"scene must be a RaycastScene, got {type(scene).__name__}")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs <= 0:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        device = scene.device if device is None else str(device)
-        if wp.get_device(device) != scene.wp_device:
-            raise ValueError(f"device {device!r} differs from the scene's device {scene.device!r}")
+        device = check_sensor_args(cfg, HeightScanCfg, scene, num_envs, device)
         self.cfg, self.scene, self.num_envs = cfg, scene, num_envs
         self.device = torch.device(wp.device_to_torch(scene.wp_device))  # e.g. 'cuda' -> cuda:0
         self.base_points = torch.from_numpy(cfg.base_points()).to(self.device)

@@ -159,3 +159,17 @@ class RaycastScene:
             verts, _ = heightfield_to_mesh(h, self.horizontal_scale, self.origin)
             self._mesh_points.assign(verts)
             self._mesh.refit()
+
+
+def check_sensor_args(cfg, cfg_type: type, scene: "RaycastScene", num_envs: int, device: str | None) -> str:
+    """Validate the common constructor arguments of a ray-cast sensor; returns the device string."""
+    if not isinstance(cfg, cfg_type):
+        raise ValueError(f"cfg must be a {cfg_type.__name__}, got {type(cfg).__name__}")
+    if not isinstance(scene, RaycastScene):
+        raise ValueError(f"scene must be a RaycastScene, got {type(scene).__name__}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs <= 0:
+        raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+    device = scene.device if device is None else str(device)
+    if wp.get_device(device) != scene.wp_device:
+        raise ValueError(f"device {device!r} differs from the scene's device {scene.device!r}")
+    return device
