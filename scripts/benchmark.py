@@ -129,6 +129,7 @@ def main(argv=None) -> int:
     p.add_argument("--train-iterations", type=int, default=0)
     p.add_argument("--variant", default="kivi")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
@@ -156,6 +157,14 @@ def main(argv=None) -> int:
         physics_steps_per_s=round(args.steps * n * env.cfg.sim.decimation / phys_dt, 1),
         physics_only_env_steps_per_s=round(args.steps * n / phys_dt, 1),
     )
+    if args.profile:
+        from sim.newton_env.profiling import StepProfiler
+
+        env.profiler = StepProfiler(args.device)
+        time_env_steps(env, args.steps, args.device)
+        result["step_profile_ms"] = env.profiler.table()
+        print(env.profiler.markdown())
+        env.profiler = None
     if env.sensors is not None:
         from sim.raycast_depth import measure_sensor_throughput
 

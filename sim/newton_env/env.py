@@ -8,6 +8,7 @@ torch on zero-copy views of Newton's arrays; resets are masked (no ``nonzero``/`
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 
 import numpy as np
 import torch
@@ -64,6 +65,7 @@ class KiViEnv(VecEnv):
         self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
         self.randomizer = DomainRandomizer(self.rand_cfg, self.num_envs, sim.physics_dt, sim.decimation, self.device, self.generator)
 
+        self.profiler = None  # sim.newton_env.profiling.StepProfiler to time the parts of step()
         self.graph = None
         with wp.ScopedDevice(self.wp_device):
             self._simulate()  # compile kernels and allocate solver buffers before capture
@@ -231,6 +233,9 @@ class KiViEnv(VecEnv):
             )
         self.contact_sensor.update(self.state, self.contacts, observables=self.observables)
 
+    def _section(self, name: str):
+        return self.profiler.section(name) if self.profiler is not None else nullcontext()
+
     def _run_physics(self) -> None:
         if self.graph is not None:
             wp.capture_launch(self.graph)
@@ -257,45 +262,53 @@ class KiViEnv(VecEnv):
         """Apply ``actions (N, 12)`` for one policy step (``decimation`` physics substeps)."""
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape {(self.num_envs, self.num_actions)}, got {tuple(actions.shape)}")
-        clip = self.cfg.robot.action_clip
-        actions = torch.nan_to_num(actions.to(self.device), nan=0.0, posinf=clip, neginf=-clip).clamp(-clip, clip)
-        self.last_last_actions.copy_(self.last_actions)
-        self.last_actions.copy_(self.actions)
-        self.actions.copy_(actions)
-        self.last_joint_vel.copy_(self.joint_vel)
-
-        self._run_physics()
-        self.episode_length_buf += 1
-        self.common_step_counter += 1
-        finite = self._healthy_worlds()
-        # Keep NaNs and diverged states out of every downstream tensor: such worlds are terminated and reset below.
-        self._q.copy_(torch.where(finite[:, None], self._q, 0.0))
-        self._qd.copy_(torch.where(finite[:, None], self._qd, 0.0))
-        self._refresh_derived()
-        self.joint_acc.copy_((self.joint_vel - self.last_joint_vel) / self.dt)
+        section = self._section
+        with section("actions"):
+            clip = self.cfg.robot.action_clip
+            actions = torch.nan_to_num(actions.to(self.device), nan=0.0, posinf=clip, neginf=-clip).clamp(-clip, clip)
+            self.last_last_actions.copy_(self.last_actions)
+            self.last_actions.copy_(self.actions)
+            self.actions.copy_(actions)
+            self.last_joint_vel.copy_(self.joint_vel)
+        with section("physics"):
+            self._run_physics()
+        with section("state"):
+            self.episode_length_buf += 1
+            self.common_step_counter += 1
+            finite = self._healthy_worlds()
+            # Keep NaNs and diverged states out of every downstream tensor: such worlds are terminated and reset below.
+            self._q.copy_(torch.where(finite[:, None], self._q, 0.0))
+            self._qd.copy_(torch.where(finite[:, None], self._qd, 0.0))
+            self._refresh_derived()
+            self.joint_acc.copy_((self.joint_vel - self.last_joint_vel) / self.dt)
         if self.sensors is not None:
-            self.sensors.update(self.common_step_counter, self.base_pos, self.base_quat, self.foot_pos)
-
-        in_contact = torch.norm(self._contact_force, dim=-1) > self.cfg.termination.contact_force_threshold
-        rewards = self.reward_manager.compute(
-            RewardState(
-                lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, command=self.commands,
-                joint_vel=self.joint_vel, joint_acc=self.joint_acc, torque=self.torques, action=self.actions,
-                prev_action=self.last_actions, prev_prev_action=self.last_last_actions,
-                body_in_contact=in_contact[:, self._non_feet],
+            with section("sensors"):
+                self.sensors.update(self.common_step_counter, self.base_pos, self.base_quat, self.foot_pos)
+        with section("rewards"):
+            in_contact = torch.norm(self._contact_force, dim=-1) > self.cfg.termination.contact_force_threshold
+            rewards = self.reward_manager.compute(
+                RewardState(
+                    lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, command=self.commands,
+                    joint_vel=self.joint_vel, joint_acc=self.joint_acc, torque=self.torques, action=self.actions,
+                    prev_action=self.last_actions, prev_prev_action=self.last_last_actions,
+                    body_in_contact=in_contact[:, self._non_feet],
+                )
             )
-        )
-        rewards = torch.where(finite, rewards, 0.0)
-        terminated = self._check_termination(in_contact, finite)
-        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
-        self.reset_buf = terminated | self.time_out_buf
-        self.nan_resets += (~finite).sum()
-
-        extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated, finite)}
-        self._reset_envs(self.reset_buf)
-        self._push_model_changes()
-        self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
-        obs = self.obs_builder.observations(step=True)
+            rewards = torch.where(finite, rewards, 0.0)
+        with section("terminations_and_log"):
+            terminated = self._check_termination(in_contact, finite)
+            self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+            self.reset_buf = terminated | self.time_out_buf
+            self.nan_resets += (~finite).sum()
+            extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated, finite)}
+        with section("resets"):
+            self._reset_envs(self.reset_buf)
+            self._push_model_changes()
+            self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
+        with section("observations"):
+            obs = self.obs_builder.observations(step=True)
+        if self.profiler is not None:
+            self.profiler.steps += 1
         return obs, rewards, self.reset_buf.clone(), extras
 
     @property
@@ -372,8 +385,10 @@ class KiViEnv(VecEnv):
         """Masked reset: spawn pose, joint positions x [0.5, 1.5] default, zero velocities, new randomization."""
         n, dev = self.num_envs, self.device
         m1, m2 = mask, mask[:, None]
-        self.randomizer.sample(mask)
-        self._apply_randomization(mask)
+        section = self._section
+        with section("resets/randomize"):
+            self.randomizer.sample(mask)
+            self._apply_randomization(mask)
         spawn = self._spawn_points(mask)
         self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
         yaw = (2.0 * torch.rand(n, generator=self.generator, device=dev) - 1.0) * math.pi
@@ -392,12 +407,14 @@ class KiViEnv(VecEnv):
         self.joint_acc.masked_fill_(m2, 0.0)
         self.episode_length_buf.masked_fill_(m1, 0)
         self._reset_mask_ext[:n].copy_(mask)
-        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
-        self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
+        with section("resets/fk_and_solver"):
+            newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
+            self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
         self._contact_force.masked_fill_(mask[:, None, None], 0.0)
         self._refresh_derived()
         if self.sensors is not None:
-            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
+            with section("resets/sensors"):
+                self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
 
     def _spawn_points(self, mask: torch.Tensor) -> torch.Tensor:
         """World spawn points ``(N, 3)`` (z = ground height) for the envs in ``mask``."""
@@ -448,7 +465,8 @@ class KiViEnv(VecEnv):
         """Hand changed masses/friction to the solver (every ``model_update_interval`` steps, or now)."""
         interval = self.cfg.sim.model_update_interval
         if self._model_dirty and (force or self.common_step_counter % interval == 0):
-            self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+            with self._section("resets/model_push"):
+                self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
             self._model_dirty = False
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
