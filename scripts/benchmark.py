@@ -71,6 +71,7 @@ def build_env(args):
         terrain = generate_terrain(gen_cfg)
         terrain_info["terrain_generation_s"] = round(time.perf_counter() - t0, 3)
         terrain_info["terrain_triangles"] = heightfield_triangle_count(*terrain.heights.shape)
+        terrain_info["terrain_tiles"] = f"{gen_cfg.num_rows}x{gen_cfg.num_cols} of {gen_cfg.tile_size:g} m"
         terrain_cfg = TerrainSceneCfg(kind="generated", generator=gen_cfg)
     else:
         terrain_cfg = TerrainSceneCfg(kind="flat")

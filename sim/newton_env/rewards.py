@@ -141,18 +141,18 @@ class RewardManager:
         self.cfg = cfg
         self.dt = dt
         self.terms = {name: w * dt for name, w in cfg.weights.items() if w != 0.0}
-        self.episode_sums = {name: torch.zeros(num_envs, device=device) for name in self.terms}
+        # One (N, terms) buffer; ``episode_sums[name]`` are column views of it (one reduction logs all terms).
+        self._sums = torch.zeros(num_envs, len(self.terms), device=device)
+        self.episode_sums = {name: self._sums[:, k] for k, name in enumerate(self.terms)}
 
     def compute(self, state: RewardState) -> torch.Tensor:
         """Total reward ``(num_envs,)`` of this step; adds each weighted term to its episode sum."""
         state.tracking_sigma = self.cfg.tracking_sigma
-        total = None
-        for name, weight in self.terms.items():
-            value = REWARD_FUNCTIONS[name](state) * weight
-            self.episode_sums[name] += value
-            total = value if total is None else total + value
-        if total is None:
-            total = torch.zeros_like(state.lin_vel_b[:, 0])
+        if not self.terms:
+            return torch.zeros_like(state.lin_vel_b[:, 0])
+        weighted = torch.stack([REWARD_FUNCTIONS[name](state) * w for name, w in self.terms.items()], dim=1)
+        self._sums += weighted
+        total = weighted.sum(dim=1)
         if self.cfg.only_positive_total:
             total = torch.clamp(total, min=0.0)
         return total
@@ -162,9 +162,7 @@ class RewardManager:
 
         Returns device scalars (no host sync); envs not done do not contribute.
         """
-        out = {}
         n = torch.clamp(done.sum(), min=1)
-        for name, sums in self.episode_sums.items():
-            out[f"Episode_Reward/{name}"] = torch.sum(torch.where(done, sums, 0.0)) / n / episode_length_s
-            sums.masked_fill_(done, 0.0)
-        return out
+        means = torch.sum(torch.where(done[:, None], self._sums, 0.0), dim=0) / n / episode_length_s
+        self._sums.masked_fill_(done[:, None], 0.0)
+        return {f"Episode_Reward/{name}": means[k] for k, name in enumerate(self.terms)}
