@@ -1,0 +1,100 @@
+"""Training curves from TensorBoard logs: one CSV (every scalar, one row per iteration) and one PNG.
+
+    python scripts/training_curves.py --log-dir logs/kivi --out checkpoints/kivi_curves
+
+Writes ``<out>.csv`` and ``<out>.png`` (mean reward, episode length, terrain level per type, estimator losses).
+Several event files in ``--log-dir`` (a run resumed several times) are merged by iteration; a later file wins
+where two cover the same iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+PANELS = {
+    "mean reward": ["Train/mean_reward"],
+    "episode length (steps)": ["Train/mean_episode_length"],
+    "terrain level": ["Curriculum/terrain_level"],
+    "estimator losses": ["Loss/estimator_explicit", "Loss/estimator_next_obs", "Loss/estimator_height_scan",
+                         "Loss/estimator_foot_scan", "Loss/estimator_kl", "Loss/estimator_velocity_mse"],
+}
+
+
+def read_scalars(log_dir: Path) -> dict[str, dict[int, float]]:
+    """``{tag: {iteration: value}}`` of every scalar in the event files under ``log_dir`` (oldest file first)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    files = sorted(log_dir.glob("**/events.out.tfevents.*"), key=lambda p: p.stat().st_mtime)
+    if not files:
+        raise FileNotFoundError(f"no TensorBoard event files under {log_dir}")
+    out: dict[str, dict[int, float]] = {}
+    for f in files:
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            if tag.endswith("/time"):
+                continue
+            series = out.setdefault(tag, {})
+            for ev in acc.Scalars(tag):
+                series[int(ev.step)] = float(ev.value)
+    return out
+
+
+def write_csv(scalars: dict[str, dict[int, float]], path: Path) -> int:
+    tags = sorted(scalars)
+    steps = sorted({s for series in scalars.values() for s in series})
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["iteration", *tags])
+        for s in steps:
+            w.writerow([s, *[scalars[t].get(s, "") for t in tags]])
+    return len(steps)
+
+
+def write_png(scalars: dict[str, dict[int, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = dict(PANELS)
+    panels["terrain level"] = sorted(t for t in scalars if t.startswith("Curriculum/terrain_level"))
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for ax, (title, tags) in zip(axes.flat, panels.items()):
+        for tag in tags:
+            if tag in scalars and scalars[tag]:
+                xs = sorted(scalars[tag])
+                ax.plot(xs, [scalars[tag][x] for x in xs], label=tag.split("/", 1)[1])
+        ax.set_title(title)
+        ax.set_xlabel("iteration")
+        if title == "estimator losses":
+            ax.set_yscale("log")
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--log-dir", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="output path without extension")
+    args = p.parse_args(argv)
+    try:
+        scalars = read_scalars(args.log_dir)
+    except FileNotFoundError as err:
+        print(f"training_curves.py: {err}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = write_csv(scalars, args.out.with_suffix(".csv"))
+    write_png(scalars, args.out.with_suffix(".png"))
+    print(f"wrote {args.out.with_suffix('.csv')} ({rows} iterations, {len(scalars)} series) and {args.out.with_suffix('.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
