@@ -4,6 +4,8 @@
 # 1. profile of one env step (4096 envs, default terrain, sensors) and training throughput (3 iterations);
 # 2. trains kivi for MINUTES, resuming from checkpoints/kivi.pt when it exists;
 # 3. leaves in $OUT: kivi.pt (the new checkpoint), curves (CSV+PNG from all TensorBoard logs), JSON results.
+# Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, the events file into checkpoints/kivi_tb/, and the curves
+# to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
 export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
@@ -21,7 +23,8 @@ timeout $((minutes * 60)) python3 scripts/train.py --num-envs 4096 --max-iterati
 echo "train rc=$? (124 = stopped by the time budget, as planned)"
 last=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
 [ -n "$last" ] && cp "$last" "$out/kivi.pt"
-mkdir -p /tmp/gl/kivi/previous && cp -r logs_history/* /tmp/gl/kivi/previous/ 2>/dev/null
+# Curves over all sessions: the committed event files of earlier sessions (checkpoints/kivi_tb/) + this one.
+mkdir -p /tmp/gl/kivi/previous && cp checkpoints/kivi_tb/* /tmp/gl/kivi/previous/ 2>/dev/null
 python3 scripts/training_curves.py --log-dir /tmp/gl/kivi --out "$out/kivi_curves"
 cp /tmp/gl/kivi/events.out.tfevents.* "$out/" 2>/dev/null
 grep -E "Learning iteration|Mean reward|terrain_level:|Steps per second" "$out/train.log" | tail -12
