@@ -157,6 +157,13 @@ class KiViEnv(VecEnv):
         self.last_joint_vel = torch.zeros(n, 12, device=dev)
         self.joint_acc = torch.zeros(n, 12, device=dev)
         self.commands = torch.zeros(n, 3, device=dev)
+        c = self.cfg.commands
+        # Constants live on the device once (a torch.tensor(list, device=cuda) per step is a blocking copy).
+        self._command_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
+        self._command_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
+        if self.terrain is not None:  # without curriculum: env e spawns on tile e (mod the tile count)
+            origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), dtype=torch.float32, device=dev)
+            self._fixed_spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self.time_out_buf = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -181,9 +188,10 @@ class KiViEnv(VecEnv):
         self._model_dirty = False
         shape_mu = wp.to_torch(self.model.shape_material_mu)
         self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
-        self._feet = list(L.foot_bodies)
-        self._non_feet = list(L.non_foot_bodies)
-        self._thighs = list(L.thigh_bodies)
+        # Body index sets as device tensors (indexing with a Python list copies it to the device every time).
+        self._feet = torch.tensor(L.foot_bodies, dtype=torch.long, device=dev)
+        self._non_feet = torch.tensor(L.non_foot_bodies, dtype=torch.long, device=dev)
+        self._thighs = torch.tensor(L.thigh_bodies, dtype=torch.long, device=dev)
 
     def _make_curriculum(self):
         if self.terrain is None or not self.cfg.terrain.curriculum:
@@ -422,8 +430,7 @@ class KiViEnv(VecEnv):
         if self.curriculum is not None:
             spawn = self.curriculum.spawn_positions(torch.arange(n, device=dev))
         elif self.terrain is not None:
-            origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), device=dev)
-            spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
+            spawn = self._fixed_spawn
         else:
             spawn = torch.zeros(n, 3, device=dev)
         spread = self.cfg.terrain.spawn_spread
@@ -471,8 +478,7 @@ class KiViEnv(VecEnv):
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
         c, n, g, dev = self.cfg.commands, self.num_envs, self.generator, self.device
-        lo = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
-        hi = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
+        lo, hi = self._command_low, self._command_high
         cmd = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=dev)
         small = torch.norm(cmd[:, :2], dim=1, keepdim=True) < c.small_command_threshold
         cmd[:, :2] = torch.where(small, 0.0, cmd[:, :2])
