@@ -189,6 +189,19 @@ def test_observation_groups_and_time_outs():
     assert env.max_episode_length == 10
 
 
+def test_spawn_heading_range():
+    from sim.newton_env import TerrainSceneCfg
+    from sim.newton_env.quaternion import roll_pitch_yaw
+
+    cfg = EnvCfg(sim=SimCfg(num_envs=3), randomization=RandomizationCfg.nominal(),
+                 terrain=TerrainSceneCfg(spawn_yaw_range=(0.3, 0.3)))
+    env = KiViEnv(cfg)
+    _, _, yaw = roll_pitch_yaw(env.base_quat)
+    assert torch.allclose(yaw, torch.full((3,), 0.3), atol=1e-5)
+    with pytest.raises(ValueError, match="spawn_yaw_range"):
+        TerrainSceneCfg(spawn_yaw_range=(1.0, -1.0))
+
+
 @pytest.mark.parametrize(
     "make, match",
     [

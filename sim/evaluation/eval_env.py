@@ -1,10 +1,6 @@
-"""Evaluation env: ``KiViEnv`` with a fixed spawn heading, constant commands, no time-outs during a trial, and
-an optional per-env depth hook (e.g. tall grass only while the robot is inside a grass stretch).
-
-Nothing in ``sim/newton_env`` is changed: ``EvalEnv`` subclasses ``KiViEnv`` and, after the parent's masked
-reset, turns the freshly spawned robots to ``spawn_yaw +- yaw_jitter`` (the parent draws a uniform random yaw,
-which would make a constant forward command point anywhere). The re-pose uses the same steps as the parent's
-reset (write joint_q, masked ``eval_fk``, masked ``solver.reset``, refresh, sensor reset).
+"""Evaluation env: ``KiViEnv`` with spawn headings of +x +- a jitter (``TerrainSceneCfg.spawn_yaw_range``, so a
+constant forward command walks along the test course), constant commands, no time-outs during a trial, and an
+optional per-env depth hook (e.g. tall grass only while the robot is inside a grass stretch).
 """
 
 from __future__ import annotations
@@ -14,9 +10,7 @@ from dataclasses import replace
 
 import torch
 
-import newton
 from sim.newton_env import CommandsCfg, EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerminationCfg, TerrainSceneCfg
-from sim.newton_env.quaternion import quat_from_yaw
 from sim.raycast_depth import DepthDisturbanceCfg
 from sim.raycast_depth.disturbances import (
     DropoutCfg,
@@ -54,15 +48,13 @@ def tall_grass_cfg() -> TallGrassCfg:
 
 
 class EvalEnv(KiViEnv):
-    """``KiViEnv`` whose resets face ``spawn_yaw`` (+x by default) up to ``+- yaw_jitter`` rad.
+    """``KiViEnv`` with evaluation helpers (headings at reset come from ``cfg.terrain.spawn_yaw_range``).
 
     ``depth_hook(env, depth_m (N, H, W)) -> depth_m`` (optional) runs on every metric depth render of all envs,
     before the configured disturbances (for position-dependent disturbances such as a grass stretch).
     """
 
-    def __init__(self, cfg: EnvCfg, terrain=None, spawn_yaw: float = 0.0, yaw_jitter: float = 0.0, depth_hook=None):
-        self.spawn_yaw = float(spawn_yaw)
-        self.yaw_jitter = float(yaw_jitter)
+    def __init__(self, cfg: EnvCfg, terrain=None, depth_hook=None):
         self._depth_hook = None
         super().__init__(cfg, terrain)
         if depth_hook is not None:
@@ -89,19 +81,6 @@ class EvalEnv(KiViEnv):
         self.generator.manual_seed(int(seed))
         if self.sensors is not None:
             self.sensors.depth_sensor.generator.manual_seed(int(seed) + 1)
-
-    def _reset_envs(self, mask: torch.Tensor) -> None:
-        super()._reset_envs(mask)
-        n = self.num_envs
-        jitter = (2.0 * torch.rand(n, generator=self.generator, device=self.device) - 1.0) * self.yaw_jitter
-        q = quat_from_yaw(self.spawn_yaw + jitter)
-        self._q[:, 3:7] = torch.where(mask[:, None], q, self._q[:, 3:7])
-        # _reset_mask_ext still holds ``mask`` (set by the parent): same masked FK + solver reset as the parent.
-        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
-        self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
-        self._refresh_derived()
-        if self.sensors is not None:
-            self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
 
     @property
     def body_pose(self) -> torch.Tensor:
@@ -153,12 +132,12 @@ def make_eval_env(
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
-        terrain=TerrainSceneCfg(kind="flat") if terrain is None else TerrainSceneCfg(
-            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread),
+        terrain=TerrainSceneCfg(kind="flat", spawn_yaw_range=(-yaw_jitter, yaw_jitter)) if terrain is None else TerrainSceneCfg(
+            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread, spawn_yaw_range=(-yaw_jitter, yaw_jitter)),
         randomization=rand,
         sensors=sensors,
     )
-    return EvalEnv(cfg, terrain, spawn_yaw=0.0, yaw_jitter=yaw_jitter, depth_hook=depth_hook)
+    return EvalEnv(cfg, terrain, depth_hook=depth_hook)
 
 
 def region_tall_grass_hook(x_range: tuple[float, float], grass: TallGrassCfg | None = None, seed: int = 0):

@@ -138,11 +138,13 @@ class TerrainSceneCfg:
     max_init_level: int = 4  # initial curriculum levels are uniform in [0, max_init_level] (legged_gym: 5 of 10)
     flat_size: float = 200.0  # m, extent of the flat ground seen by the ray-casters
     spawn_spread: float = 0.0  # m, half-width of random xy offsets around the spawn point
+    spawn_yaw_range: tuple[float, float] = (-math.pi, math.pi)  # rad, uniform heading at reset
     friction: float = 0.3  # terrain Coulomb coefficient (MuJoCo combines geoms by max: the robot's value wins)
 
     def __post_init__(self) -> None:
         _require(self.kind in ("flat", "generated"), self, "kind", "must be 'flat' or 'generated'", self.kind)
         _require(self.flat_size > 0, self, "flat_size", "must be > 0", self.flat_size)
+        _check_range(self, "spawn_yaw_range", self.spawn_yaw_range)
 
 
 @dataclass

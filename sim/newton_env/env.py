@@ -7,7 +7,6 @@ torch on zero-copy views of Newton's arrays; resets are masked (no ``nonzero``/`
 
 from __future__ import annotations
 
-import math
 from contextlib import nullcontext
 
 import numpy as np
@@ -399,7 +398,8 @@ class KiViEnv(VecEnv):
             self._apply_randomization(mask)
         spawn = self._spawn_points(mask)
         self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
-        yaw = (2.0 * torch.rand(n, generator=self.generator, device=dev) - 1.0) * math.pi
+        yaw_lo, yaw_hi = self.cfg.terrain.spawn_yaw_range
+        yaw = yaw_lo + (yaw_hi - yaw_lo) * torch.rand(n, generator=self.generator, device=dev)
         base_q = torch.zeros(n, 7, device=dev)
         base_q[:, 0:3] = spawn
         base_q[:, 2] += lite3.standing_base_height() + self.cfg.robot.spawn_height_margin
