@@ -155,3 +155,15 @@ def camera_ray(
     o = base_pos + wp.quat_rotate(qb, mount_pos)
     dc = wp.vec3(1.0, -(float(u) + 0.5 - intr[2]) / intr[0], -(float(v) + 0.5 - intr[3]) / intr[1])
     return o, wp.quat_rotate(q, dc)
+
+
+@wp.func
+def clip_depth(t: float, near: float, far: float, near_value: float) -> float:
+    """Reported z-depth of a hit at z-depth ``t`` (m; ``t < 0`` = no hit): far if none within ``far``,
+    ``near_value`` closer than ``near``."""
+    z = far
+    if t >= 0.0 and t < far:
+        z = t
+        if t < near:
+            z = near_value
+    return z

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .camera_model import camera_ray
+from .camera_model import camera_ray, clip_depth
 
 BIG = wp.constant(1.0e30)
 BARY_EPS = wp.constant(1.0e-6)
@@ -220,11 +220,7 @@ def heightfield_depth_kernel(
         return
     o, d = camera_ray(base_pos[e], base_quat[e], shake_quat[e], mount_pos, mount_quat, intr, u, v)
     ci, cj = march_heightfield(heights, block_max, block, hs, origin, o, d, far)
-    z = far
+    t = float(-1.0)
     if ci >= 0:
         t = cell_hit(heights, ci, cj, hs, origin, o, d)
-        if t >= 0.0 and t < far:
-            z = t
-            if t < near:
-                z = near_value
-    depth[e, v, u] = z
+    depth[e, v, u] = clip_depth(t, near, far, near_value)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .camera_model import camera_ray
+from .camera_model import camera_ray, clip_depth
 
 wp.set_module_options({"enable_backward": False})
 
@@ -32,11 +32,7 @@ def mesh_depth_kernel(
     o, d = camera_ray(base_pos[e], base_quat[e], shake_quat[e], mount_pos, mount_quat, intr, u, v)
     length = wp.length(d)  # >= 1 (unit optical-axis component)
     hit = wp.mesh_query_ray(mesh, o, d / length, far * length)
-    z = far
+    t = float(-1.0)
     if hit.result:
         t = hit.t / length
-        if t < far:
-            z = t
-            if t < near:
-                z = near_value
-    depth[e, v, u] = z
+    depth[e, v, u] = clip_depth(t, near, far, near_value)
