@@ -102,14 +102,14 @@ class KiViActor(MLPModel):
         return None
 
     def as_jit(self) -> torch.nn.Module:
-        """TorchScript (traced on CPU) of :class:`learning.export.KiViPolicyExport` (state as explicit I/O)."""
-        from learning.export import KiViPolicyExport
+        """TorchScript (traced on CPU) of the deployable :class:`learning.deploy.PolicyGraph` of this actor."""
+        from learning.deploy.policy_graph import PolicyGraph
 
-        export = KiViPolicyExport(self).to("cpu")
-        return torch.jit.trace(export, export.get_dummy_inputs(), check_trace=False)
+        graph = PolicyGraph(self)
+        return torch.jit.trace(graph, graph.get_dummy_inputs(), check_trace=False)
 
     def as_onnx(self, verbose: bool = False) -> torch.nn.Module:
-        """ONNX-exportable :class:`learning.export.KiViPolicyExport` (inputs obs, history[, depth][, state, reset])."""
-        from learning.export import KiViPolicyExport
+        """The deployable :class:`learning.deploy.PolicyGraph` (inputs obs, history[, depth][, memory], is_first)."""
+        from learning.deploy.policy_graph import PolicyGraph
 
-        return KiViPolicyExport(self)
+        return PolicyGraph(self)

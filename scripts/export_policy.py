@@ -2,7 +2,7 @@
 
 Usage::
 
-    python scripts/export_policy.py --checkpoint logs/kivi/kivi/model_1500.pt --out deploy/policy.onnx
+    python scripts/export_policy.py --checkpoint logs/kivi/model_1500.pt --out deploy/policy.onnx
         # -> deploy/policy.onnx, deploy/policy.pt (TorchScript), deploy/policy.json (contract)
     python scripts/export_policy.py --checkpoint ckpt.pt --out deploy/policy.onnx --format onnx
     python scripts/export_policy.py --checkpoint ckpt.pt --torchscript deploy/policy.pt --format torchscript

@@ -131,24 +131,24 @@ def test_inference_and_export_match_actor(tmp_path):
         again = policy(obs)
     assert actions.shape == (4, 12) and torch.allclose(actions, again)
 
+    # rsl-rl's export hooks give the deployable graph (learning.deploy; compared step by step with the actor in
+    # tests/test_export_policy.py): here, the files load with the graph's I/O and reproduce its outputs.
+    from learning.deploy.policy_graph import PolicyGraph
+
+    graph = PolicyGraph(runner.alg.get_policy())
+    inputs = graph.dummy_inputs(batch=1, seed=0)
+    with torch.no_grad():
+        expected = graph(*inputs)
     runner.export_policy_to_jit(str(tmp_path))
     jit = torch.jit.load(str(tmp_path / "policy.pt"))
-    state = torch.zeros(4, 3, 32)
-    out, new_state = jit(obs["policy"], obs["proprio_history"], obs["depth"], state, torch.ones(4))
-    assert torch.allclose(out, actions, atol=1e-5) and new_state.shape == (4, 3, 32)
-    # Second step from the returned state matches the actor's second step.
-    with torch.inference_mode():
-        policy.reset(torch.ones(4))
-        policy(obs)
-        second = policy(obs)
-    out2, _ = jit(obs["policy"], obs["proprio_history"], obs["depth"], new_state, torch.zeros(4))
-    assert torch.allclose(out2, second, atol=1e-5)
+    for got, want in zip(jit(*inputs), expected):
+        assert torch.allclose(got, want, atol=1e-6)
 
     ort = pytest.importorskip("onnxruntime")
     runner.export_policy_to_onnx(str(tmp_path))
     sess = ort.InferenceSession(str(tmp_path / "policy.onnx"))
-    assert [i.name for i in sess.get_inputs()] == ["obs", "history", "depth", "state", "reset"]
-    feeds = {"obs": obs["policy"][:1].numpy(), "history": obs["proprio_history"][:1].numpy(),
-             "depth": obs["depth"][:1].numpy(), "state": state[:1].numpy(), "reset": torch.ones(1).numpy()}
-    onnx_actions, _ = sess.run(None, feeds)
-    assert torch.allclose(torch.from_numpy(onnx_actions), actions[:1], atol=1e-4)
+    assert [i.name for i in sess.get_inputs()] == ["obs", "history", "depth", "memory", "is_first"]
+    assert [o.name for o in sess.get_outputs()] == ["actions", "memory_out", "history_out"]
+    outs = sess.run(None, {name: x.numpy() for name, x in zip(graph.input_names, inputs)})
+    for got, want in zip(outs, expected):
+        assert torch.allclose(torch.from_numpy(got), want, atol=1e-4)

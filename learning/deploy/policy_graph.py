@@ -110,6 +110,10 @@ class PolicyGraph(nn.Module):
                 out.append(torch.randn(shape, generator=g))
         return tuple(out)
 
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
+        """rsl-rl's export hook (``runner.export_policy_to_onnx/jit``): zero inputs of batch 1."""
+        return self.dummy_inputs(batch=1)
+
     def initial_memory(self, batch: int = 1) -> torch.Tensor | None:
         """The learned initial state (what ``is_first`` substitutes), ``None`` for stateless variants."""
         with torch.no_grad():
