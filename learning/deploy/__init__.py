@@ -3,7 +3,7 @@
 Usage::
 
     from learning.deploy import export_policy
-    result = export_policy("logs/kivi/kivi/model_1500.pt", onnx_path="deploy/policy.onnx",
+    result = export_policy("logs/kivi/model_1500.pt", onnx_path="deploy/policy.onnx",
                            torchscript_path="deploy/policy.pt", json_path="deploy/policy.json")
 
 See docs/DEPLOYMENT.md for the graph signature and the robot-side loop.
