@@ -107,6 +107,20 @@ def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner
 
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device))
+    # Rollout: env stepping with policy inference (estimator + actor), no learning.
+    policy = runner.get_inference_policy()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(args.warmup):
+            obs, _, dones, _ = env.step(policy(obs))
+            policy.reset(dones)
+        sync(args.device)
+        t0 = time.perf_counter()
+        for _ in range(args.steps):
+            obs, _, dones, _ = env.step(policy(obs))
+            policy.reset(dones)
+        sync(args.device)
+    rollout = args.steps * env.num_envs / (time.perf_counter() - t0)
     runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # warm-up
     sync(args.device)
     t0 = time.perf_counter()
@@ -114,7 +128,8 @@ def time_training(env, args) -> dict:
     sync(args.device)
     dt = time.perf_counter() - t0
     steps = args.train_iterations * runner.cfg["num_steps_per_env"] * env.num_envs
-    return {"train_env_steps_per_s": round(steps / dt, 1), "train_iterations": args.train_iterations, "variant": args.variant}
+    return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
+            "train_iterations": args.train_iterations, "variant": args.variant}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,27 @@
+"""scripts/benchmark.py at a tiny size: the JSON line carries every key the issues ask for."""
+
+import json
+
+from tests.conftest import load_script
+
+
+def test_benchmark_json_keys(tmp_path, capsys):
+    bench = load_script("benchmark")
+    out = tmp_path / "bench.json"
+    rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
+                     "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile",
+                     "--train-iterations", "1", "--out", str(out)])
+    assert rc == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    result = json.loads(line)
+    assert result == json.loads(out.read_text())
+    for key in ("device", "num_envs", "env_steps_per_s", "physics_steps_per_s", "physics_only_env_steps_per_s",
+                "peak_memory_mb", "terrain", "terrain_generation_s", "terrain_triangles", "depth_rays_per_s",
+                "scan_rays_per_s", "depth_resolution", "rollout_env_steps_per_s", "train_env_steps_per_s",
+                "step_profile_ms"):
+        assert key in result, key
+    assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
+    assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
+    parts = result["step_profile_ms"]
+    assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)
+                                        - parts["total"]) < 1e-2
