@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import sys
 import time
@@ -26,21 +25,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
-from sim.runtime import quiet_warp, resolve_device  # noqa: E402
+from sim.runtime import device_name, quiet_warp, resolve_device  # noqa: E402
+from sim.runtime import synchronize as sync  # noqa: E402
 import torch  # noqa: E402
-import warp as wp  # noqa: E402
-
-
-def device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(torch.device(device))
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"CPU: {line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return f"CPU: {platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
 
 
 def peak_memory_mb(device: str) -> float:
@@ -48,12 +35,6 @@ def peak_memory_mb(device: str) -> float:
         free, total = torch.cuda.mem_get_info(torch.device(device))
         return round((total - free) / 2**20, 1)  # device-wide: Warp's and torch's allocations together
     return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
-
-
-def sync(device: str) -> None:
-    wp.synchronize_device(device)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
 
 
 def build_env(args):

@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401  (thread policy before torch)
+from sim.runtime import device_name, quiet_warp  # noqa: E402
 import torch  # noqa: E402
 
 
@@ -73,8 +74,7 @@ def worker(args: argparse.Namespace) -> int:
     sys.path.insert(0, str(ROOT / "scripts"))
     import train as train_script
 
-    wp.config.quiet = True
-    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
+    quiet_warp()
     info = distributed.dist_info()
     device = distributed.device_for_rank(args.device, info.local_rank) if info.is_distributed else (
         "cuda:0" if args.device == "cuda" else "cpu")
@@ -133,12 +133,6 @@ def worker(args: argparse.Namespace) -> int:
 
 
 # --- driver --------------------------------------------------------------------------------------------------------
-def device_name(device: str) -> str:
-    if device == "cuda":
-        return torch.cuda.get_device_name(0)
-    return f"CPU ({os.cpu_count()} cores): {platform.processor() or platform.machine()}"
-
-
 def run_world(args: argparse.Namespace, n: int, tmp: Path) -> dict:
     out = tmp / f"world{n}.json"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={n}", __file__,

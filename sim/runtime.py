@@ -24,3 +24,32 @@ def resolve_device(device: str | None) -> str:
     if str(device).startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device} requested but torch sees no CUDA device")
     return str(device)
+
+
+def synchronize(device: str) -> None:
+    """Wait for all Warp and torch work on ``device`` (benchmarks and profiling only, never in a step)."""
+    import torch
+    import warp as wp
+
+    wp.synchronize_device(device)
+    if str(device).startswith("cuda"):
+        torch.cuda.synchronize(device)
+
+
+def device_name(device: str) -> str:
+    """Human-readable device name for benchmark results: the GPU model, or the CPU model and core count."""
+    import os
+    import platform
+    from pathlib import Path
+
+    if str(device).startswith("cuda"):
+        import torch
+
+        return torch.cuda.get_device_name(torch.device(device))
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return f"CPU: {line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return f"CPU: {platform.processor() or platform.machine()} ({os.cpu_count()} cores)"

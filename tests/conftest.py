@@ -15,8 +15,9 @@ if str(ROOT) not in sys.path:
 
 import warp as wp  # noqa: E402
 
-wp.config.quiet = True
-wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
+from sim.runtime import quiet_warp  # noqa: E402
+
+quiet_warp()
 if os.environ.get("WARP_CACHE_PATH"):
     wp.config.kernel_cache_dir = os.environ["WARP_CACHE_PATH"]
 

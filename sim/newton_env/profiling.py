@@ -9,8 +9,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-import torch
-import warp as wp
+from sim.runtime import synchronize
 
 
 class StepProfiler:
@@ -22,9 +21,7 @@ class StepProfiler:
         self.steps = 0
 
     def _sync(self) -> None:
-        wp.synchronize_device(self.device)
-        if self.device.startswith("cuda"):
-            torch.cuda.synchronize()
+        synchronize(self.device)
 
     @contextmanager
     def section(self, name: str):

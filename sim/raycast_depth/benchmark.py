@@ -36,10 +36,10 @@ def random_base_poses(
 
 
 def _time(fn, iters: int, device: str) -> float:
+    from sim.runtime import synchronize
+
     def sync():
-        wp.synchronize_device(device)
-        if torch.device(device).type == "cuda":
-            torch.cuda.synchronize(device)
+        synchronize(device)
 
     fn()  # warm-up (kernel compile / load, BVH build)
     fn()
