@@ -307,7 +307,9 @@ class KiViEnv(VecEnv):
             self.time_out_buf = self.episode_length_buf >= self.max_episode_length
             self.reset_buf = terminated | self.time_out_buf
             self.nan_resets += (~finite).sum()
-            extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated, finite)}
+            if self.curriculum is not None:
+                self._update_curriculum(self.reset_buf)
+            extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated)}
         with section("resets"):
             self._reset_envs(self.reset_buf)
             self._push_model_changes()
@@ -346,15 +348,14 @@ class KiViEnv(VecEnv):
         }
         return done
 
-    def _episode_log(self, terminated: torch.Tensor, finite: torch.Tensor) -> dict:
-        done = terminated | self.time_out_buf
-        log = self.reward_manager.pop_episode_means(done, self.cfg.termination.episode_length_s)
+    def _episode_log(self, terminated: torch.Tensor) -> dict:
+        """Logged scalars of this step: episode reward terms of the finished episodes, terminations, curriculum."""
+        log = self.reward_manager.pop_episode_means(self.reset_buf, self.cfg.termination.episode_length_s)
         log.update(self._term_counts)
         log["Episode_Termination/time_out"] = self.time_out_buf.sum()
         log["Solver/overflow_worlds"] = (self._overflow != 0).sum()
         log["Episode_Termination/terminated"] = terminated.sum()
         if self.curriculum is not None:
-            self._update_curriculum(done)
             for name, level in self.curriculum.mean_level_per_type().items():
                 log[f"Curriculum/terrain_level_{name}"] = level
             log["Curriculum/terrain_level"] = self.curriculum.levels.float().mean()
