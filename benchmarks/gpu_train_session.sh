@@ -2,7 +2,7 @@
 # One GPU training session (issue 6), run by the device tool after install.sh, in the repo root:
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. profile of one env step (4096 envs, default terrain, sensors) and training throughput (3 iterations);
-# 2. trains kivi for MINUTES, resuming from checkpoints/kivi.pt when it exists;
+# 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 # 3. leaves in $OUT: kivi.pt (the new checkpoint), curves (CSV+PNG from all TensorBoard logs), JSON results.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, the events file into checkpoints/kivi_tb/, and the curves
 # to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
@@ -10,17 +10,24 @@ set -u
 export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 minutes=${MINUTES:-8}
+# Estimator update size (passes x env mini-batches per rollout), the same for the benchmark and the training.
+est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-2}")
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --profile --train-iterations 3 --out "$out/bench_profile_train.json" > "$out/bench.log" 2>&1
+    --profile --train-iterations 3 "${est[@]}" --out "$out/bench_profile_train.json" > "$out/bench.log" 2>&1
   echo "bench rc=$?"; grep "^|" "$out/bench.log"; tail -c 600 "$out/bench_profile_train.json"
 fi
+# Resume from this machine's newest checkpoint (an earlier call on the same warm machine), else the committed one.
 resume=()
-[ -f checkpoints/kivi.pt ] && resume=(--resume checkpoints/kivi.pt)
-# Iterations are bounded by time: each saves a checkpoint every 20 iterations; the newest one is kept.
-timeout $((minutes * 60)) python3 scripts/train.py --num-envs 4096 --max-iterations 100000 --save-interval 20 \
-  --log-dir /tmp/gl "${resume[@]}" > "$out/train.log" 2>&1
-echo "train rc=$? (124 = stopped by the time budget, as planned)"
+newest=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
+if [ -n "$newest" ]; then resume=(--resume "$newest")
+elif [ -f checkpoints/kivi.pt ]; then resume=(--resume checkpoints/kivi.pt); fi
+echo "resume: ${resume[*]:-none}"
+# Iterations are bounded by time: chunks of 20 iterations, each ending with a checkpoint, while they fit in
+# MINUTES (train.py --max-minutes); `timeout` is only the safety net. The newest checkpoint is kept.
+timeout $((minutes * 60 + 120)) python3 scripts/train.py --num-envs 4096 --max-iterations 100000 --save-interval 20 \
+  --max-minutes "$minutes" "${est[@]}" --log-dir /tmp/gl "${resume[@]}" > "$out/train.log" 2>&1
+echo "train rc=$?"
 last=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
 [ -n "$last" ] && cp "$last" "$out/kivi.pt"
 # Curves over all sessions: the committed event files of earlier sessions (checkpoints/kivi_tb/) + this one.

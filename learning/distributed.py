@@ -127,6 +127,16 @@ def barrier() -> None:
         dist.barrier()
 
 
+def broadcast_float(value: float) -> float:
+    """Rank 0's ``value`` on every rank (identity without a process group), e.g. for a shared stopping decision."""
+    if not is_initialized():
+        return float(value)
+    device = f"cuda:{torch.cuda.current_device()}" if dist.get_backend() == "nccl" else "cpu"
+    t = torch.tensor([float(value)], dtype=torch.float64, device=device)
+    dist.broadcast(t, src=0)
+    return float(t.item())
+
+
 def destroy_process_group() -> None:
     if is_initialized():
         dist.destroy_process_group()

@@ -87,7 +87,9 @@ def time_physics_only(env, steps: int, device: str) -> float:
 def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner
 
-    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device))
+    est_train = {k: v for k, v in (("num_learning_epochs", args.estimator_epochs),
+                                   ("num_mini_batches", args.estimator_mini_batches)) if v is not None}
+    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), estimator_train=est_train)
     # Rollout: env stepping with policy inference (estimator + actor), no learning.
     policy = runner.get_inference_policy()
     obs = env.get_observations()
@@ -103,14 +105,41 @@ def time_training(env, args) -> dict:
         sync(args.device)
     rollout = args.steps * env.num_envs / (time.perf_counter() - t0)
     runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # warm-up
+    spent = time_update_parts(runner.alg, args.device)
     sync(args.device)
     t0 = time.perf_counter()
     runner.learn(num_learning_iterations=args.train_iterations)
     sync(args.device)
     dt = time.perf_counter() - t0
     steps = args.train_iterations * runner.cfg["num_steps_per_env"] * env.num_envs
+    per_it = {k: round(v / args.train_iterations, 4) for k, v in spent.items()}
+    per_it["ppo_update_s"] = round(per_it.pop("update_s") - per_it["estimator_update_s"], 4)
+    per_it["collection_s"] = round(dt / args.train_iterations - per_it["ppo_update_s"]
+                                   - per_it["estimator_update_s"], 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
-            "train_iterations": args.train_iterations, "variant": args.variant}
+            "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
+            "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
+            "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
+
+
+def time_update_parts(alg, device: str) -> dict[str, float]:
+    """Wrap ``alg.update`` (PPO + estimator) and ``alg.update_estimator`` with synchronised timers; returns the
+    dict of accumulated seconds that the wrappers fill in."""
+    spent = {"update_s": 0.0, "estimator_update_s": 0.0}
+
+    def timed(fn, key):
+        def wrapper(*a, **kw):
+            sync(device)
+            t = time.perf_counter()
+            out = fn(*a, **kw)
+            sync(device)
+            spent[key] += time.perf_counter() - t
+            return out
+        return wrapper
+
+    alg.update_estimator = timed(alg.update_estimator, "estimator_update_s")
+    alg.update = timed(alg.update, "update_s")
+    return spent
 
 
 def main(argv=None) -> int:
@@ -125,6 +154,9 @@ def main(argv=None) -> int:
     p.add_argument("--sensors", choices=["on", "off"], default="on")
     p.add_argument("--train-iterations", type=int, default=0)
     p.add_argument("--variant", default="kivi")
+    p.add_argument("--estimator-epochs", type=int, default=None, help="override EstimatorTrainCfg.num_learning_epochs")
+    p.add_argument("--estimator-mini-batches", type=int, default=None,
+                   help="override EstimatorTrainCfg.num_mini_batches")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
     p.add_argument("--out", type=Path, default=None)

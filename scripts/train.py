@@ -47,6 +47,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--resume", type=Path, default=None, help="checkpoint to resume (optimizer, normalizers, curriculum)")
     p.add_argument("--log-dir", type=Path, default=ROOT / "logs")
     p.add_argument("--save-interval", type=int, default=None)
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
+                        "fits, e.g. for time-boxed GPU sessions that resume later")
+    p.add_argument("--estimator-epochs", type=int, default=None,
+                   help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
+    p.add_argument("--estimator-mini-batches", type=int, default=None,
+                   help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
     p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
                    help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
@@ -100,6 +107,11 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --num-envs must be > 0, got {args.num_envs}")
     if args.max_iterations <= 0:
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
+    if args.max_minutes is not None and args.max_minutes <= 0:
+        raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
+    for flag in ("estimator_epochs", "estimator_mini_batches"):
+        if getattr(args, flag) is not None and getattr(args, flag) <= 0:
+            raise SystemExit(f"train.py: --{flag.replace('_', '-')} must be > 0, got {getattr(args, flag)}")
     if args.resume is not None and not args.resume.is_file():
         raise SystemExit(f"train.py: --resume checkpoint {args.resume} does not exist")
     if cpu and shrunk and verbose:
@@ -182,6 +194,29 @@ def write_sync_report(path: Path, info, args, env, runner, sim_seed: int, initia
     os.replace(tmp, path / f"rank{info.rank}.json")
 
 
+def learn(runner, args: argparse.Namespace, tag: str) -> None:
+    """``--max-iterations`` iterations; with ``--max-minutes``, in chunks of ``--save-interval`` iterations (each
+    ends with a checkpoint), stopping before a chunk that would not fit the remaining time (every rank decides
+    on rank 0's clock, so distributed runs stop together)."""
+    if args.max_minutes is None:
+        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=args.resume is None)
+        return
+    from learning import distributed
+
+    budget, t0, done, chunk_s = args.max_minutes * 60.0, time.perf_counter(), 0, 0.0
+    while done < args.max_iterations:
+        elapsed = distributed.broadcast_float(time.perf_counter() - t0)
+        if done > 0 and elapsed + chunk_s > budget:
+            print(f"{tag} time budget: {elapsed / 60:.1f} of {args.max_minutes} min used, one more chunk of "
+                  f"{chunk_s:.0f} s does not fit; stopping after {done} iterations")
+            break
+        n = min(args.save_interval, args.max_iterations - done)
+        t_chunk = time.perf_counter()
+        runner.learn(num_learning_iterations=n, init_at_random_ep_len=args.resume is None and done == 0)
+        chunk_s = time.perf_counter() - t_chunk
+        done += n
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     info = resolve_distributed(args)
@@ -206,8 +241,10 @@ def main(argv=None) -> int:
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
               f"terrain={args.terrain}, variant={args.variant}; logs and checkpoints in {log_dir}"
               + (" (rank 0 writes them)" if info.is_distributed else ""))
+        est_train = {k: v for k, v in (("num_learning_epochs", args.estimator_epochs),
+                                       ("num_mini_batches", args.estimator_mini_batches)) if v is not None}
         runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
-                             save_interval=args.save_interval,
+                             save_interval=args.save_interval, estimator_train=est_train,
                              resume=str(args.resume) if args.resume is not None else None)
         if args.resume is not None:
             print(f"{tag} resumed {args.resume} at iteration {runner.current_learning_iteration}")
@@ -216,7 +253,7 @@ def main(argv=None) -> int:
                 # The checkpoint holds rank 0's curriculum (levels + generator); keep this rank's random stream its own.
                 curriculum.generator.manual_seed(sim_seed * 1_000_003 + runner.current_learning_iteration)
         initial = model_digests(runner) if args.sync_report is not None else {}
-        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=args.resume is None)
+        learn(runner, args, tag)
         if args.sync_report is not None:
             write_sync_report(args.sync_report, info, args, env, runner, sim_seed, initial)
         distributed.barrier()  # rank 0 has written its final checkpoint

@@ -18,10 +18,12 @@ def test_benchmark_json_keys(tmp_path, capsys):
     for key in ("device", "num_envs", "env_steps_per_s", "physics_steps_per_s", "physics_only_env_steps_per_s",
                 "peak_memory_mb", "terrain", "terrain_generation_s", "terrain_triangles", "depth_rays_per_s",
                 "scan_rays_per_s", "depth_resolution", "rollout_env_steps_per_s", "train_env_steps_per_s",
-                "step_profile_ms"):
+                "step_profile_ms", "iteration_parts_s"):
         assert key in result, key
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
     assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
     parts = result["step_profile_ms"]
     assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)
                                         - parts["total"]) < 1e-2
+    split = result["iteration_parts_s"]
+    assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
