@@ -16,7 +16,8 @@ is an env termination (base contact, |roll| or |pitch| > 1 rad, non-finite state
   60 % of the image height), then a 0.15 m platform from x = 5.5 m. Success: no fall, and the base ends on the
   platform (x >= 6.0 m, z >= 0.15 + 0.18 m).
 - ``blocked_camera``: rough ground (amplitude 0.04 m), depth fully occluded on every frame (all pixels at the
-  near value). Success: no fall during the T = 20 s walk (the distance walked is reported as well).
+  near value). Success: no fall during the T = 20 s walk, and walking: forward progress (final base x minus spawn x)
+  >= ``BLOCKED_MIN_PROGRESS`` (25 %) of the commanded distance vx * T (a robot standing still does not pass).
 
 Blind variants see the same terrains (they have no camera, so grass / blocking do not affect them).
 """
@@ -47,6 +48,7 @@ TITLES = {
 }
 STANDING_CLEARANCE = 0.18  # m, base height above a surface that counts as "standing on it"
 COLLISION_MARGIN = 0.03  # m
+BLOCKED_MIN_PROGRESS = 0.25  # blocked camera: fraction of the commanded distance vx * T that counts as walking
 
 
 @dataclass
@@ -104,8 +106,10 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         f.rough((0.5, f.x[-1] + 1.0), 0.04, rng)
         f.flatten_pad()
         dist = DepthDisturbanceCfg(full_block=FullBlockCfg(prob=1.0, value="near"))
-        return Scenario(name, f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded",
-                        f.finish("rough"), disturbances=dist, info={})
+        min_progress = BLOCKED_MIN_PROGRESS * abs(cfg.vx) * cfg.seconds
+        return Scenario(name, f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded; "
+                              f"forward progress >= {min_progress:.1f} m ({BLOCKED_MIN_PROGRESS:.0%} of vx * T)",
+                        f.finish("rough"), disturbances=dist, info=dict(min_progress=min_progress))
     raise ValueError(f"unknown scenario '{name}'; known: {', '.join(SCENARIOS)}")
 
 
@@ -180,6 +184,8 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
         ok &= (pos[:, 0] >= scn.info["goal_x"]) & (pos[:, 2] >= scn.info["goal_z"])
     elif scn.name == "obstacle":
         ok &= ~collided & (pos[:, 0] >= scn.info["goal_x"])
+    elif scn.name == "blocked_camera":
+        ok &= (pos[:, 0] - tracker.start_pos[:, 0]) >= scn.info["min_progress"]
     dist = tracker.distance()
     return dict(
         scenario=scn.name, variant=variant, status="ok", checkpoint=str(path), iteration=policy.iteration,
