@@ -216,13 +216,19 @@ def lite3_description() -> RobotDescription:
     return RobotDescription("lite3", tuple(links), tuple(joints), default)
 
 
-def standing_base_height(desc: RobotDescription | None = None) -> float:
-    """Base height (m) above flat ground with the default pose and the feet touching: hip-to-foot plus radius."""
-    import math
-
-    hip_y, knee = DEFAULT_JOINT_POS["HipY"], DEFAULT_JOINT_POS["Knee"]
-    # Thigh angle about +y is -hipY (axis -y); the shank adds -knee.
+def leg_drop(hip_y, knee):
+    """Vertical HipY-axis-to-foot-centre distance (m) of a leg with HipX = 0 under a level base, for joint angles
+    ``hip_y``, ``knee`` (rad; floats, or torch tensors of one shape): ``L1 cos(a1) + L2 cos(a1 - knee)``,
+    ``a1 = -hip_y`` (the thigh angle about +y; the shank adds ``-knee``)."""
     a1 = -hip_y
     a2 = a1 - knee
-    drop = THIGH_LENGTH * math.cos(a1) + SHANK_LENGTH * math.cos(a2)
-    return drop + FOOT_RADIUS
+    if hasattr(a1, "cos"):  # tensors
+        return THIGH_LENGTH * a1.cos() + SHANK_LENGTH * a2.cos()
+    import math
+
+    return THIGH_LENGTH * math.cos(a1) + SHANK_LENGTH * math.cos(a2)
+
+
+def standing_base_height(desc: RobotDescription | None = None) -> float:
+    """Base height (m) above flat ground with the default pose and the feet touching: hip-to-foot plus radius."""
+    return leg_drop(DEFAULT_JOINT_POS["HipY"], DEFAULT_JOINT_POS["Knee"]) + FOOT_RADIUS

@@ -202,6 +202,22 @@ def test_spawn_heading_range():
         TerrainSceneCfg(spawn_yaw_range=(1.0, -1.0))
 
 
+def test_reset_pose_puts_the_lowest_foot_on_the_ground():
+    """Reset joint angles are the default x [0.5, 1.5]: the base height follows the sampled legs, so the lowest foot
+    starts spawn_height_margin above the ground (never inside it: straight legs used to start 9 cm deep and the
+    solver's push-out blew worlds up), and no world diverges while they settle."""
+    env = make_env(num_envs=16, randomization=RandomizationCfg(init_joint_pos_factor=(0.5, 1.5)))
+    margin = env.cfg.robot.spawn_height_margin
+    for _ in range(3):
+        env.reset_all()
+        clearance = env.foot_pos[:, :, 2].amin(dim=1) - lite3.FOOT_RADIUS
+        assert torch.allclose(clearance, torch.full_like(clearance, margin), atol=1e-3), clearance
+        spread = env.base_pos[:, 2].max() - env.base_pos[:, 2].min()
+        assert spread > 0.01, "base heights follow the sampled joint angles"
+        _, _, _, extras = run(env, 25)
+    assert int(env.nan_resets) == 0
+
+
 @pytest.mark.parametrize(
     "make, match",
     [

@@ -62,7 +62,7 @@ class RobotCfg:
     kd: float = 1.0  # N m s / rad
     action_scale: float = 0.25  # rad per unit action
     action_clip: float = 100.0  # |a| bound before scaling
-    spawn_height_margin: float = 0.0  # m above the standing height at reset
+    spawn_height_margin: float = 0.0  # m between the lowest foot of the reset pose and the ground
     friction: float = 1.0  # Coulomb coefficient of the robot's shapes (randomization overrides it per env)
 
     def __post_init__(self) -> None:

@@ -401,12 +401,16 @@ class KiViEnv(VecEnv):
         self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
         yaw_lo, yaw_hi = self.cfg.terrain.spawn_yaw_range
         yaw = yaw_lo + (yaw_hi - yaw_lo) * torch.rand(n, generator=self.generator, device=dev)
-        base_q = torch.zeros(n, 7, device=dev)
-        base_q[:, 0:3] = spawn
-        base_q[:, 2] += lite3.standing_base_height() + self.cfg.robot.spawn_height_margin
-        base_q[:, 3:7] = quat_from_yaw(yaw)
         joints = self.default_joint_pos * self.randomizer.init_joint_factor(mask)
         joints = torch.clamp(joints, self.joint_lower, self.joint_upper)
+        base_q = torch.zeros(n, 7, device=dev)
+        base_q[:, 0:3] = spawn
+        # Lowest foot of the sampled pose just touches the ground (+ margin): straighter legs than the default
+        # would otherwise start up to 9 cm inside it, and the solver's push-out makes worlds blow up.
+        legs = joints.view(n, 4, 3)
+        drop = lite3.leg_drop(legs[:, :, 1], legs[:, :, 2]).amax(dim=1)
+        base_q[:, 2] += drop + lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin
+        base_q[:, 3:7] = quat_from_yaw(yaw)
         self._q.copy_(torch.where(m2, torch.cat([base_q, joints], dim=1), self._q))
         self._qd.masked_fill_(m2, 0.0)
         self.actions.masked_fill_(m2, 0.0)
