@@ -1,0 +1,52 @@
+"""The committed KiVi checkpoint: it loads into the current model, and it walks: on flat ground at command
+vx = 1.0 m/s the base moves >= 1 m in 5 s of sim time (CPU, 4 envs, training domain randomization, clean depth)."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from sim.evaluation.eval_env import make_eval_env
+from sim.evaluation.policy_io import load_policy, read_meta
+
+CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "kivi.pt"
+
+
+def _env_and_policy():
+    env = make_eval_env("kivi", None, num_envs=4, seconds=5.0, command=(1.0, 0.0, 0.0), device="cpu", seed=3)
+    return env, load_policy(env, "kivi", CHECKPOINT, "cpu")
+
+
+def test_committed_checkpoint_matches_the_model():
+    assert CHECKPOINT.is_file(), f"{CHECKPOINT} is missing: train on the GPU (benchmarks/gpu_train_session.sh)"
+    assert CHECKPOINT.stat().st_size < 10 * 2**20, "checkpoints stay < 10 MB"
+    assert read_meta(CHECKPOINT)["variant"] == "kivi"
+    env, policy = _env_and_policy()  # refuses a checkpoint whose shapes no longer match the model
+    assert policy.iteration >= 100
+    for name, value in torch.load(CHECKPOINT, weights_only=False, map_location="cpu")["actor_state_dict"].items():
+        assert torch.isfinite(value).all(), name
+
+
+# The committed checkpoint has 100 iterations (one 4-minute H100 session) and covers 0.5-1.0 m in these 5 s. The test
+# runs for real and is expected to fail until more training has been added; strict: once the policy walks, the
+# XPASS fails the suite, so whoever commits that checkpoint removes this marker. Only the walking assertion may
+# fail: any other error (a missing or mismatching checkpoint) is a real failure.
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="checkpoints/kivi.pt (100 iterations) does not walk 1 m in 5 s yet")
+def test_committed_kivi_policy_walks_forward_on_flat_ground():
+    if not CHECKPOINT.is_file():
+        raise FileNotFoundError(CHECKPOINT)
+    env, policy = _env_and_policy()
+    env.reset()
+    policy.reset(torch.ones(env.num_envs, dtype=torch.bool))
+    obs = env.get_observations()
+    start = env.base_pos.clone()
+    fell = torch.zeros(env.num_envs, dtype=torch.bool)
+    with torch.no_grad():
+        for _ in range(int(round(5.0 / env.dt))):
+            obs, _, dones, extras = env.step(policy(obs))
+            policy.reset(dones)
+            fell |= dones & ~extras["time_outs"]
+    forward = (env.base_pos[:, 0] - start[:, 0]).tolist()
+    assert not fell.any(), f"robots fell: {fell.tolist()} (forward progress {forward} m)"
+    assert min(forward) >= 1.0, f"forward progress in 5 s at vx = 1.0 m/s: {forward} m (needs >= 1 m each)"
