@@ -189,6 +189,26 @@ def test_observation_groups_and_time_outs():
     assert env.max_episode_length == 10
 
 
+def test_foot_forces_are_in_body_weights_and_clipped(env4):
+    """Critic input and estimator target carry foot forces / (m g), clipped to +-foot_force_clip: an impact of
+    50 m g must not reach the estimator's loss as 50."""
+    env4.reset_all()
+    run(env4, 10)
+    weight = lite3.lite3_description().total_mass * 9.81
+    standing = env4.obs_builder.observations(step=True)["est_explicit"][:, 3:]
+    fz = standing.view(-1, 4, 2)[..., 1]
+    assert torch.allclose(fz.sum(dim=1), torch.ones(4), atol=0.1), "standing still: the four f_z add up to m g"
+    env4.foot_forces[0, 0] = torch.tensor([0.0, 0.0, 50.0 * weight])
+    obs = env4.obs_builder.observations(step=True)
+    clip = env4.cfg.observations.foot_force_clip
+    assert float(obs["est_explicit"][0, 3 + 1]) == pytest.approx(clip)
+    assert float(obs["critic"][0, 48 + 1]) == pytest.approx(clip)
+    with pytest.raises(ValueError, match="foot_force_clip"):
+        from sim.newton_env.config import ObservationCfg
+
+        ObservationCfg(foot_force_clip=0.0)
+
+
 def test_spawn_heading_range():
     from sim.newton_env import TerrainSceneCfg
     from sim.newton_env.quaternion import roll_pitch_yaw

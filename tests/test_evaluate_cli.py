@@ -55,6 +55,7 @@ def test_scenarios_outputs(evaluate, kivi_ckpt, tmp_path):
         s, t = cells[1].split("/")
         assert t == "2" and 0 <= int(s) <= 2
     assert "Success criteria" in md
+    assert f"- kivi: `{kivi_ckpt}` (iteration" in md, "the table names the checkpoint it evaluated"
     data = json.load(open(out / "scenarios.json"))
     assert set(data) >= {"meta", "criteria", "table", "results"}
     assert set(data["criteria"]) == {"high_platform", "obstacle", "tall_grass", "blocked_camera"}

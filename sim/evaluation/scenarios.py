@@ -217,8 +217,10 @@ def write_scenario_outputs(results: list[dict], variants: list[str], scenarios: 
     paths = dict(md=out_dir / "scenarios.md", json=out_dir / "scenarios.json")
     table = markdown_table(results, variants, scenarios)
     crit = "\n".join(f"- **{TITLES[s]}**: {criteria[s]}" for s in scenarios)
+    ckpts = {r["variant"]: (r["checkpoint"], r["iteration"]) for r in results if r.get("status") == "ok"}
+    used = "\n".join(f"- {v}: `{c}` (iteration {it})" for v, (c, it) in ckpts.items()) or "- none (no trained variant)"
     paths["md"].write_text(f"{table}\nSuccess criteria (trials = parallel envs, {meta.get('seconds')} s, "
-                           f"vx = {meta.get('vx')} m/s):\n\n{crit}\n")
+                           f"vx = {meta.get('vx')} m/s):\n\n{crit}\n\nCheckpoints:\n\n{used}\n")
     with open(paths["json"], "w") as f:
         json.dump(dict(meta=meta, criteria=criteria, table=table, results=results), f, indent=1)
     return paths

@@ -122,9 +122,13 @@ class ObservationCfg:
     noise_joint_pos: float = 0.01  # rad
     noise_joint_vel: float = 1.5  # rad/s
     height_scan_clip: tuple[float, float] = (-1.0, 1.0)  # m, relative heights
+    # Foot forces (critic input, estimator target) in units of the robot's weight m g, clipped to this bound:
+    # impacts reach tens of m g for a step and would dominate the estimator's loss and the critic's normaliser.
+    foot_force_clip: float = 3.0
 
     def __post_init__(self) -> None:
         _require(self.history_length >= 1, self, "history_length", "must be >= 1", self.history_length)
+        _require(self.foot_force_clip > 0, self, "foot_force_clip", "must be > 0 (units of m g)", self.foot_force_clip)
         _check_range(self, "height_scan_clip", self.height_scan_clip)
 
 

@@ -9,8 +9,8 @@ Groups (``N = num_envs``; see docs/ARCHITECTURE.md):
 |---------------------|------------------------|----------------------------------------------------------------|
 | ``policy``          | (N, 45)                | o_t with noise                                                 |
 | ``proprio_history`` | (N, H, 45)             | o^H: the last H o_t, oldest first (H = 10)                     |
-| ``critic``          | (N, 3 + 45 + 8 [+ P])  | [v_b, o_t noise-free, foot forces (|f_xy|, f_z) x 4, base scan] |
-| ``est_explicit``    | (N, 11)                | e_t = [v_b (3), foot forces (8) / (m g)]                       |
+| ``critic``          | (N, 3 + 45 + 8 [+ P])  | [v_b, o_t noise-free, foot forces (|f_xy|, f_z) x 4 / (m g), base scan] |
+| ``est_explicit``    | (N, 11)                | e_t = [v_b (3), foot forces (8) / (m g)]; forces clipped to +-foot_force_clip |
 | ``depth``           | (N, 2, h, w)           | last two depth frames in [0, 1] (sensors on)                   |
 | ``est_height_scan`` | (N, P)                 | s_t base height scan, m (sensors on)                           |
 | ``est_foot_scan``   | (N, 4 K)               | F_t foot height scans, m (sensors on)                          |
@@ -93,12 +93,13 @@ class ObservationBuilder:
         restart = e.episode_length_buf == 0 if reset_mask is None else reset_mask
         self.history.copy_(torch.cat([self.history[:, 1:], obs[:, None]], dim=1))
         self.history.copy_(torch.where(restart[:, None, None], obs[:, None].expand_as(self.history), self.history))
-        forces = self.foot_force_features()
-        critic = [e.base_lin_vel, clean, forces / self.weight]
+        c = self.cfg.foot_force_clip
+        forces = torch.clamp(self.foot_force_features() / self.weight, -c, c)
+        critic = [e.base_lin_vel, clean, forces]
         groups = {
             "policy": obs,
             "proprio_history": self.history.clone(),
-            "est_explicit": torch.cat([e.base_lin_vel, forces / self.weight], dim=1),
+            "est_explicit": torch.cat([e.base_lin_vel, forces], dim=1),
         }
         if e.sensors is not None:
             lo, hi = self.cfg.height_scan_clip
