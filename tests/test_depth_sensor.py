@@ -138,3 +138,41 @@ def test_sensor_validation(scene):
         sensor.reset(None, torch.zeros(N + 1, 3), torch.zeros(N, 4))
     with pytest.raises(ValueError, match="env_ids"):
         sensor.reset(torch.zeros(2, 2), *pose_at(0))
+
+
+def _poses(n, heights):
+    pos = torch.zeros(n, 3)
+    pos[:, 2] = torch.as_tensor(heights, dtype=torch.float32)
+    return pos, torch.tensor([[0.0, 0.0, 0.0, 1.0]] * n)
+
+
+@pytest.mark.parametrize("capacity", [2, 8])
+def test_masked_refill_compact_matches_full_and_counts_overflow(scene, capacity):
+    """reset_masked(compact=True) refills the first `capacity` masked envs exactly like the full path, leaves
+    the others (unmasked, and masked beyond the capacity) bitwise untouched, and counts the overflow."""
+    n = 8
+    cfg = DepthSensorCfg(camera=CAM, latency=3, reset_capacity=capacity)
+    full, compact = (DepthSensor(cfg, scene, n, "cpu") for _ in range(2))
+    old = _poses(n, 0.25 + 0.01 * torch.arange(n))
+    for s in (full, compact):
+        s.reset(None, *old)
+        for _ in range(3):
+            s.step(*old)
+    before = compact.frames.clone(), compact.ring.clone()
+    mask = torch.tensor([0, 1, 0, 1, 1, 0, 0, 1], dtype=torch.bool)  # envs 1, 3, 4, 7
+    new = _poses(n, 0.45 + 0.01 * torch.arange(n))
+    full.reset_masked(mask, *new)
+    compact.reset_masked(mask, *new, compact=True)
+    refilled = mask & (torch.cumsum(mask, 0) <= capacity)  # capacity 2: envs 1, 3
+    assert int(compact.reset_overflow) == int(mask.sum()) - int(refilled.sum())
+    assert torch.equal(compact.frames[refilled], full.frames[refilled])
+    assert torch.equal(compact.ring[:, refilled], full.ring[:, refilled])
+    assert torch.equal(compact.frames[~refilled], before[0][~refilled])
+    assert torch.equal(compact.ring[:, ~refilled], before[1][:, ~refilled])
+    assert not torch.equal(compact.frames[refilled], before[0][refilled]), "refilled envs see the new pose"
+
+
+def test_reset_capacity_default_and_validation(scene):
+    assert DepthSensor(DepthSensorCfg(camera=CAM), scene, 8, "cpu").reset_capacity == 8
+    with pytest.raises(ValueError, match="reset_capacity"):
+        DepthSensorCfg(reset_capacity=0)

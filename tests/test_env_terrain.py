@@ -59,6 +59,7 @@ def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
     for name in TERRAIN_TYPES:
         assert f"Curriculum/terrain_level_{name}" in log
     assert "Curriculum/terrain_level" in log
+    assert int(log["Sensors/depth_reset_overflow"]) == 0, "a few resets fit the depth refill capacity"
 
 
 def test_curriculum_state_round_trips(terrain_env):

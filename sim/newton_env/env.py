@@ -311,7 +311,7 @@ class KiViEnv(VecEnv):
                 self._update_curriculum(self.reset_buf)
             extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated)}
         with section("resets"):
-            self._reset_envs(self.reset_buf)
+            self._reset_envs(self.reset_buf, in_step=True)
             self._push_model_changes()
             self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
         with section("observations"):
@@ -354,6 +354,8 @@ class KiViEnv(VecEnv):
         log.update(self._term_counts)
         log["Episode_Termination/time_out"] = self.time_out_buf.sum()
         log["Solver/overflow_worlds"] = (self._overflow != 0).sum()
+        if self.sensors is not None:  # envs of the previous step's resets whose depth refill did not fit
+            log["Sensors/depth_reset_overflow"] = self.sensors.depth_sensor.reset_overflow.clone()
         log["Episode_Termination/terminated"] = terminated.sum()
         if self.curriculum is not None:
             for name, level in self.curriculum.mean_level_per_type().items():
@@ -389,8 +391,11 @@ class KiViEnv(VecEnv):
         self._resample_commands(mask)
         self.obs_builder.observations(step=True, reset_mask=mask)
 
-    def _reset_envs(self, mask: torch.Tensor) -> None:
-        """Masked reset: spawn pose, joint positions x [0.5, 1.5] default, zero velocities, new randomization."""
+    def _reset_envs(self, mask: torch.Tensor, in_step: bool = False) -> None:
+        """Masked reset: spawn pose, joint positions x [0.5, 1.5] default, zero velocities, new randomization.
+
+        ``in_step``: the per-step resets of ``step()`` (few envs): depth is refilled for at most
+        ``DepthSensor.reset_capacity`` of them (the rest are counted in ``Sensors/depth_reset_overflow``)."""
         n, dev = self.num_envs, self.device
         m1, m2 = mask, mask[:, None]
         section = self._section
@@ -427,7 +432,7 @@ class KiViEnv(VecEnv):
         self._refresh_derived()
         if self.sensors is not None:
             with section("resets/sensors"):
-                self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos)
+                self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos, compact=in_step)
 
     def _spawn_points(self, mask: torch.Tensor) -> torch.Tensor:
         """World spawn points ``(N, 3)`` (z = ground height) for the envs in ``mask``."""

@@ -73,8 +73,10 @@ class SensorSuite:
         self.scanner.base_scan(base_pos, base_quat)
         self.scanner.foot_scan(foot_pos, base_quat)
 
-    def reset(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor, foot_pos: torch.Tensor) -> None:
-        """Refill the depth buffer of the envs in ``mask`` from their new pose and refresh the scans."""
-        self.depth_sensor.reset_masked(mask, base_pos, base_quat)
+    def reset(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor, foot_pos: torch.Tensor,
+              compact: bool = False) -> None:
+        """Refill the depth buffer of the envs in ``mask`` from their new pose and refresh the scans
+        (``compact``: the per-step path, see ``DepthSensor.reset_masked``)."""
+        self.depth_sensor.reset_masked(mask, base_pos, base_quat, compact=compact)
         self.scanner.base_scan(base_pos, base_quat)
         self.scanner.foot_scan(foot_pos, base_quat)

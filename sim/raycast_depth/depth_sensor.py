@@ -26,6 +26,9 @@ class DepthSensorCfg:
     camera: the depth camera. update_period: policy steps between captures (5 at 50 Hz -> 10 Hz).
     latency: policy steps from capture to delivery. disturbances: randomisation (identity by default).
     seed: seed of the sensor's torch generator.
+    reset_capacity: most envs refilled by one ``reset_masked(..., compact=True)`` (the env's per-step resets);
+    None = all envs up to 256, else max(256, N // 8). Envs beyond it in one step keep their previous frames until
+    the next deliveries (<= 2 update periods) and are counted in ``DepthSensor.reset_overflow``.
     """
 
     camera: DepthCameraCfg = field(default_factory=DepthCameraCfg)
@@ -33,6 +36,7 @@ class DepthSensorCfg:
     latency: int = 0
     disturbances: DepthDisturbanceCfg = field(default_factory=DepthDisturbanceCfg)
     seed: int = 0
+    reset_capacity: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.camera, DepthCameraCfg):
@@ -47,6 +51,9 @@ class DepthSensorCfg:
             raise ValueError(f"DepthSensorCfg.latency must be an int >= 0, got {lat!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise ValueError(f"DepthSensorCfg.seed must be an int, got {self.seed!r}")
+        cap = self.reset_capacity
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+            raise ValueError(f"DepthSensorCfg.reset_capacity must be None or an int >= 1, got {cap!r}")
 
 
 class DepthSensor:
@@ -56,6 +63,8 @@ class DepthSensor:
         frames: ``(N, 2, H, W)`` in [0, 1], older first (updated in place).
         latency: ``(N,)`` long, per-env latency in policy steps (base + random extra, drawn at reset).
         camera: the ``DepthCamera`` (``camera.depth`` is the last metric render, metres).
+        reset_capacity: envs one compact ``reset_masked`` refills; reset_overflow: ``()`` long device tensor, the
+        envs the latest compact refill could not refill (see ``DepthSensorCfg.reset_capacity``).
     """
 
     def __init__(self, cfg: DepthSensorCfg, scene: RaycastScene, num_envs: int, device: str | None = None):
@@ -74,8 +83,16 @@ class DepthSensor:
         # with a fixed latency the delivery steps are known on the host
         self._fixed_latency = None if random_latency else cfg.latency
         self.ring_size = max_latency // cfg.update_period + 2
-        self.ring = torch.zeros(self.ring_size, n, h, w, device=self.device)
-        self.frames = torch.zeros(n, 2, h, w, device=self.device)
+        # One scratch env row (index n) behind the ring and the frames: compact refills write their unused
+        # slots there, so they scatter without a host-side count of the reset envs.
+        self._ring_buf = torch.zeros(self.ring_size, n + 1, h, w, device=self.device)
+        self._frames_buf = torch.zeros(n + 1, 2, h, w, device=self.device)
+        self.ring = self._ring_buf[:, :n]
+        self.frames = self._frames_buf[:n]
+        cap = cfg.reset_capacity
+        self.reset_capacity = min(n, cap if cap is not None else (n if n <= 256 else max(256, n // 8)))
+        self.reset_overflow = torch.zeros((), dtype=torch.long, device=self.device)
+        self._norm_k = torch.zeros(self.reset_capacity, h, w, device=self.device)
         self.latency = torch.full((n,), cfg.latency, dtype=torch.long, device=self.device)
         self._norm = torch.zeros(n, h, w, device=self.device)
         self._arange = torch.arange(n, device=self.device)
@@ -149,22 +166,31 @@ class DepthSensor:
         self.frames[env_ids] = img.unsqueeze(1)
         return self.frames
 
-    def reset_masked(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
+    def reset_masked(
+        self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor, compact: bool = False
+    ) -> torch.Tensor:
         """``reset`` for the envs where ``mask`` (bool ``(N,)``) is set, without a host synchronisation.
 
         One render launch over all envs in which unmasked envs exit at once; ring, frames and latency of
-        unmasked envs are untouched. Returns ``frames``.
+        unmasked envs are untouched. ``compact=False``: disturbances and writes run over all N envs (exact for any
+        mask). ``compact=True`` (the env's per-step resets, where few envs reset): the first ``reset_capacity``
+        masked envs (by index) are gathered, disturbed and scattered back, so the cost scales with the capacity,
+        not N; masked envs beyond it keep their frames and are counted in ``reset_overflow``. Returns ``frames``.
         """
         n = self.num_envs
         if mask.shape != (n,) or mask.dtype != torch.bool:
             raise ValueError(f"mask must be a bool tensor of shape ({n},), got {mask.dtype} {tuple(mask.shape)}")
         mask = mask.to(self.device)
+        if compact and self.reset_capacity < n:
+            mask = self._compact_refill(mask, base_pos, base_quat)
         lat_cfg = self.cfg.disturbances.latency
         if lat_cfg.prob > 0.0 and lat_cfg.max_extra_steps > 0:
             extra = torch.randint(0, lat_cfg.max_extra_steps + 1, (n,), device=self.device, generator=self.generator)
             draw = torch.rand(n, device=self.device, generator=self.generator) < lat_cfg.prob
             new_latency = self.cfg.latency + extra * draw.long()
             self.latency.copy_(torch.where(mask, new_latency, self.latency))
+        if compact and self.reset_capacity < n:
+            return self.frames
         ids = torch.where(mask, self._arange, -1).to(torch.int32)
         depth = self._render(base_pos, base_quat, ids)
         img = self._disturb_normalise(depth.clone(), self._norm)
@@ -172,3 +198,20 @@ class DepthSensor:
         self.ring.copy_(torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring))
         self.frames.copy_(torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames))
         return self.frames
+
+    def _compact_refill(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
+        """Refill the first ``reset_capacity`` envs of ``mask``; returns the mask of the envs refilled."""
+        n, k = self.num_envs, self.reset_capacity
+        rank = torch.cumsum(mask, 0) - 1  # position of each masked env among the masked ones
+        take = mask & (rank < k)
+        self.reset_overflow.copy_((mask & ~take).sum())
+        slot = torch.where(take, rank, k)  # slot k collects everything not taken and is dropped
+        env_of_slot = torch.full((k + 1,), n, dtype=torch.long, device=self.device)  # n = the scratch row
+        env_of_slot.scatter_(0, slot, self._arange)
+        env_of_slot = env_of_slot[:k]
+        depth = self._render(base_pos, base_quat, torch.where(take, self._arange, -1).to(torch.int32))
+        gathered = depth[env_of_slot.clamp(max=n - 1)]  # (k, H, W); unused slots carry junk into the scratch row
+        img = self._disturb_normalise(gathered, self._norm_k)
+        self._ring_buf[:, env_of_slot] = img.unsqueeze(0)
+        self._frames_buf[env_of_slot] = img.unsqueeze(1)
+        return take
