@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from .config import TERRAIN_TYPES
@@ -100,6 +102,18 @@ class TerrainCurriculum:
             out[t] = (lv * mask).sum() / mask.sum().clamp(min=1.0)
         return out
 
+    def _levels_like(self, saved_levels: torch.Tensor, saved_cols: torch.Tensor) -> torch.Tensor:
+        """Levels ``(num_envs,)`` for this curriculum's columns, drawn from ``saved_levels`` of the same column."""
+        out = torch.empty(self.num_envs, dtype=torch.long, device=self.device)
+        for c in range(self.num_cols):
+            mine = self.cols == c
+            pool = saved_levels[saved_cols == c]
+            if pool.numel() == 0:
+                pool = saved_levels
+            pick = torch.randint(0, pool.numel(), (int(mine.sum()),), device=self.device, generator=self.generator)
+            out[mine] = pool[pick]
+        return out
+
     def state_dict(self) -> dict:
         """Resumable state: levels, cols and the generator state (CPU tensors)."""
         return dict(levels=self.levels.cpu().clone(), cols=self.cols.cpu().clone(),
@@ -107,11 +121,17 @@ class TerrainCurriculum:
                     num_rows=self.num_rows, num_cols=self.num_cols)
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`. A state of another number of envs (e.g. a 4096-env checkpoint resumed with
+        1024) keeps this curriculum's column assignment and draws each env's level from the saved levels of its
+        column (of all saved envs if the column had none), with a warning."""
         for key in ("levels", "cols"):
             if key not in state:
                 raise KeyError(f"TerrainCurriculum state_dict is missing {key!r}")
-            if tuple(state[key].shape) != (self.num_envs,):
-                raise ValueError(f"state[{key!r}] has shape {tuple(state[key].shape)}, expected ({self.num_envs},)")
+            if state[key].dim() != 1:
+                raise ValueError(f"state[{key!r}] must be 1-D (one entry per env), got shape {tuple(state[key].shape)}")
+        if state["levels"].shape != state["cols"].shape:
+            raise ValueError(f"state['levels'] {tuple(state['levels'].shape)} and state['cols'] "
+                             f"{tuple(state['cols'].shape)} disagree")
         grid = (state.get("num_rows", self.num_rows), state.get("num_cols", self.num_cols))
         if grid != (self.num_rows, self.num_cols):
             raise ValueError(
@@ -124,7 +144,16 @@ class TerrainCurriculum:
             raise ValueError("state['levels'] out of range [0, num_rows)")
         if bool((cols < 0).any()) or bool((cols >= self.num_cols).any()):
             raise ValueError("state['cols'] out of range [0, num_cols)")
+        if levels.shape[0] != self.num_envs:
+            warnings.warn(f"TerrainCurriculum: state of {levels.shape[0]} envs loaded into {self.num_envs}; levels "
+                          "are drawn per terrain column from the saved levels", stacklevel=2)
+            levels, cols = self._levels_like(levels, cols), self.cols.clone()
         self.levels.copy_(levels)
         self.cols.copy_(cols)
         if "generator_state" in state:
-            self.generator.set_state(state["generator_state"])
+            saved = state["generator_state"]
+            if saved.numel() == self.generator.get_state().numel():
+                self.generator.set_state(saved)
+            else:  # a CUDA (Philox) state into a CPU generator or the reverse: streams do not transfer
+                warnings.warn("TerrainCurriculum: the saved generator state is of another device type; the level "
+                              "draws continue from this curriculum's own seed", stacklevel=2)

@@ -101,8 +101,23 @@ def test_state_dict_round_trip(terrain):
         cur.levels[:] = ROWS - 1
         cur.update(ids, torch.full((32,), TILE), torch.full((32,), 1.0))
     assert torch.equal(a.levels, b.levels)
-    with pytest.raises(ValueError, match="shape"):
-        TerrainCurriculum(terrain, num_envs=8).load_state_dict(state)
+    with pytest.raises(ValueError, match="disagree"):
+        TerrainCurriculum(terrain, num_envs=8).load_state_dict(dict(state, cols=state["cols"][:5]))
     bad = dict(state, levels=torch.full((32,), ROWS))
     with pytest.raises(ValueError, match="levels"):
         b.load_state_dict(bad)
+
+
+def test_state_of_another_env_count_keeps_the_level_distribution_per_column(terrain):
+    """A 4096-env checkpoint resumed with fewer (or more) envs: own columns, levels drawn per column."""
+    a = TerrainCurriculum(terrain, num_envs=300, device="cpu", seed=1)
+    a.levels.copy_(a.cols % ROWS)  # column c sits at level c mod ROWS
+    for n in (7, 1000):
+        b = TerrainCurriculum(terrain, num_envs=n, device="cpu", seed=2)
+        cols = b.cols.clone()
+        with pytest.warns(UserWarning, match="state of 300 envs loaded into"):
+            b.load_state_dict(a.state_dict())
+        assert torch.equal(b.cols, cols), "the column assignment stays this curriculum's own"
+        assert torch.equal(b.levels, b.cols % ROWS), "each env's level comes from the saved envs of its column"
+    with pytest.warns(UserWarning, match="generator state is of another device type"):
+        b.load_state_dict(dict(a.state_dict(), generator_state=torch.zeros(16, dtype=torch.uint8)))

@@ -50,3 +50,17 @@ def test_committed_kivi_policy_walks_forward_on_flat_ground():
     forward = (env.base_pos[:, 0] - start[:, 0]).tolist()
     assert not fell.any(), f"robots fell: {fell.tolist()} (forward progress {forward} m)"
     assert min(forward) >= 1.0, f"forward progress in 5 s at vx = 1.0 m/s: {forward} m (needs >= 1 m each)"
+
+
+def test_committed_checkpoint_resumes_training_on_cpu(tmp_path):
+    """The GPU checkpoint (4096 envs, CUDA generator states) continues on CPU with 4 envs on the same terrain:
+    the curriculum is redrawn from the saved levels, the iteration count goes on."""
+    from tests.conftest import load_script
+
+    train = load_script("train")
+    with pytest.warns(UserWarning, match="state of 4096 envs loaded into 4"):
+        assert train.main(["--device", "cpu", "--num-envs", "4", "--terrain", "default", "--max-iterations", "1",
+                           "--resume", str(CHECKPOINT), "--log-dir", str(tmp_path)]) == 0
+    saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
+    start = torch.load(CHECKPOINT, weights_only=False, map_location="cpu")["iter"]
+    assert max(s["iter"] for s in saved) == start + 1
