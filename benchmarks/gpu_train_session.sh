@@ -3,9 +3,10 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. profile of one env step (4096 envs, default terrain, sensors) and training throughput (3 iterations);
 # 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
-# 3. leaves in $OUT: kivi.pt (the new checkpoint), curves (CSV+PNG from all TensorBoard logs), JSON results.
-# Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, the events file into checkpoints/kivi_tb/, and the curves
-# to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
+# 3. leaves in $OUT (7 files): kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all sessions), kivi_tb_new.tgz
+#    (this session's TensorBoard files), bench_profile_train.json, bench.log, train.log.
+# Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
+# curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
 export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
@@ -33,5 +34,6 @@ last=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
 # Curves over all sessions: the committed event files of earlier sessions (checkpoints/kivi_tb/) + this one.
 mkdir -p /tmp/gl/kivi/previous && cp checkpoints/kivi_tb/* /tmp/gl/kivi/previous/ 2>/dev/null
 python3 scripts/training_curves.py --log-dir /tmp/gl/kivi --out "$out/kivi_curves"
-cp /tmp/gl/kivi/events.out.tfevents.* "$out/" 2>/dev/null
+# One archive for this session's event files (one per chunk): the device returns only a few files per call.
+(cd /tmp/gl/kivi && tar czf "$out/kivi_tb_new.tgz" events.out.tfevents.* 2>/dev/null)
 grep -E "Learning iteration|Mean reward|terrain_level:|Steps per second" "$out/train.log" | tail -12
