@@ -138,9 +138,10 @@ def test_train_distributed_blind_gloo(tmp_path):
 
 
 def test_train_distributed_kivi_depth_gloo(tmp_path):
-    """2 processes, gloo, full kivi variant (depth camera, memory estimator) on the plane, 1 iteration."""
+    """2 processes, gloo, full kivi variant (depth camera, memory estimator) on the plane, 1 iteration; with a
+    time budget (the stopping decision is rank 0's clock, broadcast to every rank)."""
     _, elapsed = _torchrun_train(tmp_path, 2, "--num-envs", "2", "--max-iterations", "1", "--terrain", "flat",
-                                 "--variant", "kivi")
+                                 "--variant", "kivi", "--max-minutes", "30")
     print(f"torchrun 2 x kivi: {elapsed:.1f} s")
     reports = _reports(tmp_path / "sync", 2)
     assert reports[0]["terrain_digest"] == reports[1]["terrain_digest"] == "flat"
