@@ -56,8 +56,10 @@ def build_env(args):
         terrain_cfg = TerrainSceneCfg(kind="generated", generator=gen_cfg)
     else:
         terrain_cfg = TerrainSceneCfg(kind="flat")
+    iters = {k: v for k, v in (("solver_iterations", args.solver_iterations), ("ls_iterations", args.ls_iterations))
+             if v is not None}
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed),
+        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
         terrain=terrain_cfg,
         sensors=SensorsCfg() if args.sensors == "on" else None,
     )
@@ -154,6 +156,8 @@ def main(argv=None) -> int:
     p.add_argument("--sensors", choices=["on", "off"], default="on")
     p.add_argument("--train-iterations", type=int, default=0)
     p.add_argument("--variant", default="kivi")
+    p.add_argument("--solver-iterations", type=int, default=None, help="override SimCfg.solver_iterations")
+    p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
     p.add_argument("--estimator-epochs", type=int, default=None, help="override EstimatorTrainCfg.num_learning_epochs")
     p.add_argument("--estimator-mini-batches", type=int, default=None,
                    help="override EstimatorTrainCfg.num_mini_batches")
@@ -181,6 +185,8 @@ def main(argv=None) -> int:
         num_envs=n,
         steps=args.steps,
         sensors=args.sensors,
+        solver_iterations=env.cfg.sim.solver_iterations,
+        ls_iterations=env.cfg.sim.ls_iterations,
         build_s=round(build_s, 2),
         env_steps_per_s=round(args.steps * n / env_dt, 1),
         physics_steps_per_s=round(args.steps * n * env.cfg.sim.decimation / phys_dt, 1),

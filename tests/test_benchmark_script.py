@@ -10,7 +10,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     out = tmp_path / "bench.json"
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile",
-                     "--train-iterations", "1", "--out", str(out)])
+                     "--train-iterations", "1", "--solver-iterations", "8", "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
@@ -21,9 +21,31 @@ def test_benchmark_json_keys(tmp_path, capsys):
                 "step_profile_ms", "iteration_parts_s"):
         assert key in result, key
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
+    assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10)
     assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
     parts = result["step_profile_ms"]
     assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)
                                         - parts["total"]) < 1e-2
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
+
+
+def test_solver_iteration_caps_benchmark(tmp_path, capsys):
+    """benchmarks/solver_iterations.py: the default caps reproduce the converged reference; lower caps drift."""
+    import importlib.util
+
+    from tests.conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("_kivi_bench_solver", ROOT / "benchmarks" / "solver_iterations.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "caps.jsonl"
+    assert mod.main(["--device", "cpu", "--num-envs", "2", "--out", str(out)]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(rows) == 2 * len(mod.CAPS)
+    for row in rows:
+        assert row["physics_only_env_steps_per_s"] > 0
+        if (row["solver_iterations"], row["ls_iterations"]) == (10, 10):
+            assert row["base_pos_err_max_m"] < 1e-5, row
+        if row["solver_iterations"] == 2:
+            assert row["base_pos_err_max_m"] > 1e-5, "an iteration cap this low should not converge"

@@ -34,8 +34,10 @@ class SimCfg:
     seed: int = 0
     njmax: int = 256  # MuJoCo constraint rows per world (pyramidal cone: 4 rows per contact + limits)
     nconmax: int = 48  # MuJoCo contacts per world (heightfield contacts come several per geom)
-    solver_iterations: int = 10  # Newton-solver iterations of MuJoCo-Warp
-    ls_iterations: int = 10  # line-search iterations
+    # Newton-solver / line-search iteration caps of MuJoCo-Warp. 10/10 converges (bitwise equal to 50/50 over 1 s
+    # of random actions); 4/6 is 0.05-0.5 mm off after 1 s but no faster on CPU (benchmarks/solver_iterations.py).
+    solver_iterations: int = 10
+    ls_iterations: int = 10
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float = 0.01  # m, contact detection distance beyond touching (Newton's default 0.1 floods MuJoCo)
 
