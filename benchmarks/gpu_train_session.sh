@@ -3,7 +3,7 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. profile of one env step (4096 envs, default terrain, sensors) and training throughput (3 iterations);
 # 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
-# 3. leaves in $OUT (7 files): kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all sessions), kivi_tb_new.tgz
+# 3. leaves in $OUT (8 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all sessions), kivi_tb_new.tgz
 #    (this session's TensorBoard files), bench_profile_train.json, bench.log, train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
@@ -13,6 +13,13 @@ out=${OUT:-/tmp/out}; mkdir -p "$out"
 minutes=${MINUTES:-8}
 # Estimator update size (passes x env mini-batches per rollout), the same for the benchmark and the training.
 est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-2}")
+# Warp's CUDA kernel cache: the first compile of the env takes ~4 min on a fresh machine. The cubins of the
+# previous session come back as $OUT/warp_cuda_cache.tgz; kept here as .gpu/warp_cuda_cache.tgz (git-ignored) and
+# carried with the install call, they are restored before anything compiles (modules that changed recompile).
+cache=$(python3 -c "import warp as wp; wp.config.quiet = True; wp.init(); print(wp.config.kernel_cache_dir)")
+if [ -f .gpu/warp_cuda_cache.tgz ]; then
+  mkdir -p "$cache" && tar xzf .gpu/warp_cuda_cache.tgz -C "$cache" && echo "restored Warp CUDA cache into $cache"
+fi
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --profile --train-iterations 3 "${est[@]}" --out "$out/bench_profile_train.json" > "$out/bench.log" 2>&1
@@ -37,3 +44,5 @@ python3 scripts/training_curves.py --log-dir /tmp/gl/kivi --out "$out/kivi_curve
 # One archive for this session's event files (one per chunk): the device returns only a few files per call.
 (cd /tmp/gl/kivi && tar czf "$out/kivi_tb_new.tgz" events.out.tfevents.* 2>/dev/null)
 grep -E "Learning iteration|Mean reward|terrain_level:|Steps per second" "$out/train.log" | tail -12
+(cd "$cache" && find . \( -name "*.cubin" -o -name "*.ptx" -o -name "*.meta" \) | tar czf "$out/warp_cuda_cache.tgz" -T -)
+echo "Warp CUDA cache: $(du -h "$out/warp_cuda_cache.tgz" | cut -f1) (keep as .gpu/warp_cuda_cache.tgz for the next session)"
