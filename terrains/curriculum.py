@@ -95,12 +95,12 @@ class TerrainCurriculum:
     def mean_level_per_type(self) -> dict[str, torch.Tensor]:
         """Mean level (0-d float tensors on the device) of the envs on each terrain type present."""
         type_ids = self.env_type_ids
-        lv = self.levels.float()
-        out = {}
-        for t in dict.fromkeys(self.type_names):
-            mask = (type_ids == TERRAIN_TYPES.index(t)).float()
-            out[t] = (lv * mask).sum() / mask.sum().clamp(min=1.0)
-        return out
+        k = len(TERRAIN_TYPES)
+        sums = torch.zeros(k, device=self.device).index_add_(0, type_ids, self.levels.float())
+        ones = torch.ones(type_ids.shape[0], device=self.device)
+        counts = torch.zeros(k, device=self.device).index_add_(0, type_ids, ones)
+        means = sums / counts.clamp(min=1.0)  # a few kernels per step instead of seven per type
+        return {t: means[TERRAIN_TYPES.index(t)] for t in dict.fromkeys(self.type_names)}
 
     def _levels_like(self, saved_levels: torch.Tensor, saved_cols: torch.Tensor) -> torch.Tensor:
         """Levels ``(num_envs,)`` for this curriculum's columns, drawn from ``saved_levels`` of the same column."""
