@@ -171,32 +171,31 @@ class DepthSensor:
     ) -> torch.Tensor:
         """``reset`` for the envs where ``mask`` (bool ``(N,)``) is set, without a host synchronisation.
 
-        One render launch over all envs in which unmasked envs exit at once; ring, frames and latency of
-        unmasked envs are untouched. ``compact=False``: disturbances and writes run over all N envs (exact for any
-        mask). ``compact=True`` (the env's per-step resets, where few envs reset): the first ``reset_capacity``
-        masked envs (by index) are gathered, disturbed and scattered back, so the cost scales with the capacity,
-        not N; masked envs beyond it keep their frames and are counted in ``reset_overflow``. Returns ``frames``.
+        Ring, frames and latency of unmasked envs are untouched. ``compact=False``: one render launch over all envs
+        (unmasked ones exit at once), disturbances and writes over all N envs (exact for any mask).
+        ``compact=True`` (the env's per-step resets, where few envs reset): the first ``reset_capacity`` masked envs
+        (by index) are rendered, disturbed and scattered back, so the cost scales with the capacity, not N; masked envs beyond it keep their frames and are counted in ``reset_overflow``. Returns ``frames``.
         """
         n = self.num_envs
         if mask.shape != (n,) or mask.dtype != torch.bool:
             raise ValueError(f"mask must be a bool tensor of shape ({n},), got {mask.dtype} {tuple(mask.shape)}")
         mask = mask.to(self.device)
-        if compact and self.reset_capacity < n:
-            mask = self._compact_refill(mask, base_pos, base_quat)
+        compact = compact and self.reset_capacity < n
+        if compact:
+            mask = self._compact_refill(mask, base_pos, base_quat)  # the envs it refilled
         lat_cfg = self.cfg.disturbances.latency
         if lat_cfg.prob > 0.0 and lat_cfg.max_extra_steps > 0:
             extra = torch.randint(0, lat_cfg.max_extra_steps + 1, (n,), device=self.device, generator=self.generator)
             draw = torch.rand(n, device=self.device, generator=self.generator) < lat_cfg.prob
             new_latency = self.cfg.latency + extra * draw.long()
             self.latency.copy_(torch.where(mask, new_latency, self.latency))
-        if compact and self.reset_capacity < n:
-            return self.frames
-        ids = torch.where(mask, self._arange, -1).to(torch.int32)
-        depth = self._render(base_pos, base_quat, ids)
-        img = self._disturb_normalise(depth.clone(), self._norm)
-        m3 = mask.view(-1, 1, 1)
-        self.ring.copy_(torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring))
-        self.frames.copy_(torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames))
+        if not compact:
+            ids = torch.where(mask, self._arange, -1).to(torch.int32)
+            depth = self._render(base_pos, base_quat, ids)
+            img = self._disturb_normalise(depth.clone(), self._norm)
+            m3 = mask.view(-1, 1, 1)
+            self.ring.copy_(torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring))
+            self.frames.copy_(torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames))
         return self.frames
 
     def _compact_refill(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
@@ -209,7 +208,9 @@ class DepthSensor:
         env_of_slot = torch.full((k + 1,), n, dtype=torch.long, device=self.device)  # n = the scratch row
         env_of_slot.scatter_(0, slot, self._arange)
         env_of_slot = env_of_slot[:k]
-        depth = self._render(base_pos, base_quat, torch.where(take, self._arange, -1).to(torch.int32))
+        # One render launch over the k slots (unused ones, -1, exit), not over all N envs.
+        used = env_of_slot < n
+        depth = self._render(base_pos, base_quat, torch.where(used, env_of_slot, -1).to(torch.int32))
         gathered = depth[env_of_slot.clamp(max=n - 1)]  # (k, H, W); unused slots carry junk into the scratch row
         img = self._disturb_normalise(gathered, self._norm_k)
         self._ring_buf[:, env_of_slot] = img.unsqueeze(0)
