@@ -113,6 +113,34 @@ def make_train_cfg(
     }
 
 
+ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_mini_batches": "num_mini_batches"}
+"""Command-line flags (``--estimator-epochs``, ``--estimator-mini-batches``) -> :class:`EstimatorTrainCfg` fields."""
+
+
+def add_estimator_train_args(parser) -> None:
+    """Add ``--estimator-epochs`` and ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values)."""
+    parser.add_argument("--estimator-epochs", type=int, default=None,
+                        help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
+    parser.add_argument("--estimator-mini-batches", type=int, default=None,
+                        help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
+
+
+def estimator_train_overrides(args) -> dict:
+    """The ``estimator_train`` overrides of :func:`make_train_cfg` given by those flags (unset flags are left out).
+
+    Raises:
+        ValueError: naming the flag, for a value <= 0.
+    """
+    out = {}
+    for flag, field_name in ESTIMATOR_TRAIN_FLAGS.items():
+        value = getattr(args, flag)
+        if value is not None:
+            if value <= 0:
+                raise ValueError(f"--{flag.replace('_', '-')} must be > 0, got {value}")
+            out[field_name] = value
+    return out
+
+
 class KiViRunner(OnPolicyRunner):
     """rsl-rl ``OnPolicyRunner`` with KiVi checkpoints.
 

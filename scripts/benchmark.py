@@ -28,6 +28,7 @@ import sim  # noqa: E402,F401  (sets thread policy before torch)
 from sim.runtime import device_name, quiet_warp, resolve_device  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
 import torch  # noqa: E402
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
 
 
 def peak_memory_mb(device: str) -> float:
@@ -89,9 +90,8 @@ def time_physics_only(env, steps: int, device: str) -> float:
 def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner
 
-    est_train = {k: v for k, v in (("num_learning_epochs", args.estimator_epochs),
-                                   ("num_mini_batches", args.estimator_mini_batches)) if v is not None}
-    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), estimator_train=est_train)
+    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device),
+                         estimator_train=args.estimator_train)
     # Rollout: env stepping with policy inference (estimator + actor), no learning.
     policy = runner.get_inference_policy()
     obs = env.get_observations()
@@ -158,15 +158,17 @@ def main(argv=None) -> int:
     p.add_argument("--variant", default="kivi")
     p.add_argument("--solver-iterations", type=int, default=None, help="override SimCfg.solver_iterations")
     p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
-    p.add_argument("--estimator-epochs", type=int, default=None, help="override EstimatorTrainCfg.num_learning_epochs")
-    p.add_argument("--estimator-mini-batches", type=int, default=None,
-                   help="override EstimatorTrainCfg.num_mini_batches")
+    add_estimator_train_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
         p.error("--num-envs and --steps must be > 0")
+    try:
+        args.estimator_train = estimator_train_overrides(args)
+    except ValueError as err:
+        p.error(str(err))
     try:
         args.device = resolve_device(args.device)
     except ValueError as err:

@@ -34,6 +34,8 @@ from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
+
 VARIANTS = ("kivi", "no_kin", "no_memory", "gru", "blind")
 
 
@@ -50,10 +52,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
                         "fits, e.g. for time-boxed GPU sessions that resume later")
-    p.add_argument("--estimator-epochs", type=int, default=None,
-                   help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
-    p.add_argument("--estimator-mini-batches", type=int, default=None,
-                   help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
+    add_estimator_train_args(p)
     p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
                    help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
@@ -109,9 +108,10 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
     if args.max_minutes is not None and args.max_minutes <= 0:
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
-    for flag in ("estimator_epochs", "estimator_mini_batches"):
-        if getattr(args, flag) is not None and getattr(args, flag) <= 0:
-            raise SystemExit(f"train.py: --{flag.replace('_', '-')} must be > 0, got {getattr(args, flag)}")
+    try:
+        args.estimator_train = estimator_train_overrides(args)
+    except ValueError as err:
+        raise SystemExit(f"train.py: {err}") from None
     if args.resume is not None and not args.resume.is_file():
         raise SystemExit(f"train.py: --resume checkpoint {args.resume} does not exist")
     if cpu and shrunk and verbose:
@@ -241,10 +241,8 @@ def main(argv=None) -> int:
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
               f"terrain={args.terrain}, variant={args.variant}; logs and checkpoints in {log_dir}"
               + (" (rank 0 writes them)" if info.is_distributed else ""))
-        est_train = {k: v for k, v in (("num_learning_epochs", args.estimator_epochs),
-                                       ("num_mini_batches", args.estimator_mini_batches)) if v is not None}
         runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
-                             save_interval=args.save_interval, estimator_train=est_train,
+                             save_interval=args.save_interval, estimator_train=args.estimator_train,
                              resume=str(args.resume) if args.resume is not None else None)
         if args.resume is not None:
             print(f"{tag} resumed {args.resume} at iteration {runner.current_learning_iteration}")

@@ -117,6 +117,8 @@ def test_train_cfg_defaults():
     assert cfg["obs_groups"]["critic"] == ["critic"] and "estimator_depth" not in make_train_cfg("blind")["obs_groups"]
     with pytest.raises(KeyError):
         make_train_cfg("nope")
+    with pytest.raises(ValueError, match="num_mini_batches must be an int >= 1"):
+        make_train_cfg("kivi", estimator_train={"num_mini_batches": 0})
 
 
 def test_inference_and_export_match_actor(tmp_path):

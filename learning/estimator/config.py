@@ -128,6 +128,10 @@ class EstimatorTrainCfg:
             self.loss = EstimatorLossCfg(**self.loss)
         if self.depth_dtype not in ("float16", "uint8", "float32"):
             raise ValueError(f"EstimatorTrainCfg.depth_dtype must be float16/uint8/float32, got '{self.depth_dtype}'")
+        for name in ("num_learning_epochs", "num_mini_batches"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"EstimatorTrainCfg.{name} must be an int >= 1, got {value!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
