@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # One GPU training session (issue 6), run by the device tool after install.sh, in the repo root:
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
-# 1. profile of one env step (4096 envs, default terrain, sensors) and training throughput (3 iterations);
+# 1. (unless SKIP_BENCH=1) the estimator update alone, a profile of one env step (4096 envs, default terrain,
+#    sensors) with training throughput (3 iterations), and stepping with solver caps 4 / 6;
 # 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
-# 3. leaves in $OUT (8 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all sessions), kivi_tb_new.tgz
-#    (this session's TensorBoard files), bench_profile_train.json, bench.log, train.log.
+# 3. leaves in $OUT (7 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
+#    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
+#    bench_profile_train.json, bench_caps_4_6.json, bench.log), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
@@ -21,9 +23,21 @@ if [ -f .gpu/warp_cuda_cache.tgz ]; then
   mkdir -p "$cache" && tar xzf .gpu/warp_cuda_cache.tgz -C "$cache" && echo "restored Warp CUDA cache into $cache"
 fi
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
+  b=/tmp/bench; mkdir -p $b
+  # The estimator update alone (no env, seconds): distinct-frame CNN vs every frame, at 2 and 1 env mini-batches.
+  for mb in 2 1; do
+    timeout 120 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
+      --mini-batches $mb >> $b/estimator_update.jsonl 2>> $b/bench.log
+  done
+  cat $b/estimator_update.jsonl
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --profile --train-iterations 3 "${est[@]}" --out "$out/bench_profile_train.json" > "$out/bench.log" 2>&1
-  echo "bench rc=$?"; grep "^|" "$out/bench.log"; tail -c 600 "$out/bench_profile_train.json"
+    --profile --train-iterations 3 "${est[@]}" --out $b/bench_profile_train.json >> $b/bench.log 2>&1
+  echo "bench rc=$?"; grep "^|" $b/bench.log; tail -c 600 $b/bench_profile_train.json
+  # MuJoCo-Warp's iteration caps 4 / 6 instead of 10 / 10 (stepping only; kernels are cached by now).
+  timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
+    --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
+  echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
+  (cd $b && tar czf "$out/bench.tgz" *)
 fi
 # Resume from this machine's newest checkpoint (an earlier call on the same warm machine), else the committed one.
 resume=()

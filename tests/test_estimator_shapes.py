@@ -83,3 +83,24 @@ def test_missing_estimator_set_is_named():
     del groups["estimator_depth"]
     with pytest.raises(KeyError, match="estimator_depth"):
         EstimatorDims.from_obs(env.get_observations(), groups, get_variant("kivi"))
+
+
+@pytest.mark.parametrize("heads", [1, 2])
+def test_pre_norm_layer_matches_torch_layer(heads):
+    """The lean layer forward of the memory transformer equals nn.TransformerEncoderLayer (values and grads)."""
+    from learning.estimator.memory_transformer import pre_norm_layer
+
+    torch.manual_seed(0)
+    layer = torch.nn.TransformerEncoderLayer(32, heads, dim_feedforward=128, dropout=0.0, activation="gelu",
+                                             batch_first=True, norm_first=True).double()
+    x = torch.randn(5, 20, 32, dtype=torch.float64, requires_grad=True)
+    ours = pre_norm_layer(layer, x)
+    ours.square().sum().backward()
+    grads = [x.grad.clone()] + [p.grad.clone() for p in layer.parameters()]
+    x.grad = None
+    layer.zero_grad()
+    ref = layer(x)
+    ref.square().sum().backward()
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12)
+    for g, r in zip(grads, [x.grad] + [p.grad for p in layer.parameters()]):
+        torch.testing.assert_close(g, r, rtol=1e-9, atol=1e-11)

@@ -11,6 +11,39 @@ from learning.estimator.kinesthetic import KinestheticModule
 from learning.estimator.visuospatial import VisuospatialModule
 
 
+def distinct_frame_sources(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where a segment's depth input repeats the previous step's.
+
+    Args:
+        depth: ``(T, B, C, H, W)``.
+
+    Returns:
+        ``(distinct (K,), source (T * B,))`` flat ``t * B + b`` indices: the K steps whose frames differ from the
+        step before (every env's step 0 counts as new), and for every step the distinct step it repeats.
+    """
+    T, B = depth.shape[:2]
+    new = torch.ones(T, B, dtype=torch.bool, device=depth.device)
+    new[1:] = (depth[1:] != depth[:-1]).flatten(2).any(dim=2)
+    steps = torch.arange(T, device=depth.device).view(T, 1).expand(T, B)
+    last_new = torch.where(new, steps, 0).cummax(dim=0).values  # latest t' <= t whose frame was new
+    source = (last_new * B + torch.arange(B, device=depth.device)).flatten()
+    return new.flatten().nonzero().squeeze(1), source
+
+
+def encode_distinct_frames(encoder: nn.Module, depth: torch.Tensor) -> torch.Tensor:
+    """``encoder`` over ``depth (T, B, C, H, W)`` evaluated once per distinct frame, gathered back to ``(T * B, ...)``.
+
+    Equal to ``encoder(depth.reshape(T * B, C, H, W))`` (the gather's backward sums the gradients of the repeats);
+    at 10 Hz depth and a 50 Hz policy it runs the CNN on about a fifth of the frames.
+    """
+    T, B = depth.shape[:2]
+    distinct, source = distinct_frame_sources(depth)
+    encoded = encoder(depth.reshape(T * B, *depth.shape[2:])[distinct])
+    position = torch.empty(T * B, dtype=torch.long, device=depth.device)
+    position[distinct] = torch.arange(distinct.numel(), device=depth.device)
+    return encoded[position[source]]
+
+
 class Estimator(nn.Module):
     """Maps ``o^H (.., L, D)`` (+ ``depth (.., C, H, W)`` and a recurrent state) to the actor features.
 
@@ -80,7 +113,10 @@ class Estimator(nn.Module):
             if depth is None:
                 raise ValueError("Estimator with use_vision=True needs depth (T, B, C, H, W)")
             vs = self.visuospatial
-            proprio, visual = vs.tokenize(h, depth.reshape(T * B, *depth.shape[2:]))
+            if T > 1:  # a segment: encode each distinct frame once (depth arrives at 10 Hz, the policy runs at 50)
+                proprio, visual = vs.proprio_encoder(h), encode_distinct_frames(vs.depth_encoder, depth)
+            else:
+                proprio, visual = vs.tokenize(h, depth.reshape(T * B, *depth.shape[2:]))
             if vs.state_shape is None:  # stateless transformer: all steps at once
                 fused, _ = vs.step(proprio, visual, None)
             else:

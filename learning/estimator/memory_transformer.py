@@ -4,6 +4,25 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
+
+
+def pre_norm_layer(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.Tensor:
+    """``layer(x)`` for a pre-norm, GELU, dropout-free ``batch_first`` layer, ``x (B, S, d)``, in a dozen ops.
+
+    Same parameters and result as ``nn.TransformerEncoderLayer.forward``, without its per-call checks and the
+    generic multi-head-attention path: the estimator's update runs it 24 steps x 2 layers per mini-batch, where
+    the number of dispatched ops (not the arithmetic on 20 tokens of width 32) sets the time.
+    """
+    B, S, d = x.shape
+    attn = layer.self_attn
+    heads = attn.num_heads
+    h = F.layer_norm(x, (d,), layer.norm1.weight, layer.norm1.bias, layer.norm1.eps)
+    q, k, v = F.linear(h, attn.in_proj_weight, attn.in_proj_bias).view(B, S, 3, heads, d // heads).permute(2, 0, 3, 1, 4)
+    a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, S, d)
+    x = x + F.linear(a, attn.out_proj.weight, attn.out_proj.bias)
+    h = F.layer_norm(x, (d,), layer.norm2.weight, layer.norm2.bias, layer.norm2.eps)
+    return x + layer.linear2(F.gelu(layer.linear1(h)))
 
 
 class MemoryTransformer(nn.Module):
@@ -39,7 +58,9 @@ class MemoryTransformer(nn.Module):
             if memory is None:
                 raise ValueError("MemoryTransformer: memory tokens (B, M, d) are required when num_memory > 0")
             tokens.append(memory)
-        x = self.encoder(torch.cat(tokens, dim=1) + self.pos_embedding)
+        x = torch.cat(tokens, dim=1) + self.pos_embedding
+        for layer in self.encoder.layers:
+            x = pre_norm_layer(layer, x)
         proprio_out = self.out_norm(x[:, 0])
         visual_out = self.out_norm(x[:, 1 : 1 + self.num_visual])
         memory_out = self.memory_norm(x[:, 1 + self.num_visual :]) if self.num_memory > 0 else None

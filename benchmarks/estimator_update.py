@@ -1,0 +1,112 @@
+"""Cost of one estimator update (truncated BPTT over the rollout segments) on synthetic rollout data.
+
+    python benchmarks/estimator_update.py [--device cuda] [--num-envs 4096] [--epochs 5] [--mini-batches 2]
+
+The kivi estimator at the env's dimensions (45-d o_t, 10-step history, 2 x 48 x 64 depth, 187-point height scan,
+4 x 9 foot scan), a 24-step rollout whose depth changes every 5 steps (10 Hz depth, 50 Hz policy), timed
+``EstimatorTrainer.update`` (after one warm-up update) with the distinct-frame CNN encoding and, for comparison,
+with the CNN over every step's frames. One JSON object to stdout and ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from unittest import mock
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from learning.estimator import Estimator, EstimatorDims, EstimatorTrainCfg  # noqa: E402
+from learning.estimator import estimator as estimator_module  # noqa: E402
+from learning.estimator.rollout import EstimatorRollout  # noqa: E402
+from learning.estimator.trainer import EstimatorTrainer  # noqa: E402
+from learning.variants import get_variant  # noqa: E402
+
+DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 48, 64),
+                     height_scan_dim=187, foot_scan_dim=36)
+GROUPS = {"estimator_history": "h", "estimator_depth": "d", "estimator_explicit": "e",
+          "estimator_height_scan": "s", "estimator_foot_scan": "f", "estimator_next_obs": "p"}
+
+
+def synthetic_rollout(n: int, steps: int, depth_period: int, device: str) -> tuple[Estimator, EstimatorRollout]:
+    torch.manual_seed(0)
+    est = Estimator(get_variant("kivi"), DIMS).to(device).train()
+    ro = EstimatorRollout(n, steps, DIMS, GROUPS, est.state_shape, "float16", device)
+    ro.history.normal_()
+    ro.explicit.normal_()
+    ro.next_obs.normal_()
+    ro.height_scan.uniform_(-0.5, 0.5)  # type: ignore[union-attr]
+    ro.foot_scan.uniform_(-0.5, 0.5)  # type: ignore[union-attr]
+    ro.dones.copy_(torch.rand(steps, n, device=device) < 0.005)
+    frames = torch.rand(steps // depth_period + 1, n, *DIMS.depth_shape, device=device)  # type: ignore[misc]
+    for t in range(steps):
+        ro.depth[t].copy_(frames[t // depth_period])  # type: ignore[index]
+    ro.initial_state.copy_(est.initial_state(n))  # type: ignore[union-attr]
+    return est, ro
+
+
+def every_frame(encoder, depth):
+    """The reference path: the CNN over all T * B frames."""
+    return encoder(depth.reshape(-1, *depth.shape[2:]))
+
+
+def time_update(trainer: EstimatorTrainer, ro: EstimatorRollout, device: str, repeats: int) -> float:
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    trainer.update(ro)  # warm-up (allocator, kernels)
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        trainer.update(ro)
+    sync()
+    return (time.perf_counter() - t0) / repeats
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--num-envs", type=int, default=None, help="default 4096 on CUDA, 64 on CPU")
+    p.add_argument("--steps", type=int, default=24)
+    p.add_argument("--depth-period", type=int, default=5, help="policy steps per depth frame")
+    p.add_argument("--epochs", type=int, default=5)
+    p.add_argument("--mini-batches", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    n = args.num_envs or (4096 if args.device.startswith("cuda") else 64)
+    if args.device.startswith("cuda") and torch.cuda.is_available():
+        torch.cuda.reset_peak_memory_stats()
+        name = torch.cuda.get_device_name()
+    elif args.device.startswith("cuda"):
+        raise SystemExit("estimator_update.py: --device cuda but torch sees no GPU")
+    else:
+        name = f"CPU ({os.cpu_count()} cores)"
+    est, ro = synthetic_rollout(n, args.steps, args.depth_period, args.device)
+    cfg = EstimatorTrainCfg(num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
+    result = dict(device=name, num_envs=n, steps=args.steps, depth_period=args.depth_period, epochs=args.epochs,
+                  mini_batches=args.mini_batches)
+    result["update_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
+    with mock.patch.object(estimator_module, "encode_distinct_frames", every_frame):
+        result["update_every_frame_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
+    grad_steps = args.epochs * args.mini_batches
+    result["grad_step_s"] = result["update_s"] / grad_steps
+    result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]
+    if args.device.startswith("cuda"):
+        result["peak_memory_gb"] = torch.cuda.max_memory_allocated() / 1e9
+    line = json.dumps(result)
+    print(line)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(line + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
