@@ -18,7 +18,7 @@ est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_
 # Warp's CUDA kernel cache: the first compile of the env takes ~4 min on a fresh machine. The cubins of the
 # previous session come back as $OUT/warp_cuda_cache.tgz; kept here as .gpu/warp_cuda_cache.tgz (git-ignored) and
 # carried with the install call, they are restored before anything compiles (modules that changed recompile).
-cache=$(python3 -c "import warp as wp; wp.config.quiet = True; wp.init(); print(wp.config.kernel_cache_dir)")
+cache=$(python3 -c "import warp as wp; wp.config.quiet = True; wp.init(); print(wp.config.kernel_cache_dir)" | tail -1)
 if [ -f .gpu/warp_cuda_cache.tgz ]; then
   mkdir -p "$cache" && tar xzf .gpu/warp_cuda_cache.tgz -C "$cache" && echo "restored Warp CUDA cache into $cache"
 fi

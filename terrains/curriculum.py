@@ -151,7 +151,7 @@ class TerrainCurriculum:
         self.levels.copy_(levels)
         self.cols.copy_(cols)
         if "generator_state" in state:
-            saved = state["generator_state"]
+            saved = state["generator_state"].to("cpu", torch.uint8)  # torch.load(map_location="cuda") moves it
             if saved.numel() == self.generator.get_state().numel():
                 self.generator.set_state(saved)
             else:  # a CUDA (Philox) state into a CPU generator or the reverse: streams do not transfer
