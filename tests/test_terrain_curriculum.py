@@ -101,6 +101,14 @@ def test_state_dict_round_trip(terrain):
         cur.levels[:] = ROWS - 1
         cur.update(ids, torch.full((32,), TILE), torch.full((32,), 1.0))
     assert torch.equal(a.levels, b.levels)
+    # torch.load(map_location=...) may hand the state back on another device or as another dtype (a CUDA resume
+    # got a cuda ByteTensor, which Generator.set_state refuses): it is converted, the stream continues.
+    c = TerrainCurriculum(terrain, num_envs=32, device="cpu", seed=99)
+    c.load_state_dict(dict(a.state_dict(), generator_state=a.state_dict()["generator_state"].long()))
+    for cur in (a, c):
+        cur.levels[:] = ROWS - 1
+        cur.update(ids, torch.full((32,), TILE), torch.full((32,), 1.0))
+    assert torch.equal(a.levels, c.levels)
     with pytest.raises(ValueError, match="disagree"):
         TerrainCurriculum(terrain, num_envs=8).load_state_dict(dict(state, cols=state["cols"][:5]))
     bad = dict(state, levels=torch.full((32,), ROWS))
