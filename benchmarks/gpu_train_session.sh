@@ -46,8 +46,9 @@ if [ -n "$newest" ]; then resume=(--resume "$newest")
 elif [ -f checkpoints/kivi.pt ]; then resume=(--resume checkpoints/kivi.pt); fi
 echo "resume: ${resume[*]:-none}"
 # Iterations are bounded by time: chunks of 20 iterations, each ending with a checkpoint, while they fit in
-# MINUTES (train.py --max-minutes); `timeout` is only the safety net. The newest checkpoint is kept.
-timeout $((minutes * 60 + 120)) python3 scripts/train.py --num-envs 4096 --max-iterations 100000 --save-interval 20 \
+# MINUTES (train.py --max-minutes, counted from the end of the env build); `timeout` is only the safety net, with
+# room for the build (a fresh machine compiles the kernels for ~4 min when SKIP_BENCH=1). The newest checkpoint is kept.
+timeout $((minutes * 60 + 360)) python3 scripts/train.py --num-envs 4096 --max-iterations 100000 --save-interval 20 \
   --max-minutes "$minutes" "${est[@]}" --log-dir /tmp/gl "${resume[@]}" > "$out/train.log" 2>&1
 echo "train rc=$?"
 last=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
