@@ -149,6 +149,8 @@ def run(env, policy, args) -> int:
     obs = env.get_observations()
     start = env.base_pos.clone()
     falls = torch.zeros(n, dtype=torch.long, device=env.device)
+    lin_err = torch.zeros(n, device=env.device)  # sums over the steps of |v_xy - cmd_xy| (m/s), |w_z - cmd| (rad/s)
+    yaw_err = torch.zeros(n, device=env.device)
     frames = 0
 
     def frame(k: int) -> None:
@@ -173,6 +175,8 @@ def run(env, policy, args) -> int:
             policy.reset(dones)
             fell = dones & ~extras["time_outs"]
             falls += fell.long()
+            lin_err += torch.norm(env.base_lin_vel[:, :2] - env.commands[:, :2], dim=1)
+            yaw_err += (env.base_ang_vel[:, 2] - env.commands[:, 2]).abs()
             start = torch.where(dones[:, None], env.base_pos, start)  # distance restarts after a reset
             if k % every == 0:
                 frame(k)
@@ -192,6 +196,9 @@ def run(env, policy, args) -> int:
         usd.close()
         print(f"[play] usd: {args.usd} ({usd.frames} time samples at {fps:g} fps)")
     print(f"[play] {steps} steps in {time.perf_counter() - t0:.1f} s; falls per env {falls.tolist()}")
+    fmt = lambda t: "[" + ", ".join(f"{v:.3f}" for v in (t / steps).tolist()) + "]"  # noqa: E731
+    print(f"[play] tracking error (mean over the run) per env: |v_xy - cmd| {fmt(lin_err)} m/s, "
+          f"|w_z - cmd| {fmt(yaw_err)} rad/s")
     return 0
 
 

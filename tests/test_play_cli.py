@@ -28,6 +28,13 @@ def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):
     assert rc == 0
     text = capsys.readouterr().out
     assert "env 1: distance" in text and "terrain level" in text and "falls" in text
+    import re
+
+    m = re.search(r"\|v_xy - cmd\| \[([^\]]*)\] m/s, \|w_z - cmd\| \[([^\]]*)\] rad/s", text)
+    assert m, "no tracking-error line"
+    for group in m.groups():
+        errors = [float(v) for v in group.split(",")]
+        assert len(errors) == 2 and all(0.0 <= e < 5.0 for e in errors), errors
     expected = 1 + 20 // 2  # initial frame + every 2nd of 20 policy steps
     cap = cv2.VideoCapture(str(video))
     assert cap.isOpened()
