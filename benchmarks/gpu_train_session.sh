@@ -4,6 +4,7 @@
 # 1. (unless SKIP_BENCH=1) the estimator update alone, a profile of one env step (4096 envs, default terrain,
 #    sensors) with training throughput (3 iterations), and stepping with solver caps 4 / 6;
 # 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
+#    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT (7 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
 #    bench_profile_train.json, bench_caps_4_6.json, bench.log), train.log.
@@ -48,9 +49,30 @@ echo "resume: ${resume[*]:-none}"
 # Iterations are bounded by time: chunks of 20 iterations, each ending with a checkpoint, while they fit in
 # MINUTES (train.py --max-minutes, counted from the end of the env build); `timeout` is only the safety net, with
 # room for the build (a fresh machine compiles the kernels for ~4 min when SKIP_BENCH=1). The newest checkpoint is kept.
-timeout $((minutes * 60 + 360)) python3 scripts/train.py --num-envs 4096 --max-iterations 100000 --save-interval 20 \
-  --max-minutes "$minutes" "${est[@]}" --log-dir /tmp/gl "${resume[@]}" > "$out/train.log" 2>&1
-echo "train rc=$?"
+train_args=(--num-envs 4096 --max-iterations 100000 --save-interval 20 "${est[@]}" --log-dir /tmp/gl)
+if [ "${DISTRIBUTED:-0}" = 1 ]; then
+  # Issue 8 on a one-GPU machine: the same run through torchrun (one process, NCCL, rank-0 logging/checkpoints).
+  # Should it fail, the plain run takes the time that is left (the kernels are compiled by then).
+  t_start=$(date +%s)
+  timeout $((minutes * 60 + 360)) python3 -m torch.distributed.run --standalone --nproc-per-node 1 \
+    scripts/train.py --distributed "${train_args[@]}" --max-minutes "$minutes" "${resume[@]}" > "$out/train.log" 2>&1
+  rc=$?; echo "torchrun --nproc-per-node 1 rc=$rc"
+  if [ $rc != 0 ]; then
+    left=$(( minutes * 60 + 300 - ($(date +%s) - t_start) ))  # what the run had left, the build counted as ~300 s
+    grep -E "Error|error" "$out/train.log" | tail -5
+    newest=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1); [ -n "$newest" ] && resume=(--resume "$newest")
+    if [ $left -gt 60 ]; then
+      mv "$out/train.log" /tmp/train_torchrun.log
+      timeout $((left + 120)) python3 scripts/train.py "${train_args[@]}" --max-minutes "$(( left / 60 ))" \
+        "${resume[@]}" > "$out/train.log" 2>&1
+      echo "plain train rc=$?"
+    fi
+  fi
+else
+  timeout $((minutes * 60 + 360)) python3 scripts/train.py "${train_args[@]}" --max-minutes "$minutes" "${resume[@]}" \
+    > "$out/train.log" 2>&1
+  echo "train rc=$?"
+fi
 last=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
 [ -n "$last" ] && cp "$last" "$out/kivi.pt"
 # Curves over all sessions: the committed event files of earlier sessions (checkpoints/kivi_tb/) + this one.
