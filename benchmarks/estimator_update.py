@@ -5,7 +5,7 @@
 The kivi estimator at the env's dimensions (45-d o_t, 10-step history, 2 x 48 x 64 depth, 187-point height scan,
 4 x 9 foot scan), a 24-step rollout whose depth changes every 5 steps (10 Hz depth, 50 Hz policy), timed
 ``EstimatorTrainer.update`` (after one warm-up update) with the distinct-frame CNN encoding and, for comparison,
-with the CNN over every step's frames. One JSON object to stdout and ``--out``.
+with the CNN over every step's frames and (``--compile-step``) with the ``torch.compile``-d transformer step. One JSON object to stdout and ``--out``.
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ def synthetic_rollout(n: int, steps: int, depth_period: int, device: str) -> tup
     frames = torch.rand(steps // depth_period + 1, n, *DIMS.depth_shape, device=device)  # type: ignore[misc]
     for t in range(steps):
         ro.depth[t].copy_(frames[t // depth_period])  # type: ignore[index]
-    ro.initial_state.copy_(est.initial_state(n))  # type: ignore[union-attr]
+    with torch.no_grad():  # recorded data, like the rollout's (no autograd path into the estimator)
+        ro.initial_state.copy_(est.initial_state(n))  # type: ignore[union-attr]
     return est, ro
 
 
@@ -78,6 +79,8 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=5)
     p.add_argument("--mini-batches", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--compile-step", action="store_true",
+                   help="also time the update with EstimatorTrainCfg.compile_step (compiling is in the warm-up)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     n = args.num_envs or (4096 if args.device.startswith("cuda") else 64)
@@ -95,6 +98,13 @@ def main(argv=None) -> int:
     result["update_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
     with mock.patch.object(estimator_module, "encode_distinct_frames", every_frame):
         result["update_every_frame_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
+    if args.compile_step:
+        t0 = time.perf_counter()
+        compiled = EstimatorTrainer(est, EstimatorTrainCfg(num_learning_epochs=args.epochs,
+                                                           num_mini_batches=args.mini_batches, compile_step=True))
+        result["update_compiled_s"] = time_update(compiled, ro, args.device, args.repeats)
+        result["compiled_warmup_and_timing_s"] = time.perf_counter() - t0
+        result["speedup_compiled_vs_eager"] = result["update_s"] / result["update_compiled_s"]
     grad_steps = args.epochs * args.mini_batches
     result["grad_step_s"] = result["update_s"] / grad_steps
     result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]

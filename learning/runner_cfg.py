@@ -118,11 +118,14 @@ ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_m
 
 
 def add_estimator_train_args(parser) -> None:
-    """Add ``--estimator-epochs`` and ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values)."""
+    """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values)
+    and ``--estimator-compile`` (``EstimatorTrainCfg.compile_step``)."""
     parser.add_argument("--estimator-epochs", type=int, default=None,
                         help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
     parser.add_argument("--estimator-mini-batches", type=int, default=None,
                         help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
+    parser.add_argument("--estimator-compile", action="store_true",
+                        help="torch.compile the memory-transformer step of the estimator update")
 
 
 def estimator_train_overrides(args) -> dict:
@@ -138,6 +141,8 @@ def estimator_train_overrides(args) -> dict:
             if value <= 0:
                 raise ValueError(f"--{flag.replace('_', '-')} must be > 0, got {value}")
             out[field_name] = value
+    if getattr(args, "estimator_compile", False):
+        out["compile_step"] = True
     return out
 
 

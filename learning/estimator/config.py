@@ -122,6 +122,10 @@ class EstimatorTrainCfg:
     """Storage dtype of depth in the estimator rollout: "float16" (default, 2 B/px) or "uint8" (1 B/px, 1/255
     quantisation of the [0, 1] depth) or "float32"."""
     loss: EstimatorLossCfg = field(default_factory=EstimatorLossCfg)
+    compile_step: bool = False
+    """``torch.compile`` the visuospatial step (memory transformer) that the truncated BPTT runs once per rollout
+    step: fewer, fused kernels for a loop that is bound by dispatched ops. The first update compiles (seconds to
+    a minute); the rollout's inference path stays eager."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):

@@ -92,6 +92,7 @@ class Estimator(nn.Module):
         state: torch.Tensor | None,
         dones: torch.Tensor | None = None,
         decode: bool = True,
+        step_fn=None,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
         """Run ``T`` steps for ``B`` envs.
 
@@ -101,6 +102,7 @@ class Estimator(nn.Module):
             state: ``(B, *state_shape)`` state before step 0, None if stateless.
             dones: ``(T, B)``; where ``dones[t]`` != 0 the state is reset after step ``t``.
             decode: also compute the decoder outputs (o_next_hat, s_hat, f_hat) needed for the loss.
+            step_fn: replaces ``visuospatial.step`` in the loop over steps (e.g. its ``torch.compile``-d version).
 
         Returns:
             ``(outputs, state after the last step)``; outputs are ``(T, B, ...)``.
@@ -123,8 +125,9 @@ class Estimator(nn.Module):
                 proprio = proprio.view(T, B, *proprio.shape[1:])
                 visual = visual.view(T, B, *visual.shape[1:])
                 steps = []
+                step = step_fn or vs.step
                 for t in range(T):
-                    fused_t, state = vs.step(proprio[t], visual[t], state)
+                    fused_t, state = step(proprio[t], visual[t], state)
                     steps.append(fused_t)
                     if dones is not None:
                         state = vs.reset_state(state, dones[t])

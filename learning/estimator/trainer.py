@@ -26,11 +26,13 @@ class EstimatorTrainer:
         self.world_size = world_size
         self.grad_reduce_bucket_mb = grad_reduce_bucket_mb
         self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate)
+        vs = estimator.visuospatial
+        self.step_fn = torch.compile(vs.step) if cfg.compile_step and vs is not None and vs.state_shape else None
 
     def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Forward one mini-batch of segments and return ``(total loss, terms)``."""
         out, _ = self.estimator.forward_sequence(
-            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True
+            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True, step_fn=self.step_fn
         )
         return estimator_loss(out, batch, self.cfg.loss)
 
