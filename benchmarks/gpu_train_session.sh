@@ -15,7 +15,10 @@ export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 minutes=${MINUTES:-8}
 # Estimator update size (passes x env mini-batches per rollout), the same for the benchmark and the training.
-est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-2}")
+# EST_COMPILE=1: torch.compile the transformer step (H100, estimator update alone: 0.66 -> 0.51 s; not yet run in a
+# full GPU training loop, so opt-in; the benchmark's 3 training iterations show whether it holds there).
+est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-1}")
+[ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
 # Warp's CUDA kernel cache: the first compile of the env takes ~4 min on a fresh machine. The cubins of the
 # previous session come back as $OUT/warp_cuda_cache.tgz; kept here as .gpu/warp_cuda_cache.tgz (git-ignored) and
 # carried with the install call, they are restored before anything compiles (modules that changed recompile).
@@ -28,7 +31,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # The estimator update alone (no env, seconds): distinct-frame CNN vs every frame, at 2 and 1 env mini-batches.
   for mb in 2 1; do
     timeout 120 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
-      --mini-batches $mb >> $b/estimator_update.jsonl 2>> $b/bench.log
+      --mini-batches $mb --compile-step >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
   cat $b/estimator_update.jsonl
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
