@@ -26,6 +26,10 @@ cache=$(python3 -c "import warp as wp; wp.config.quiet = True; wp.init(); print(
 if [ -f .gpu/warp_cuda_cache.tgz ]; then
   mkdir -p "$cache" && tar xzf .gpu/warp_cuda_cache.tgz -C "$cache" && echo "restored Warp CUDA cache into $cache"
 fi
+save_cache() {  # written as soon as the kernels are built, so a call cut short later still returns it
+  (cd "$cache" && find . \( -name "*.cubin" -o -name "*.ptx" -o -name "*.meta" \) | tar czf "$out/warp_cuda_cache.tgz" -T -)
+  echo "Warp CUDA cache: $(du -h "$out/warp_cuda_cache.tgz" | cut -f1) (keep as .gpu/warp_cuda_cache.tgz for the next session)"
+}
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   b=/tmp/bench; mkdir -p $b
   # The estimator update alone (no env, seconds): distinct-frame CNN vs every frame, at 2 and 1 env mini-batches.
@@ -42,6 +46,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
     --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
   echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
   (cd $b && tar czf "$out/bench.tgz" *)
+  save_cache
 fi
 # Resume from this machine's newest checkpoint (an earlier call on the same warm machine), else the committed one.
 resume=()
@@ -84,5 +89,4 @@ python3 scripts/training_curves.py --log-dir /tmp/gl/kivi --out "$out/kivi_curve
 # One archive for this session's event files (one per chunk): the device returns only a few files per call.
 (cd /tmp/gl/kivi && tar czf "$out/kivi_tb_new.tgz" events.out.tfevents.* 2>/dev/null)
 grep -E "Learning iteration|Mean reward|terrain_level:|Steps per second" "$out/train.log" | tail -12
-(cd "$cache" && find . \( -name "*.cubin" -o -name "*.ptx" -o -name "*.meta" \) | tar czf "$out/warp_cuda_cache.tgz" -T -)
-echo "Warp CUDA cache: $(du -h "$out/warp_cuda_cache.tgz" | cut -f1) (keep as .gpu/warp_cuda_cache.tgz for the next session)"
+save_cache
