@@ -124,8 +124,8 @@ class EstimatorTrainCfg:
     loss: EstimatorLossCfg = field(default_factory=EstimatorLossCfg)
     compile_step: bool = False
     """``torch.compile`` the visuospatial step (memory transformer) that the truncated BPTT runs once per rollout
-    step: fewer, fused kernels for a loop that is bound by dispatched ops. The first update compiles (seconds to
-    a minute); the rollout's inference path stays eager."""
+    step: fewer, fused kernels (layer norms, residuals, bias gradients) in the 24-step loop. The first update
+    compiles (about 24 s on an H100); the rollout's inference path stays eager."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):

@@ -11,8 +11,8 @@ def pre_norm_layer(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.
     """``layer(x)`` for a pre-norm, GELU, dropout-free ``batch_first`` layer, ``x (B, S, d)``, in a dozen ops.
 
     Same parameters and result as ``nn.TransformerEncoderLayer.forward``, without its per-call checks and the
-    generic multi-head-attention path: the estimator's update runs it 24 steps x 2 layers per mini-batch, where
-    the number of dispatched ops (not the arithmetic on 20 tokens of width 32) sets the time.
+    generic multi-head-attention path: the estimator's update runs it 24 steps x 2 layers per mini-batch, so every
+    op it saves is saved 48 times (and again in the backward pass).
     """
     B, S, d = x.shape
     attn = layer.self_attn
