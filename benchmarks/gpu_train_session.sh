@@ -3,7 +3,7 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. (unless SKIP_BENCH=1) the estimator update alone, a profile of one env step (4096 envs, default terrain,
 #    sensors) with training throughput (3 iterations), and stepping with solver caps 4 / 6;
-# 2. trains kivi for MINUTES, resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
+# 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT (7 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
@@ -32,8 +32,8 @@ save_cache() {  # written as soon as the kernels are built, so a call cut short 
 }
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   b=/tmp/bench; mkdir -p $b
-  # The estimator update alone (no env, seconds): distinct-frame CNN vs every frame, at 2 and 1 env mini-batches.
-  for mb in 2 1; do
+  # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step.
+  for mb in ${EST_BENCH_MINI_BATCHES:-1}; do
     timeout 120 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
       --mini-batches $mb --compile-step >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
@@ -48,6 +48,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
 fi
+if [ "$minutes" = 0 ]; then echo "MINUTES=0: benchmark only, no training"; exit 0; fi
 # Resume from this machine's newest checkpoint (an earlier call on the same warm machine), else the committed one.
 resume=()
 newest=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1)
