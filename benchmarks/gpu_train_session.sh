@@ -19,9 +19,10 @@ minutes=${MINUTES:-8}
 # full GPU training loop, so opt-in; the benchmark's 3 training iterations show whether it holds there).
 est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-1}")
 [ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
-# Warp's CUDA kernel cache: the first compile of the env takes ~4 min on a fresh machine. The cubins of the
-# previous session come back as $OUT/warp_cuda_cache.tgz; kept here as .gpu/warp_cuda_cache.tgz (git-ignored) and
-# carried with the install call, they are restored before anything compiles (modules that changed recompile).
+# Warp's CUDA kernel cache: the first compile of the env takes 3-4 min on a fresh machine. .gpu/warp_cuda_cache.tgz
+# (git-ignored; built without a GPU by benchmarks/warp_cuda_cache.py, or the $OUT/warp_cuda_cache.tgz an earlier
+# call returned), carried with the install call, is restored before anything compiles (modules that differ
+# recompile; Warp's "(cached)" / "(compiled)" load lines in bench.log / train.log show which).
 cache=$(python3 -c "import warp as wp; wp.config.quiet = True; wp.init(); print(wp.config.kernel_cache_dir)" | tail -1)
 if [ -f .gpu/warp_cuda_cache.tgz ]; then
   mkdir -p "$cache" && tar xzf .gpu/warp_cuda_cache.tgz -C "$cache" && echo "restored Warp CUDA cache into $cache"

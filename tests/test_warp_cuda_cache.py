@@ -1,0 +1,30 @@
+"""benchmarks/warp_cuda_cache.py: CUDA kernels built with NVRTC on a CPU-only machine land in Warp's cache layout."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from warp_cuda_cache import compile_into  # noqa: E402
+
+
+def test_aot_build_uses_the_cache_layout_a_cuda_load_looks_for(tmp_path):
+    import warp._src.context as wp_context
+
+    wp.init()
+    if 90 not in (wp_context.runtime.nvrtc_supported_archs or ()):
+        pytest.skip("this Warp build's NVRTC cannot target sm_90: nothing to build ahead of time")
+    import sim.raycast_depth.heightfield_raycast  # noqa: F401  (a small module of ours)
+
+    module = wp.get_module("sim.raycast_depth.heightfield_raycast")
+    built, failures = compile_into([module], 90, tmp_path)
+    assert (built, failures) == (1, [])
+    block_dim = module.options["block_dim"]
+    ident = module.get_module_identifier(block_dim)  # the directory Module.load uses on a CUDA device
+    files = sorted(p.name for p in (tmp_path / ident).iterdir())
+    assert files == sorted([f"{ident}.sm90.cubin", module._get_meta_name(block_dim=block_dim)]), files
+    assert (tmp_path / ident / f"{ident}.sm90.cubin").stat().st_size > 1000
