@@ -30,7 +30,7 @@ fi
 mkdir -p "$cache"; touch /tmp/cache_marker
 save_cache() {  # written as soon as the kernels are built, so a call cut short later still returns it
   echo "Warp modules compiled on this machine: $(find "$cache" -name "*.cubin" -newer /tmp/cache_marker | wc -l)," \
-    "restored and used: $(find "$cache" -name "*.cubin" ! -newer /tmp/cache_marker -amin -600 | wc -l)"
+    "restored from the archive: $(find "$cache" -name "*.cubin" ! -newer /tmp/cache_marker | wc -l)"
   (cd "$cache" && find . \( -name "*.cubin" -o -name "*.ptx" -o -name "*.meta" \) | tar czf "$out/warp_cuda_cache.tgz" -T -)
   echo "Warp CUDA cache: $(du -h "$out/warp_cuda_cache.tgz" | cut -f1) (keep as .gpu/warp_cuda_cache.tgz for the next session)"
 }
