@@ -29,6 +29,7 @@ from learning.estimator import estimator as estimator_module  # noqa: E402
 from learning.estimator.rollout import EstimatorRollout  # noqa: E402
 from learning.estimator.trainer import EstimatorTrainer  # noqa: E402
 from learning.variants import get_variant  # noqa: E402
+from sim.runtime import device_name  # noqa: E402  (no Warp import: this benchmark runs without Warp)
 
 DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 48, 64),
                      height_scan_dim=187, foot_scan_dim=36)
@@ -84,13 +85,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     n = args.num_envs or (4096 if args.device.startswith("cuda") else 64)
-    if args.device.startswith("cuda") and torch.cuda.is_available():
+    if args.device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise SystemExit("estimator_update.py: --device cuda but torch sees no GPU")
         torch.cuda.reset_peak_memory_stats()
-        name = torch.cuda.get_device_name()
-    elif args.device.startswith("cuda"):
-        raise SystemExit("estimator_update.py: --device cuda but torch sees no GPU")
-    else:
-        name = f"CPU ({os.cpu_count()} cores)"
+    name = device_name(args.device)
     est, ro = synthetic_rollout(n, args.steps, args.depth_period, args.device)
     cfg = EstimatorTrainCfg(num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
     result = dict(device=name, num_envs=n, steps=args.steps, depth_period=args.depth_period, epochs=args.epochs,

@@ -38,16 +38,13 @@ def random_base_poses(
 def _time(fn, iters: int, device: str) -> float:
     from sim.runtime import synchronize
 
-    def sync():
-        synchronize(device)
-
     fn()  # warm-up (kernel compile / load, BVH build)
     fn()
-    sync()
+    synchronize(device)
     t0 = time.perf_counter()
     for _ in range(iters):
         fn()
-    sync()
+    synchronize(device)
     return (time.perf_counter() - t0) / iters
 
 
