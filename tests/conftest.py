@@ -31,11 +31,11 @@ def reference_urdf() -> Path:
     return REFERENCE_URDF
 
 
-def load_script(name: str):
-    """Import ``scripts/<name>.py`` as a module (the scripts are not a package)."""
+def load_script(name: str, folder: str = "scripts"):
+    """Import ``<folder>/<name>.py`` (``scripts/`` or ``benchmarks/``) as a module (neither is a package)."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(f"_kivi_script_{name}", ROOT / "scripts" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"_kivi_{folder}_{name}", ROOT / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

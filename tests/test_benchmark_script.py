@@ -32,13 +32,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
 
 def test_solver_iteration_caps_benchmark(tmp_path, capsys):
     """benchmarks/solver_iterations.py: the default caps reproduce the converged reference; lower caps drift."""
-    import importlib.util
-
-    from tests.conftest import ROOT
-
-    spec = importlib.util.spec_from_file_location("_kivi_bench_solver", ROOT / "benchmarks" / "solver_iterations.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("solver_iterations", "benchmarks")
     out = tmp_path / "caps.jsonl"
     assert mod.main(["--device", "cpu", "--num-envs", "2", "--out", str(out)]) == 0
     rows = [json.loads(line) for line in out.read_text().splitlines()]

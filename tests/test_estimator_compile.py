@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import copy
-import sys
-from pathlib import Path
 
 import torch
 
 from learning.estimator import EstimatorTrainCfg
 from learning.estimator.trainer import EstimatorTrainer
+from tests.conftest import load_script
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from estimator_update import synthetic_rollout  # noqa: E402
+synthetic_rollout = load_script("estimator_update", "benchmarks").synthetic_rollout
 
 torch.set_num_threads(2)
 

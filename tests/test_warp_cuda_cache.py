@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 import warp as wp
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from warp_cuda_cache import compile_into  # noqa: E402
+from tests.conftest import load_script
+
+compile_into = load_script("warp_cuda_cache", "benchmarks").compile_into
 
 
 def test_aot_build_uses_the_cache_layout_a_cuda_load_looks_for(tmp_path):
