@@ -75,6 +75,11 @@ if [ "${DISTRIBUTED:-0}" = 1 ]; then
     grep -E "Error|error" "$out/train.log" | tail -5
     newest=$(ls -t /tmp/gl/kivi/model_*.pt 2>/dev/null | head -1); [ -n "$newest" ] && resume=(--resume "$newest")
     if [ $left -gt 60 ]; then
+      # A failure inside torch.compile (dynamo / inductor) would fail the plain run too: that one runs eager.
+      if grep -qiE "dynamo|inductor" "$out/train.log"; then
+        eager=(); for a in "${train_args[@]}"; do [ "$a" != --estimator-compile ] && eager+=("$a"); done
+        train_args=("${eager[@]}"); echo "plain run without --estimator-compile"
+      fi
       mv "$out/train.log" /tmp/train_torchrun.log
       timeout $((left + 120)) python3 scripts/train.py "${train_args[@]}" --max-minutes "$(( left / 60 ))" \
         "${resume[@]}" > "$out/train.log" 2>&1
