@@ -22,17 +22,11 @@ def test_committed_checkpoint_matches_the_model():
     assert CHECKPOINT.stat().st_size < 10 * 2**20, "checkpoints stay < 10 MB"
     assert read_meta(CHECKPOINT)["variant"] == "kivi"
     env, policy = _env_and_policy()  # refuses a checkpoint whose shapes no longer match the model
-    assert policy.iteration >= 100
+    assert policy.iteration >= 540
     for name, value in torch.load(CHECKPOINT, weights_only=False, map_location="cpu")["actor_state_dict"].items():
         assert torch.isfinite(value).all(), name
 
 
-# The committed checkpoint has 100 iterations (one 4-minute H100 session) and covers 0.5-1.0 m in these 5 s. The test
-# runs for real and is expected to fail until more training has been added; strict: once the policy walks, the
-# XPASS fails the suite, so whoever commits that checkpoint removes this marker. Only the walking assertion may
-# fail: any other error (a missing or mismatching checkpoint) is a real failure.
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="checkpoints/kivi.pt (100 iterations) does not walk 1 m in 5 s yet")
 def test_committed_kivi_policy_walks_forward_on_flat_ground():
     if not CHECKPOINT.is_file():
         raise FileNotFoundError(CHECKPOINT)
