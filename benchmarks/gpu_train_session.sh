@@ -19,6 +19,8 @@ minutes=${MINUTES:-8}
 # full GPU training loop, so opt-in; the benchmark's 3 training iterations show whether it holds there).
 est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-1}")
 [ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
+# EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
+[ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
 # Warp's CUDA kernel cache: the first compile of the env takes 3-4 min on a fresh machine. .gpu/warp_cuda_cache.tgz
 # (git-ignored; built without a GPU by benchmarks/warp_cuda_cache.py, or the $OUT/warp_cuda_cache.tgz an earlier
 # call returned), carried with the install call, is restored before anything compiles (modules that differ
@@ -36,10 +38,10 @@ save_cache() {  # written as soon as the kernels are built, so a call cut short 
 }
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   b=/tmp/bench; mkdir -p $b
-  # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step.
+  # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step vs bf16.
   for mb in ${EST_BENCH_MINI_BATCHES:-1}; do
-    timeout 120 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
-      --mini-batches $mb --compile-step >> $b/estimator_update.jsonl 2>> $b/bench.log
+    timeout 180 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
+      --mini-batches $mb --compile-step --bf16 >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
   cat $b/estimator_update.jsonl
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \

@@ -43,16 +43,17 @@ def test_bad_arguments_are_named(tmp_path):
 
 def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
     """--max-minutes: the first chunk always runs; a budget it overruns stops the run there, checkpoint saved;
-    --estimator-epochs/--estimator-mini-batches/--estimator-compile reach the algorithm and the checkpoint's config
-    (the chunk trains through the torch.compile-d transformer step)."""
+    --estimator-epochs/--estimator-mini-batches/--estimator-compile/--estimator-bf16 reach the algorithm and the
+    checkpoint's config (the chunk trains through the torch.compile-d transformer step under bfloat16 autocast)."""
     args = _args(tmp_path, "--max-iterations", "6", "--save-interval", "2", "--max-minutes", "0.0001",
-                 "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile")
+                 "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile", "--estimator-bf16")
     assert train.main(args) == 0
     assert "time budget" in capsys.readouterr().out
     saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
     assert max(s["iter"] for s in saved) == 2, "stopped after the first chunk of --save-interval iterations"
     est = saved[0]["kivi"]["config"]["algorithm"]["estimator_cfg"]
     assert est["num_learning_epochs"] == 1 and est["num_mini_batches"] == 2 and est["compile_step"] is True
+    assert est["precision"] == "bfloat16"
     with pytest.raises(SystemExit, match="--max-minutes must be > 0"):
         train.main(_args(tmp_path, "--max-minutes", "0"))
     with pytest.raises(SystemExit, match="--estimator-epochs must be > 0"):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 
+import torch
+
 from tensordict import TensorDict
 
 #: Observation sets (keys of rsl-rl's ``obs_groups``) the estimator reads, each mapped to exactly one env group.
@@ -109,6 +111,10 @@ class EstimatorLossCfg:
     foot_scan: float = 1.0
 
 
+PRECISIONS = {"float32": None, "bfloat16": torch.bfloat16}
+"""``EstimatorTrainCfg.precision`` -> autocast dtype (None: no autocast)."""
+
+
 @dataclass
 class EstimatorTrainCfg:
     """Estimator optimisation (separate optimizer, truncated BPTT over each rollout segment)."""
@@ -126,12 +132,18 @@ class EstimatorTrainCfg:
     """``torch.compile`` the visuospatial step (memory transformer) that the truncated BPTT runs once per rollout
     step: fewer, fused kernels (layer norms, residuals, bias gradients) in the 24-step loop. The first update
     compiles (about 24 s on an H100); the rollout's inference path stays eager."""
+    precision: str = "float32"
+    """Compute dtype of the update's forward pass: "float32" or "bfloat16" (``torch.autocast``: matmuls,
+    convolutions and attention in bfloat16; parameters, gradients, Adam state and the loss stay float32, so no loss
+    scaling is needed). The rollout's inference path stays float32."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):
             self.loss = EstimatorLossCfg(**self.loss)
         if self.depth_dtype not in ("float16", "uint8", "float32"):
             raise ValueError(f"EstimatorTrainCfg.depth_dtype must be float16/uint8/float32, got '{self.depth_dtype}'")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
         for name in ("num_learning_epochs", "num_mini_batches"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

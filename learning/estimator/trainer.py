@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from learning.estimator.config import EstimatorTrainCfg
+from learning.estimator.config import PRECISIONS, EstimatorTrainCfg
 from learning.estimator.estimator import Estimator
 from learning.estimator.losses import estimator_loss
 from learning.estimator.rollout import EstimatorRollout
@@ -28,12 +28,20 @@ class EstimatorTrainer:
         self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate)
         vs = estimator.visuospatial
         self.step_fn = torch.compile(vs.step) if cfg.compile_step and vs is not None and vs.state_shape else None
+        self.autocast_dtype = PRECISIONS[cfg.precision]
 
     def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Forward one mini-batch of segments and return ``(total loss, terms)``."""
-        out, _ = self.estimator.forward_sequence(
-            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True, step_fn=self.step_fn
-        )
+        """Forward one mini-batch of segments and return ``(total loss, terms)``; the loss is computed in float32
+        (outputs of an autocast forward pass are cast back)."""
+        device_type = batch["history"].device.type
+        with torch.autocast(device_type, dtype=self.autocast_dtype or torch.float32,
+                            enabled=self.autocast_dtype is not None):
+            out, _ = self.estimator.forward_sequence(
+                batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True,
+                step_fn=self.step_fn,
+            )
+        if self.autocast_dtype is not None:
+            out = {k: v.float() for k, v in out.items()}
         return estimator_loss(out, batch, self.cfg.loss)
 
     def update(self, rollout: EstimatorRollout) -> dict[str, float]:
