@@ -7,7 +7,7 @@
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT (7 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
-#    bench_profile_train.json, bench_caps_4_6.json, bench.log), train.log.
+#    bench_profile_train.json, bench_caps_4_6.json, bench_collision_<other>.json, bench.log), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
@@ -21,6 +21,9 @@ est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_
 [ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
+# COLLISION=newton: Newton's CollisionPipeline instead of MuJoCo-Warp's collisions (SimCfg.collision) for the
+# profile benchmark and the training (no diverged worlds on platform tiles on CPU; not yet timed on a GPU).
+coll=(); [ -n "${COLLISION:-}" ] && coll=(--collision "$COLLISION")
 # Warp's CUDA kernel cache: the first compile of the env takes 3-4 min on a fresh machine. .gpu/warp_cuda_cache.tgz
 # (git-ignored; built without a GPU by benchmarks/warp_cuda_cache.py, or the $OUT/warp_cuda_cache.tgz an earlier
 # call returned), carried with the install call, is restored before anything compiles (modules that differ
@@ -45,12 +48,17 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   done
   cat $b/estimator_update.jsonl
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --profile --train-iterations 3 "${est[@]}" --out $b/bench_profile_train.json >> $b/bench.log 2>&1
+    --profile --train-iterations 3 "${est[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_profile_train.json >> $b/bench.log 2>&1
   echo "bench rc=$?"; grep "^|" $b/bench.log; tail -c 600 $b/bench_profile_train.json
   # MuJoCo-Warp's iteration caps 4 / 6 instead of 10 / 10 (stepping only; kernels are cached by now).
   timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
   echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
+  # Stepping with the other collision pipeline (Newton's unless COLLISION=newton was profiled above: then MuJoCo's).
+  other=newton; [ "${COLLISION:-mujoco}" = newton ] && other=mujoco
+  timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
+    --train-iterations 0 --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
+  echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
 fi
@@ -64,7 +72,7 @@ echo "resume: ${resume[*]:-none}"
 # Iterations are bounded by time: chunks of 20 iterations, each ending with a checkpoint, while they fit in
 # MINUTES (train.py --max-minutes, counted from the end of the env build); `timeout` is only the safety net, with
 # room for the build (a fresh machine compiles the kernels for ~4 min when SKIP_BENCH=1). The newest checkpoint is kept.
-train_args=(--num-envs 4096 --max-iterations 100000 --save-interval 20 "${est[@]}" --log-dir /tmp/gl)
+train_args=(--num-envs 4096 --max-iterations 100000 --save-interval 20 "${est[@]}" ${coll[@]+"${coll[@]}"} --log-dir /tmp/gl)
 if [ "${DISTRIBUTED:-0}" = 1 ]; then
   # Issue 8 on a one-GPU machine: the same run through torchrun (one process, NCCL, rank-0 logging/checkpoints).
   # Should it fail, the plain run takes the time that is left (the kernels are compiled by then).

@@ -1,6 +1,7 @@
 """Build Warp's CUDA kernels ahead of time, on a machine without a GPU, for the GPU session.
 
-    python benchmarks/warp_cuda_cache.py [--arch 90] [--out .gpu/warp_cuda_cache.tgz]
+    python benchmarks/warp_cuda_cache.py [--arch 90] [--out .gpu/warp_cuda_cache.tgz] [--collision mujoco,newton]
+        [--merge-with .gpu/warp_cuda_cache.tgz]
 
 A fresh GPU machine spends 3-4 minutes of its device time compiling the env's Warp modules (MuJoCo-Warp, Newton,
 our ray-casters). This script steps a small CPU env (generated terrain, sensors on) so that every module the env
@@ -9,7 +10,10 @@ H200) at the module's default block size, and packs the results in the layout of
 (``wp_<module>_<hash>/wp_<module>_<hash>.sm<arch>.cubin`` + ``.meta``), the archive
 ``benchmarks/gpu_train_session.sh`` restores before anything compiles. Modules that a CUDA run builds
 differently (another block size, CUDA-only code paths) are simply compiled there as before; Warp's load lines on
-the GPU ("(cached)" / "(compiled)") show the hit rate. One JSON line (modules, failures, seconds) to stdout.
+the GPU ("(cached)" / "(compiled)") show the hit rate. ``--collision``: one env per ``SimCfg.collision`` value, so
+both pipelines' modules are built; ``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU
+call returned, which holds the CUDA-only modules) that this build does not replace. One JSON line (modules,
+failures, seconds) to stdout.
 """
 
 from __future__ import annotations
@@ -34,21 +38,22 @@ import torch  # noqa: E402
 from sim.runtime import quiet_warp  # noqa: E402
 
 
-def loaded_modules() -> list:
-    """The Warp modules a few steps of a small CPU env load (generated terrain, sensors on)."""
+def loaded_modules(collisions=("mujoco",)) -> list:
+    """The Warp modules a few steps of a small CPU env per collision pipeline load (generated terrain, sensors on)."""
     import warp._src.context as wp_context
 
     from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
     from sim.newton_env.sensors import SensorsCfg
     from terrains import TerrainCfg
 
-    cfg = EnvCfg(sim=SimCfg(num_envs=4, device="cpu", seed=0), sensors=SensorsCfg(),
-                 terrain=TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6,
-                                                                                 tile_size=4.0, border_size=1.0)))
-    env = KiViEnv(cfg)
-    env.reset()
-    for _ in range(6):  # past a depth render (every 5 steps) and a reset
-        env.step(torch.zeros(env.num_envs, env.num_actions))
+    for collision in collisions:
+        cfg = EnvCfg(sim=SimCfg(num_envs=4, device="cpu", seed=0, collision=collision), sensors=SensorsCfg(),
+                     terrain=TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6,
+                                                                                     tile_size=4.0, border_size=1.0)))
+        env = KiViEnv(cfg)
+        env.reset()
+        for _ in range(6):  # past a depth render (every 5 steps) and a reset
+            env.step(torch.zeros(env.num_envs, env.num_actions))
     return [m for m in wp_context.user_modules.values() if m.execs]
 
 
@@ -76,22 +81,39 @@ def compile_into(modules: list, arch: int, cache_dir: Path) -> tuple[int, list[s
     return built, failures
 
 
+def unpack_into(archive: Path, cache_dir: Path) -> None:
+    """Extract a kernel-cache archive into ``cache_dir`` (before a build, whose files then replace same-named ones)."""
+    with tarfile.open(archive, "r:gz") as tar:
+        tar.extractall(cache_dir, filter="data")
+
+
+def pack(cache_dir: Path, out: Path) -> None:
+    """Every file below ``cache_dir`` into the gzipped tar ``out``, paths relative to ``cache_dir``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(out, "w:gz") as tar:
+        for f in sorted(cache_dir.rglob("*")):
+            if f.is_file():
+                tar.add(f, arcname=f"./{f.relative_to(cache_dir)}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (90: H100 / H200)")
     p.add_argument("--out", type=Path, default=ROOT / ".gpu" / "warp_cuda_cache.tgz")
+    p.add_argument("--collision", default="mujoco,newton", help="comma-separated SimCfg.collision values")
+    p.add_argument("--merge-with", type=Path, default=None, help="an earlier cache archive to include")
     args = p.parse_args(argv)
+    if args.merge_with is not None and not args.merge_with.is_file():
+        raise SystemExit(f"warp_cuda_cache.py: --merge-with {args.merge_with}: no such file")
     quiet_warp()
     t0 = time.perf_counter()
-    modules = loaded_modules()
+    modules = loaded_modules(tuple(c.strip() for c in args.collision.split(",")))
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp)
+        if args.merge_with is not None:
+            unpack_into(args.merge_with, cache)
         built, failures = compile_into(modules, args.arch, cache)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with tarfile.open(args.out, "w:gz") as tar:
-            for f in sorted(cache.rglob("*")):
-                if f.is_file():
-                    tar.add(f, arcname=f"./{f.relative_to(cache)}")
+        pack(cache, args.out)
     result = dict(arch=args.arch, modules=len(modules), built=built, failures=failures,
                   seconds=round(time.perf_counter() - t0, 1), out=str(args.out),
                   out_mb=round(args.out.stat().st_size / 2**20, 1))

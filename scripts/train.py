@@ -55,6 +55,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_estimator_train_args(p)
     p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
                    help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
+    p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
+                   help="collision detection (SimCfg.collision; default mujoco): MuJoCo-Warp's own or Newton's "
+                        "CollisionPipeline")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
@@ -136,7 +139,8 @@ def make_env(args, sim_seed: int | None = None):
     else:
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed),
+        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
+                   **({"collision": args.collision} if getattr(args, "collision", None) else {})),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )
@@ -239,7 +243,8 @@ def main(argv=None) -> int:
         env = make_env(args, sim_seed=sim_seed)
         log_dir = args.log_dir / args.variant
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
-              f"terrain={args.terrain}, variant={args.variant}; logs and checkpoints in {log_dir}"
+              f"terrain={args.terrain}, collision={env.cfg.sim.collision}, variant={args.variant}; "
+              f"logs and checkpoints in {log_dir}"
               + (" (rank 0 writes them)" if info.is_distributed else ""))
         runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
                              save_interval=args.save_interval, estimator_train=args.estimator_train,

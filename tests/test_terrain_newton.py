@@ -1,6 +1,7 @@
 """Terrain orientation in Newton: spheres dropped on an asymmetric heightfield rest at height_at + r.
 
-One MuJoCo-Warp compile on CPU (~1 min); keep this file to this single simulation.
+One MuJoCo-Warp compile on CPU (~1 min); keep this file to this single simulation (run with each collision
+pipeline).
 """
 
 import numpy as np
@@ -44,7 +45,9 @@ def test_heightfield_data_layout():
     assert np.allclose(centre[:2], (t.origin[0] + lx / 2, t.origin[1] + ly / 2))
 
 
-def test_spheres_rest_on_terrain_surface():
+@pytest.mark.parametrize("collision", ["mujoco", "newton"])
+def test_spheres_rest_on_terrain_surface(collision):
+    """Both collision pipelines (``SimCfg.collision``) read the heightfield in the same orientation."""
     t = _asymmetric_terrain()
     # Quadrant centres, the terrace, and two spheres 0.05 m from the foot / lip of a step's one-cell ramp
     # (x: 0 -> 0.2 m between x = 0.95 and 1.0; y: 0.2 -> 0.05 m between y = 0.95 and 1.0): a one-cell
@@ -61,13 +64,17 @@ def test_spheres_rest_on_terrain_surface():
             builder.add_shape_sphere(body=b, radius=R)
             bodies.append(b)
         model = builder.finalize(device="cpu")
-        solver = newton.solvers.SolverMuJoCo(model, use_mujoco_contacts=True)
+        solver = newton.solvers.SolverMuJoCo(model, use_mujoco_contacts=collision == "mujoco")
+        pipeline = newton.CollisionPipeline(model) if collision == "newton" else None
+        contacts = pipeline.contacts() if pipeline is not None else None
         s0, s1, control = model.state(), model.state(), model.control()
         newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
         dt = 0.005
         for _ in range(240):  # 1.2 s
             s0.clear_forces()
-            solver.step(s0, s1, control, None, dt)
+            if pipeline is not None:
+                pipeline.collide(s0, contacts)
+            solver.step(s0, s1, control, contacts, dt)
             s0, s1 = s1, s0
         q = s0.body_q.numpy()[bodies]
     expected = t.height_at(np.array([p[0] for p in drop_xy]), np.array([p[1] for p in drop_xy])) + R

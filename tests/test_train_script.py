@@ -44,11 +44,14 @@ def test_bad_arguments_are_named(tmp_path):
 def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
     """--max-minutes: the first chunk always runs; a budget it overruns stops the run there, checkpoint saved;
     --estimator-epochs/--estimator-mini-batches/--estimator-compile/--estimator-bf16 reach the algorithm and the
-    checkpoint's config (the chunk trains through the torch.compile-d transformer step under bfloat16 autocast)."""
+    checkpoint's config (the chunk trains through the torch.compile-d transformer step under bfloat16 autocast);
+    --collision newton reaches the env (Newton's CollisionPipeline)."""
     args = _args(tmp_path, "--max-iterations", "6", "--save-interval", "2", "--max-minutes", "0.0001",
-                 "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile", "--estimator-bf16")
+                 "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile", "--estimator-bf16",
+                 "--collision", "newton")
     assert train.main(args) == 0
-    assert "time budget" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "time budget" in out and "collision=newton" in out
     saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
     assert max(s["iter"] for s in saved) == 2, "stopped after the first chunk of --save-interval iterations"
     est = saved[0]["kivi"]["config"]["algorithm"]["estimator_cfg"]

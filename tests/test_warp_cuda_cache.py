@@ -26,3 +26,22 @@ def test_aot_build_uses_the_cache_layout_a_cuda_load_looks_for(tmp_path):
     files = sorted(p.name for p in (tmp_path / ident).iterdir())
     assert files == sorted([f"{ident}.sm90.cubin", module._get_meta_name(block_dim=block_dim)]), files
     assert (tmp_path / ident / f"{ident}.sm90.cubin").stat().st_size > 1000
+
+
+def test_merge_keeps_the_earlier_archive_and_lets_the_build_replace_its_files(tmp_path):
+    """--merge-with: the GPU's returned cache (CUDA-only modules) survives a rebuild here; rebuilt files win."""
+    import tarfile
+
+    mod = load_script("warp_cuda_cache", "benchmarks")
+    earlier = tmp_path / "earlier"
+    for name, text in (("wp_a_1/wp_a_1.sm90.cubin", "old a"), ("wp_b_2/wp_b_2.sm90.cubin", "gpu-only b")):
+        (earlier / name).parent.mkdir(parents=True, exist_ok=True)
+        (earlier / name).write_text(text)
+    mod.pack(earlier, tmp_path / "earlier.tgz")
+    cache = tmp_path / "cache"
+    mod.unpack_into(tmp_path / "earlier.tgz", cache)
+    (cache / "wp_a_1" / "wp_a_1.sm90.cubin").write_text("rebuilt a")  # what compile_into would write
+    mod.pack(cache, tmp_path / "merged.tgz")
+    with tarfile.open(tmp_path / "merged.tgz") as tar:
+        files = {m.name: tar.extractfile(m).read().decode() for m in tar.getmembers() if m.isfile()}
+    assert files == {"./wp_a_1/wp_a_1.sm90.cubin": "rebuilt a", "./wp_b_2/wp_b_2.sm90.cubin": "gpu-only b"}

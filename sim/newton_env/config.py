@@ -40,6 +40,9 @@ class SimCfg:
     ls_iterations: int = 10
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float = 0.01  # m, contact detection distance beyond touching (Newton's default 0.1 floods MuJoCo)
+    collision: str = "mujoco"
+    """Collision detection: "mujoco" (MuJoCo-Warp's own, inside the solver step) or "newton" (Newton's
+    ``CollisionPipeline`` before every substep; its contacts are handed to MuJoCo-Warp's constraint solver)."""
 
     def __post_init__(self) -> None:
         _require(isinstance(self.num_envs, int) and self.num_envs > 0, self, "num_envs", "must be an int > 0", self.num_envs)
@@ -49,6 +52,7 @@ class SimCfg:
         _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
         _require(self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
+        _require(self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision)
 
     @property
     def policy_dt(self) -> float:

@@ -90,7 +90,7 @@ class KiViEnv(VecEnv):
         self.model, self.layout = build_model(cfg, self.terrain)
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,
-            use_mujoco_contacts=True,
+            use_mujoco_contacts=cfg.sim.collision == "mujoco",
             solver="newton",
             integrator="implicitfast",
             cone="pyramidal",
@@ -105,8 +105,15 @@ class KiViEnv(VecEnv):
         self.contact_sensor = SensorContact(
             self.model, sensing_bodies=list(range(self.model.body_count)), request_contact_attributes=False
         )
-        # MuJoCo-Warp runs its own collision detection; this buffer only receives its contacts for the sensor.
-        self.contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.model.device)
+        if cfg.sim.collision == "mujoco":
+            # MuJoCo-Warp runs its own collision detection; this buffer only receives its contacts for the sensor.
+            self.collision_pipeline = None
+            self.contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.model.device)
+        else:
+            self.collision_pipeline = newton.CollisionPipeline(
+                self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs
+            )
+            self.contacts = self.collision_pipeline.contacts()
         kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
         # Capacity overflows (constraint rows, heightfield contacts, solver iterations) are counted per world in
@@ -223,6 +230,8 @@ class KiViEnv(VecEnv):
         cfg, L = self.cfg, self.layout
         dec = cfg.sim.decimation
         for k in range(dec):
+            if self.collision_pipeline is not None:
+                self.collision_pipeline.collide(self.state, self.contacts)
             wp.launch(
                 pd_torque_kernel,
                 dim=(self.num_envs, 12),
