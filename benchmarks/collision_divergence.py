@@ -4,9 +4,9 @@
         [--collision mujoco,newton] [--device cpu] [--out benchmarks/results/....json]
 
 Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)``, training curriculum tiles) and
-seed at a constant command of 0.8 m/s. A diverged world (non-finite state or joint speed > 100 rad/s, terminated
-and reset by the env) is recorded with its terrain type and level, its episode step and its joint / base speeds
-before and after the step. One JSON object per pipeline to stdout, all of them to ``--out``.
+seed at a constant command of 0.8 m/s. A diverged world (non-finite state, a joint speed > 100 rad/s or a base
+speed > 20 m/s; the env terminates and resets it) is recorded with its terrain type and level, its episode step and
+its joint / base speeds before and after the step. One JSON object per pipeline to stdout, all of them to ``--out``.
 """
 
 from __future__ import annotations
