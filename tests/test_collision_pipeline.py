@@ -1,36 +1,53 @@
-"""``SimCfg.collision``: the env with Newton's CollisionPipeline ("newton") stands like the one with MuJoCo-Warp's
-own collisions ("mujoco"): same base height, the four feet carry the robot's weight, no termination."""
+"""``SimCfg.collision``: on the generated heightfield the env with Newton's CollisionPipeline ("newton") stands like
+the one with MuJoCo-Warp's own collisions ("mujoco"): same base height, the same bodies carry the same load, no
+termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode."""
 
 import pytest
 import torch
 
-from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg
+from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerrainSceneCfg
+from terrains import TerrainCfg
 
 STEPS_PER_S = 50
 
 
-def _standing(collision: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision), randomization=RandomizationCfg.nominal()))
+def _standing(collision: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
+    terrain = TerrainSceneCfg(kind="generated", curriculum=False,
+                              generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
+    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision), terrain=terrain,
+                         randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
     env.reset_all()
     zeros = torch.zeros(env.num_envs, 12)
     for _ in range(2 * STEPS_PER_S):  # settle into the soft stance (Known issues: ~0.235 m)
         _, _, done, _ = env.step(zeros)
         assert not done.any(), f"{collision}: a standing robot must not terminate"
+    if env.collision_pipeline is not None:
+        count = int(env.contacts.rigid_contact_count.numpy()[0])
+        # Per-triangle heightfield contacts: ~46 per world here (hind shanks down). The default leaves room for twice
+        # that (a robot on its side touches with more bodies); nconmax = 48 would be full.
+        capacity = env.cfg.sim.nconmax * env.num_envs
+        assert 0 < count <= capacity // 2, f"{count} Newton contacts for MuJoCo's capacity of {capacity}"
     fz = env.obs_builder.observations(step=True)["est_explicit"][:, 3:].view(-1, 4, 2)[..., 1]
-    return env.base_pos[:, 2].clone(), fz.sum(dim=1), torch.norm(env._contact_force, dim=-1)
+    return env.base_pos[:, 2].clone(), fz.sum(dim=1), torch.norm(env._contact_force, dim=-1), env.layout.body_names
 
 
 def test_newton_collisions_stand_like_mujoco_collisions():
-    z_mj, weight_mj, force_mj = _standing("mujoco")
-    z_nt, weight_nt, force_nt = _standing("newton")
-    assert torch.all(z_nt > 0.2), f"the base sank: {z_nt.tolist()} m"
+    z_mj, weight_mj, force_mj, names = _standing("mujoco")
+    z_nt, weight_nt, force_nt, _ = _standing("newton")
     assert torch.allclose(z_nt, z_mj, atol=0.01), f"base height newton {z_nt.tolist()} vs mujoco {z_mj.tolist()} m"
     assert torch.allclose(weight_nt, torch.ones(4), atol=0.1), f"foot f_z / (m g) with newton: {weight_nt.tolist()}"
     assert torch.allclose(weight_mj, torch.ones(4), atol=0.1)
-    # The same bodies carry the same load (in the soft stance the hind shanks touch the ground too).
-    assert torch.allclose(force_nt, force_mj, atol=2.0), f"contact force per body (N): newton {force_nt[0].tolist()} " \
-                                                          f"vs mujoco {force_mj[0].tolist()}"
+    # The same legs carry the same load (how a hind leg shares it between shank and foot in the soft stance is
+    # statically indeterminate: ~1-2 N apart), and nothing else touches the ground.
+    legs = [[i for i, n in enumerate(names) if n.startswith(leg)] for leg in ("FL_", "FR_", "HL_", "HR_")]
+    legs_nt = torch.stack([force_nt[:, b].sum(-1) for b in legs], dim=1)
+    legs_mj = torch.stack([force_mj[:, b].sum(-1) for b in legs], dim=1)
+    assert torch.allclose(legs_nt, legs_mj, atol=3.0), f"load per leg (N): newton {legs_nt.tolist()} vs " \
+                                                        f"mujoco {legs_mj.tolist()}"
+    upper = [i for i, n in enumerate(names) if not n.endswith(("_shank", "_foot"))]  # base, hips, thighs
+    assert len(upper) == 9 and all(len(b) == 4 for b in legs), names
+    assert float(force_nt[:, upper].max()) < 1.0 and float(force_mj[:, upper].max()) < 1.0
 
 
 def test_unknown_collision_pipeline_is_refused():

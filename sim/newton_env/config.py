@@ -33,7 +33,10 @@ class SimCfg:
     use_graph: bool = True  # capture the physics substeps in one Warp graph
     seed: int = 0
     njmax: int = 256  # MuJoCo constraint rows per world (pyramidal cone: 4 rows per contact + limits)
-    nconmax: int = 48  # MuJoCo contacts per world (heightfield contacts come several per geom)
+    nconmax: int | None = None
+    """MuJoCo contacts per world; None: 48 with ``collision="mujoco"`` (heightfield contacts come several per geom),
+    128 with ``"newton"`` (its heightfield contacts are per triangle: up to ~60 per world with the hind shanks on
+    the ground in the soft stance, 24 at most while walking)."""
     # Newton-solver / line-search iteration caps of MuJoCo-Warp. 10/10 converges (bitwise equal to 50/50 over 1 s
     # of random actions); 4/6 is 0.05-0.5 mm off after 1 s but no faster on CPU (benchmarks/solver_iterations.py).
     solver_iterations: int = 10
@@ -51,8 +54,10 @@ class SimCfg:
         dev = str(self.device)
         _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
         _require(self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval)
-        _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
         _require(self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision)
+        if self.nconmax is None:
+            self.nconmax = 48 if self.collision == "mujoco" else 128
+        _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property
     def policy_dt(self) -> float:
