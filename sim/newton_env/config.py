@@ -42,7 +42,11 @@ class SimCfg:
     solver_iterations: int = 10
     ls_iterations: int = 10
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
-    contact_gap: float = 0.01  # m, contact detection distance beyond touching (Newton's default 0.1 floods MuJoCo)
+    contact_gap: float | None = None
+    """m, contact detection distance beyond touching; None: 0.01 with ``collision="mujoco"`` (Newton's default 0.1
+    floods MuJoCo), 0.005 with ``"newton"`` (one 5 ms substep of approach at 1 m/s; its per-triangle heightfield
+    contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028
+    env-steps/s on the 2-core CPU, same stance)."""
     collision: str = "mujoco"
     """Collision detection: "mujoco" (MuJoCo-Warp's own, inside the solver step) or "newton" (Newton's
     ``CollisionPipeline`` before every substep; its contacts are handed to MuJoCo-Warp's constraint solver)."""
@@ -57,6 +61,9 @@ class SimCfg:
         _require(self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision)
         if self.nconmax is None:
             self.nconmax = 48 if self.collision == "mujoco" else 128
+        if self.contact_gap is None:
+            self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005
+        _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property
