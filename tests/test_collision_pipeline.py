@@ -50,6 +50,11 @@ def test_newton_collisions_stand_like_mujoco_collisions():
     assert float(force_nt[:, upper].max()) < 1.0 and float(force_mj[:, upper].max()) < 1.0
 
 
-def test_unknown_collision_pipeline_is_refused():
+def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refused():
+    assert (SimCfg().nconmax, SimCfg().contact_gap) == (48, 0.01)
+    assert (SimCfg(collision="newton").nconmax, SimCfg(collision="newton").contact_gap) == (128, 0.005)
+    assert (SimCfg(collision="newton", nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")
+    with pytest.raises(ValueError, match="contact_gap"):
+        SimCfg(contact_gap=-0.001)
