@@ -15,8 +15,8 @@ export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 minutes=${MINUTES:-8}
 # Estimator update size (passes x env mini-batches per rollout), the same for the benchmark and the training.
-# EST_COMPILE=1: torch.compile the transformer step (H100, estimator update alone: 0.66 -> 0.51 s; not yet run in a
-# full GPU training loop, so opt-in; the benchmark's 3 training iterations show whether it holds there).
+# EST_COMPILE=1: torch.compile the transformer step (H100, estimator update alone: 0.66 -> 0.51-0.55 s; session 4
+# trained 440 iterations with it on an H200; 24 s of compilation on the first update of every call).
 est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-1}")
 [ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
