@@ -1,13 +1,14 @@
 """Cost of one estimator update (truncated BPTT over the rollout segments) on synthetic rollout data.
 
     python benchmarks/estimator_update.py [--device cuda] [--num-envs 4096] [--epochs 5] [--mini-batches 2]
-        [--compile-step] [--bf16]
+        [--compile-step] [--compile-sequence] [--bf16]
 
 The kivi estimator at the env's dimensions (45-d o_t, 10-step history, 2 x 48 x 64 depth, 187-point height scan,
 4 x 9 foot scan), a 24-step rollout whose depth changes every 5 steps (10 Hz depth, 50 Hz policy), timed
 ``EstimatorTrainer.update`` (after one warm-up update) with the distinct-frame CNN encoding and, for comparison,
-with the CNN over every step's frames, (``--compile-step``) with the ``torch.compile``-d transformer step and
-(``--bf16``) under bfloat16 autocast. One JSON object to stdout and ``--out``.
+with the CNN over every step's frames, (``--compile-step``) with the ``torch.compile``-d transformer step,
+(``--compile-sequence``) with the whole segment after the CNN compiled as one graph and (``--bf16``) under bfloat16
+autocast. One JSON object to stdout and ``--out``.
 """
 
 from __future__ import annotations
@@ -84,7 +85,9 @@ def main(argv=None) -> int:
     p.add_argument("--mini-batches", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--compile-step", action="store_true",
-                   help="also time the update with EstimatorTrainCfg.compile_step (compiling is in the warm-up)")
+                   help="also time the update with EstimatorTrainCfg.compile_scope='step' (compiling is in the warm-up)")
+    p.add_argument("--compile-sequence", action="store_true",
+                   help="also time the update with EstimatorTrainCfg.compile_scope='sequence' (the whole segment)")
     p.add_argument("--bf16", action="store_true",
                    help="also time the update with EstimatorTrainCfg.precision='bfloat16' (with --compile-step: "
                         "also compiled + bfloat16)")
@@ -109,14 +112,20 @@ def main(argv=None) -> int:
         result["speedup_bf16_vs_eager"] = result["update_s"] / result["update_bf16_s"]
     if args.compile_step:
         t0 = time.perf_counter()
-        compiled = EstimatorTrainer(est, dataclasses.replace(cfg, compile_step=True))
+        compiled = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="step"))
         result["update_compiled_s"] = time_update(compiled, ro, args.device, args.repeats)
         result["compiled_warmup_and_timing_s"] = time.perf_counter() - t0
         result["speedup_compiled_vs_eager"] = result["update_s"] / result["update_compiled_s"]
         if args.bf16:
-            both = EstimatorTrainer(est, dataclasses.replace(cfg, compile_step=True, precision="bfloat16"))
+            both = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="step", precision="bfloat16"))
             result["update_compiled_bf16_s"] = time_update(both, ro, args.device, args.repeats)
             result["speedup_compiled_bf16_vs_eager"] = result["update_s"] / result["update_compiled_bf16_s"]
+    if args.compile_sequence:
+        t0 = time.perf_counter()
+        whole = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="sequence"))
+        result["update_compiled_sequence_s"] = time_update(whole, ro, args.device, args.repeats)
+        result["compiled_sequence_warmup_and_timing_s"] = time.perf_counter() - t0
+        result["speedup_compiled_sequence_vs_eager"] = result["update_s"] / result["update_compiled_sequence_s"]
     grad_steps = args.epochs * args.mini_batches
     result["grad_step_s"] = result["update_s"] / grad_steps
     result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]

@@ -2,12 +2,14 @@
 # One GPU training session (issue 6), run by the device tool after install.sh, in the repo root:
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. (unless SKIP_BENCH=1) the estimator update alone, a profile of one env step (4096 envs, default terrain,
-#    sensors) with training throughput (3 iterations), and stepping with solver caps 4 / 6;
+#    sensors) with training throughput (3 iterations), stepping with the other collision pipeline (CAPS=1: and with
+#    solver caps 4 / 6);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
-# 3. leaves in $OUT (7 files): warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
+# 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
-#    bench_profile_train.json, bench_caps_4_6.json, bench_collision_<other>.json, bench.log), train.log.
+#    bench_profile_train.json, [bench_caps_4_6.json,] bench_collision_<other>.json, bench.log; the first two are also
+#    copied to $OUT as soon as they exist), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
@@ -15,10 +17,11 @@ export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 minutes=${MINUTES:-8}
 # Estimator update size (passes x env mini-batches per rollout), the same for the benchmark and the training.
-# EST_COMPILE=1: torch.compile the transformer step (H100, estimator update alone: 0.66 -> 0.51-0.55 s; session 4
-# trained 440 iterations with it on an H200; 24 s of compilation on the first update of every call).
+# EST_COMPILE=1 (or =step): torch.compile the transformer step (H100, estimator update alone: 0.66 -> 0.51-0.55 s;
+# session 4 trained 440 iterations with it on an H200; 24 s of compilation on the first update of every call);
+# EST_COMPILE=sequence: the whole segment after the depth CNN as one compiled graph (EstimatorTrainCfg.compile_scope).
 est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_BATCHES:-1}")
-[ "${EST_COMPILE:-0}" = 1 ] && est+=(--estimator-compile)
+case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) est+=(--estimator-compile sequence);; esac
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
 # COLLISION=newton: Newton's CollisionPipeline instead of MuJoCo-Warp's collisions (SimCfg.collision) for the
@@ -41,19 +44,24 @@ save_cache() {  # written as soon as the kernels are built, so a call cut short 
 }
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   b=/tmp/bench; mkdir -p $b
-  # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step vs bf16.
+  # The estimator update alone (no env, 1-2 minutes): distinct-frame CNN vs every frame vs compiled step vs the
+  # compiled segment (EST_BENCH_BF16=1: also bf16). Copied to $OUT at once, so a call cut short later keeps it.
+  bf16=(); [ "${EST_BENCH_BF16:-0}" = 1 ] && bf16=(--bf16)
   for mb in ${EST_BENCH_MINI_BATCHES:-1}; do
-    timeout 180 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
-      --mini-batches $mb --compile-step --bf16 >> $b/estimator_update.jsonl 2>> $b/bench.log
+    timeout 240 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
+      --mini-batches $mb --compile-step --compile-sequence ${bf16[@]+"${bf16[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
-  cat $b/estimator_update.jsonl
+  cat $b/estimator_update.jsonl; cp $b/estimator_update.jsonl "$out/"
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --profile --train-iterations 3 "${est[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_profile_train.json >> $b/bench.log 2>&1
   echo "bench rc=$?"; grep "^|" $b/bench.log; tail -c 600 $b/bench_profile_train.json
-  # MuJoCo-Warp's iteration caps 4 / 6 instead of 10 / 10 (stepping only; kernels are cached by now).
-  timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
-  echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
+  cp $b/bench_profile_train.json "$out/" 2>/dev/null; save_cache
+  if [ "${CAPS:-0}" = 1 ]; then
+    # MuJoCo-Warp's iteration caps 4 / 6 instead of 10 / 10 (stepping only; kernels are cached by now; session 3: +9 %).
+    timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
+      --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
+    echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
+  fi
   # Stepping with the other collision pipeline (Newton's unless COLLISION=newton was profiled above: then MuJoCo's).
   other=newton; [ "${COLLISION:-mujoco}" = newton ] && other=mujoco
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \

@@ -119,14 +119,15 @@ ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_m
 
 def add_estimator_train_args(parser) -> None:
     """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values),
-    ``--estimator-compile`` (``EstimatorTrainCfg.compile_step``) and ``--estimator-bf16``
+    ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``) and ``--estimator-bf16``
     (``EstimatorTrainCfg.precision = "bfloat16"``)."""
     parser.add_argument("--estimator-epochs", type=int, default=None,
                         help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
     parser.add_argument("--estimator-mini-batches", type=int, default=None,
                         help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
-    parser.add_argument("--estimator-compile", action="store_true",
-                        help="torch.compile the memory-transformer step of the estimator update")
+    parser.add_argument("--estimator-compile", nargs="?", const="step", default=None, choices=("step", "sequence"),
+                        help="torch.compile the estimator update's memory-transformer step (step, the default) or "
+                             "its whole segment after the depth CNN (sequence); EstimatorTrainCfg.compile_scope")
     parser.add_argument("--estimator-bf16", action="store_true",
                         help="run the estimator update's forward pass under bfloat16 autocast "
                              "(EstimatorTrainCfg.precision; parameters and loss stay float32)")
@@ -145,8 +146,8 @@ def estimator_train_overrides(args) -> dict:
             if value <= 0:
                 raise ValueError(f"--{flag.replace('_', '-')} must be > 0, got {value}")
             out[field_name] = value
-    if getattr(args, "estimator_compile", False):
-        out["compile_step"] = True
+    if getattr(args, "estimator_compile", None):
+        out["compile_scope"] = args.estimator_compile
     if getattr(args, "estimator_bf16", False):
         out["precision"] = "bfloat16"
     return out

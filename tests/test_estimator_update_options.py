@@ -1,5 +1,5 @@
-"""The estimator update's options against the plain update: ``EstimatorTrainCfg.compile_step`` (the
-torch.compile-d transformer step gives the eager loss and gradients) and ``EstimatorTrainCfg.precision =
+"""The estimator update's options against the plain update: ``EstimatorTrainCfg.compile_scope`` (the
+torch.compile-d transformer step, or the whole compiled segment, gives the eager loss and gradients) and ``EstimatorTrainCfg.precision =
 "bfloat16"`` (autocast gives the float32 loss and gradients to bfloat16 accuracy, keeps parameters, gradients and
 the loss float32, and trains)."""
 
@@ -27,13 +27,20 @@ def _loss_and_grads(trainer: EstimatorTrainer, batch: dict) -> tuple[torch.Tenso
     return total.detach(), [p.grad.clone() for p in trainer.estimator.parameters()]
 
 
-def test_compiled_step_gives_the_eager_loss_and_gradients():
+@pytest.mark.parametrize("scope", ["step", "sequence"])
+def test_compiled_update_gives_the_eager_loss_and_gradients(scope, monkeypatch):
+    # Inductor draws the decoder's reparameterised sample with its own generator unless told to use eager's.
+    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)
     est, rollout = synthetic_rollout(4, 12, 5, "cpu")
     twin = copy.deepcopy(est)
     eager = EstimatorTrainer(est, EstimatorTrainCfg(num_mini_batches=1))
-    compiled = EstimatorTrainer(twin, EstimatorTrainCfg(num_mini_batches=1, compile_step=True))
-    assert eager.step_fn is None and compiled.step_fn is not None
+    compiled = EstimatorTrainer(twin, EstimatorTrainCfg(num_mini_batches=1, compile_scope=scope))
+    assert eager.step_fn is None and eager.tokens_fn is None
+    assert (compiled.step_fn is not None) == (scope == "step")
+    assert (compiled.tokens_fn is not None) == (scope == "sequence")
     batch = rollout.mini_batch(torch.arange(4))
+    batch["dones"][3, 1] = True  # a reset inside the segment: the compiled graph must carry it too
+    batch["next_valid"] = ~batch["dones"]
     loss_e, grads_e = _loss_and_grads(eager, batch)
     loss_c, grads_c = _loss_and_grads(compiled, batch)
     assert abs(float(loss_c - loss_e)) <= 1e-5 * abs(float(loss_e))
@@ -41,7 +48,7 @@ def test_compiled_step_gives_the_eager_loss_and_gradients():
     assert any(g.abs().sum() > 0 for n, g in zip(names, grads_e) if "transformer" in n)
     for name, g_e, g_c in zip(names, grads_e, grads_c):
         assert (g_c - g_e).norm() <= 1e-4 * g_e.norm() + 1e-9, name
-    losses = compiled.update(rollout)  # the full update runs through the compiled step
+    losses = compiled.update(rollout)  # the full update runs through the compiled function
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
 
 
@@ -74,6 +81,8 @@ def test_bf16_update_trains_and_keeps_float32_parameters():
     assert last < first, f"the loss did not go down under bfloat16 autocast: {first} -> {last}"
 
 
-def test_unknown_precision_is_refused():
+def test_unknown_precision_or_compile_scope_is_refused():
     with pytest.raises(ValueError, match="precision must be one of"):
         EstimatorTrainCfg(precision="float16")
+    with pytest.raises(ValueError, match="compile_scope must be one of"):
+        EstimatorTrainCfg(compile_scope="everything")

@@ -55,7 +55,7 @@ def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
     saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
     assert max(s["iter"] for s in saved) == 2, "stopped after the first chunk of --save-interval iterations"
     est = saved[0]["kivi"]["config"]["algorithm"]["estimator_cfg"]
-    assert est["num_learning_epochs"] == 1 and est["num_mini_batches"] == 2 and est["compile_step"] is True
+    assert est["num_learning_epochs"] == 1 and est["num_mini_batches"] == 2 and est["compile_scope"] == "step"
     assert est["precision"] == "bfloat16"
     with pytest.raises(SystemExit, match="--max-minutes must be > 0"):
         train.main(_args(tmp_path, "--max-minutes", "0"))

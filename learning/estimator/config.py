@@ -114,6 +114,9 @@ class EstimatorLossCfg:
 PRECISIONS = {"float32": None, "bfloat16": torch.bfloat16}
 """``EstimatorTrainCfg.precision`` -> autocast dtype (None: no autocast)."""
 
+COMPILE_SCOPES = ("none", "step", "sequence")
+"""Values of ``EstimatorTrainCfg.compile_scope``."""
+
 
 @dataclass
 class EstimatorTrainCfg:
@@ -128,10 +131,12 @@ class EstimatorTrainCfg:
     """Storage dtype of depth in the estimator rollout: "float16" (default, 2 B/px) or "uint8" (1 B/px, 1/255
     quantisation of the [0, 1] depth) or "float32"."""
     loss: EstimatorLossCfg = field(default_factory=EstimatorLossCfg)
-    compile_step: bool = False
-    """``torch.compile`` the visuospatial step (memory transformer) that the truncated BPTT runs once per rollout
-    step: fewer, fused kernels (layer norms, residuals, bias gradients) in the 24-step loop. The first update
-    compiles (about 24 s on an H100); the rollout's inference path stays eager."""
+    compile_scope: str = "none"
+    """What of the update ``torch.compile`` takes (the rollout's inference path stays eager): "none"; "step": the
+    visuospatial step (memory transformer) that the truncated BPTT runs once per rollout step, fewer and fused
+    kernels within a step (about 24 s of compilation on an H100 at the first update); "sequence": the whole segment
+    after the depth CNN (``Estimator.forward_tokens``: proprio tokens, the T steps unrolled, heads, kinesthetic
+    module) as one graph, fused across steps and with one backward graph."""
     precision: str = "float32"
     """Compute dtype of the update's forward pass: "float32" or "bfloat16" (``torch.autocast``: matmuls,
     convolutions and attention in bfloat16; parameters, gradients, Adam state and the loss stay float32, so no loss
@@ -142,6 +147,9 @@ class EstimatorTrainCfg:
             self.loss = EstimatorLossCfg(**self.loss)
         if self.depth_dtype not in ("float16", "uint8", "float32"):
             raise ValueError(f"EstimatorTrainCfg.depth_dtype must be float16/uint8/float32, got '{self.depth_dtype}'")
+        if self.compile_scope not in COMPILE_SCOPES:
+            raise ValueError(f"EstimatorTrainCfg.compile_scope must be one of {COMPILE_SCOPES}, "
+                             f"got '{self.compile_scope}'")
         if self.precision not in PRECISIONS:
             raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
         for name in ("num_learning_epochs", "num_mini_batches"):

@@ -93,6 +93,7 @@ class Estimator(nn.Module):
         dones: torch.Tensor | None = None,
         decode: bool = True,
         step_fn=None,
+        tokens_fn=None,
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
         """Run ``T`` steps for ``B`` envs.
 
@@ -103,22 +104,46 @@ class Estimator(nn.Module):
             dones: ``(T, B)``; where ``dones[t]`` != 0 the state is reset after step ``t``.
             decode: also compute the decoder outputs (o_next_hat, s_hat, f_hat) needed for the loss.
             step_fn: replaces ``visuospatial.step`` in the loop over steps (e.g. its ``torch.compile``-d version).
+            tokens_fn: replaces :meth:`forward_tokens` (e.g. its ``torch.compile``-d version).
 
         Returns:
             ``(outputs, state after the last step)``; outputs are ``(T, B, ...)``.
         """
         T, B = history.shape[:2]
         h = self.history_normalizer(history).reshape(T * B, -1)
-        out: dict[str, torch.Tensor] = {}
-        kin_in = h
+        visual = None
         if self.visuospatial is not None:
             if depth is None:
                 raise ValueError("Estimator with use_vision=True needs depth (T, B, C, H, W)")
-            vs = self.visuospatial
+            encoder = self.visuospatial.depth_encoder
             if T > 1:  # a segment: encode each distinct frame once (depth arrives at 10 Hz, the policy runs at 50)
-                proprio, visual = vs.proprio_encoder(h), encode_distinct_frames(vs.depth_encoder, depth)
+                visual = encode_distinct_frames(encoder, depth)
             else:
-                proprio, visual = vs.tokenize(h, depth.reshape(T * B, *depth.shape[2:]))
+                visual = encoder(depth.reshape(T * B, *depth.shape[2:]))
+        return (tokens_fn or self.forward_tokens)(h, visual, state, dones, T, decode, step_fn)
+
+    def forward_tokens(
+        self,
+        h: torch.Tensor,
+        visual: torch.Tensor | None,
+        state: torch.Tensor | None,
+        dones: torch.Tensor | None,
+        T: int,
+        decode: bool = True,
+        step_fn=None,
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+        """Everything of :meth:`forward_sequence` after the depth CNN: ``h (T * B, L * D)`` normalised history,
+        ``visual (T * B, V, d)`` visual tokens (None for blind) -> ``(outputs (T, B, ...), state)``.
+
+        Free of data-dependent shapes, so ``torch.compile`` takes the whole segment as one graph (the ``T``
+        transformer steps unrolled).
+        """
+        B = h.shape[0] // T
+        out: dict[str, torch.Tensor] = {}
+        kin_in = h
+        if self.visuospatial is not None:
+            vs = self.visuospatial
+            proprio = vs.proprio_encoder(h)
             if vs.state_shape is None:  # stateless transformer: all steps at once
                 fused, _ = vs.step(proprio, visual, None)
             else:

@@ -27,7 +27,9 @@ class EstimatorTrainer:
         self.grad_reduce_bucket_mb = grad_reduce_bucket_mb
         self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate)
         vs = estimator.visuospatial
-        self.step_fn = torch.compile(vs.step) if cfg.compile_step and vs is not None and vs.state_shape else None
+        recurrent = vs is not None and vs.state_shape is not None
+        self.step_fn = torch.compile(vs.step) if cfg.compile_scope == "step" and recurrent else None
+        self.tokens_fn = torch.compile(estimator.forward_tokens) if cfg.compile_scope == "sequence" else None
         self.autocast_dtype = PRECISIONS[cfg.precision]
 
     def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -38,7 +40,7 @@ class EstimatorTrainer:
                             enabled=self.autocast_dtype is not None):
             out, _ = self.estimator.forward_sequence(
                 batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True,
-                step_fn=self.step_fn,
+                step_fn=self.step_fn, tokens_fn=self.tokens_fn,
             )
         if self.autocast_dtype is not None:
             out = {k: v.float() for k, v in out.items()}

@@ -88,10 +88,6 @@ class VisuospatialModule(nn.Module):
             return torch.where(mask, self.transformer.initial_memory.to(state.dtype), state)
         return torch.where(mask, torch.zeros_like(state), state)
 
-    def tokenize(self, hist_flat: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``hist_flat (B, L*D)`` normalised history, ``depth (B, C, H, W)`` -> ``(proprio (B, d), visual (B, V, d))``."""
-        return self.proprio_encoder(hist_flat), self.depth_encoder(depth)
-
     def step(
         self, proprio: torch.Tensor, visual: torch.Tensor, state: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
