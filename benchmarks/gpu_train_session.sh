@@ -24,8 +24,8 @@ est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_
 case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) est+=(--estimator-compile sequence);; esac
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
-# COLLISION=newton: Newton's CollisionPipeline instead of MuJoCo-Warp's collisions (SimCfg.collision) for the
-# profile benchmark and the training (no diverged worlds on platform tiles on CPU; not yet timed on a GPU).
+# COLLISION=mujoco|newton: SimCfg.collision for the profile benchmark and the training (default: SimCfg's, newton:
+# Newton's CollisionPipeline; session 5 trained 520 iterations with it on an H100, no diverged worlds).
 coll=(); [ -n "${COLLISION:-}" ] && coll=(--collision "$COLLISION")
 # Warp's CUDA kernel cache: the first compile of the env takes 3-4 min on a fresh machine. .gpu/warp_cuda_cache.tgz
 # (git-ignored; built without a GPU by benchmarks/warp_cuda_cache.py, or the $OUT/warp_cuda_cache.tgz an earlier
@@ -62,8 +62,8 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
     echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
   fi
-  # Stepping with the other collision pipeline (Newton's unless COLLISION=newton was profiled above: then MuJoCo's).
-  other=newton; [ "${COLLISION:-mujoco}" = newton ] && other=mujoco
+  # Stepping with the other collision pipeline (MuJoCo-Warp's unless COLLISION=mujoco was profiled above).
+  other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
   echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json

@@ -38,7 +38,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--command", default="0.6,0,0", help="vx,vy,yaw_rate (m/s, m/s, rad/s), constant")
     p.add_argument("--terrain", default="small", help=f"one of {', '.join(TERRAINS)}")
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
-                   help="collision detection (SimCfg.collision, default mujoco): MuJoCo-Warp's own or Newton's "
+                   help="collision detection (SimCfg.collision, default newton): MuJoCo-Warp's own or Newton's "
                         "CollisionPipeline")
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")

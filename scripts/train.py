@@ -56,7 +56,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
                    help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
-                   help="collision detection (SimCfg.collision; default mujoco): MuJoCo-Warp's own or Newton's "
+                   help="collision detection (SimCfg.collision; default newton): MuJoCo-Warp's own or Newton's "
                         "CollisionPipeline")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",

@@ -51,9 +51,10 @@ def test_newton_collisions_stand_like_mujoco_collisions():
 
 
 def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refused():
-    assert (SimCfg().nconmax, SimCfg().contact_gap) == (48, 0.01)
-    assert (SimCfg(collision="newton").nconmax, SimCfg(collision="newton").contact_gap) == (128, 0.005)
-    assert (SimCfg(collision="newton", nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
+    assert SimCfg().collision == "newton"
+    assert (SimCfg(collision="mujoco").nconmax, SimCfg(collision="mujoco").contact_gap) == (48, 0.01)
+    assert (SimCfg().nconmax, SimCfg().contact_gap) == (128, 0.005)
+    assert (SimCfg(nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")
     with pytest.raises(ValueError, match="contact_gap"):

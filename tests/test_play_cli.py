@@ -24,10 +24,10 @@ def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):
 
     video, usd = tmp_path / "v" / "out.mp4", tmp_path / "out.usda"
     rc = play.main(["--checkpoint", str(kivi_ckpt), "--num-envs", "2", "--seconds", "0.4", "--device", "cpu",
-                    "--video", str(video), "--usd", str(usd), "--fps", "25", "--collision", "newton"])
+                    "--video", str(video), "--usd", str(usd), "--fps", "25", "--collision", "mujoco"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "collision newton" in text and "env 1: distance" in text and "terrain level" in text and "falls" in text
+    assert "collision mujoco" in text and "env 1: distance" in text and "terrain level" in text and "falls" in text
     import re
 
     m = re.search(r"\|v_xy - cmd\| \[([^\]]*)\] m/s, \|w_z - cmd\| \[([^\]]*)\] rad/s", text)

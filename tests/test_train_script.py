@@ -45,13 +45,13 @@ def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
     """--max-minutes: the first chunk always runs; a budget it overruns stops the run there, checkpoint saved;
     --estimator-epochs/--estimator-mini-batches/--estimator-compile/--estimator-bf16 reach the algorithm and the
     checkpoint's config (the chunk trains through the torch.compile-d transformer step under bfloat16 autocast);
-    --collision newton reaches the env (Newton's CollisionPipeline)."""
+    --collision mujoco reaches the env (MuJoCo-Warp's own collisions, not the default)."""
     args = _args(tmp_path, "--max-iterations", "6", "--save-interval", "2", "--max-minutes", "0.0001",
                  "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile", "--estimator-bf16",
-                 "--collision", "newton")
+                 "--collision", "mujoco")
     assert train.main(args) == 0
     out = capsys.readouterr().out
-    assert "time budget" in out and "collision=newton" in out
+    assert "time budget" in out and "collision=mujoco" in out
     saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
     assert max(s["iter"] for s in saved) == 2, "stopped after the first chunk of --save-interval iterations"
     est = saved[0]["kivi"]["config"]["algorithm"]["estimator_cfg"]

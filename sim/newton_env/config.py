@@ -47,9 +47,11 @@ class SimCfg:
     floods MuJoCo), 0.005 with ``"newton"`` (one 5 ms substep of approach at 1 m/s; its per-triangle heightfield
     contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028
     env-steps/s on the 2-core CPU, same stance)."""
-    collision: str = "mujoco"
-    """Collision detection: "mujoco" (MuJoCo-Warp's own, inside the solver step) or "newton" (Newton's
-    ``CollisionPipeline`` before every substep; its contacts are handed to MuJoCo-Warp's constraint solver)."""
+    collision: str = "newton"
+    """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every substep; its contacts are handed to
+    MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
+    with random actions on an H100, but contacts metres deep where a foot touches a block's side on the large
+    heightfield, 2.2 diverged worlds per policy step of 4096 in training; Newton's: none)."""
 
     def __post_init__(self) -> None:
         _require(isinstance(self.num_envs, int) and self.num_envs > 0, self, "num_envs", "must be an int > 0", self.num_envs)
