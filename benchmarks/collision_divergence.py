@@ -1,10 +1,11 @@
 """Diverged worlds per collision pipeline: a policy on the default terrain with MuJoCo-Warp's and Newton's collisions.
 
     python benchmarks/collision_divergence.py [--checkpoint checkpoints/kivi.pt] [--num-envs 64] [--steps 500]
-        [--collision mujoco,newton] [--device cpu] [--out benchmarks/results/....json]
+        [--collision mujoco,newton,newton:4] [--device cpu] [--out benchmarks/results/....json]
 
 Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)``, training curriculum tiles) and
-seed at a constant command of 0.8 m/s. A diverged world (non-finite state, a joint speed > 100 rad/s or a base
+seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``SimCfg.collision_interval = k``
+(one collision pass every k substeps). A diverged world (non-finite state, a joint speed > 100 rad/s or a base
 speed > 20 m/s; the env terminates and resets it) is recorded with its terrain type and level, its episode step and
 its joint / base speeds before and after the step. One JSON object per pipeline to stdout, all of them to ``--out``.
 """
@@ -26,17 +27,19 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 
 
-def run(collision: str, args) -> dict:
-    """Roll the policy out with ``collision``; return the counts and the diverged worlds."""
+def run(spec: str, args) -> dict:
+    """Roll the policy out with the pipeline ``spec`` ("mujoco", "newton", "newton:k"); return the counts and the
+    diverged worlds."""
     from sim.evaluation.eval_env import make_eval_env
     from sim.evaluation.policy_io import load_policy
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 
+    collision, _, interval = spec.partition(":")
     terrain = generate_terrain(TerrainCfg(seed=0))
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
-                        collision=collision)
+                        collision=collision, collision_interval=int(interval or 1))
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     healthy = env._healthy_worlds
@@ -71,7 +74,8 @@ def run(collision: str, args) -> dict:
     wall = time.perf_counter() - t0
     env_steps = args.steps * env.num_envs
     return dict(
-        device=device_name(args.device), collision=collision, num_envs=env.num_envs, steps=args.steps,
+        device=device_name(args.device), collision=collision, collision_interval=env.cfg.sim.collision_interval,
+        num_envs=env.num_envs, steps=args.steps,
         checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
@@ -84,7 +88,8 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", type=Path, default=ROOT / "checkpoints" / "kivi.pt")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=500)
-    p.add_argument("--collision", default="mujoco,newton", help="comma-separated SimCfg.collision values")
+    p.add_argument("--collision", default="mujoco,newton",
+                   help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)

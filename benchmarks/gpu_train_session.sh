@@ -8,7 +8,8 @@
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
-#    bench_profile_train.json, [bench_caps_4_6.json,] bench_collision_<other>.json, bench.log; the first two are also
+#    bench_profile_train.json, [bench_caps_4_6.json,] bench_collision_<other>.json,
+#    bench_collision_newton_interval4.json, bench.log; the first two are also
 #    copied to $OUT as soon as they exist), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
@@ -26,7 +27,10 @@ case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) 
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
 # COLLISION=mujoco|newton: SimCfg.collision for the profile benchmark and the training (default: SimCfg's, newton:
 # Newton's CollisionPipeline; session 5 trained 520 iterations with it on an H100, no diverged worlds).
+# COLLISION_INTERVAL=k: SimCfg.collision_interval (one Newton collision pass every k substeps; 2-core CPU, 64 standing
+# robots: 925 -> 1,983 env-steps/s of bare physics at k = 4).
 coll=(); [ -n "${COLLISION:-}" ] && coll=(--collision "$COLLISION")
+[ -n "${COLLISION_INTERVAL:-}" ] && coll+=(--collision-interval "$COLLISION_INTERVAL")
 # Warp's CUDA kernel cache: the first compile of the env takes 3-4 min on a fresh machine. .gpu/warp_cuda_cache.tgz
 # (git-ignored; built without a GPU by benchmarks/warp_cuda_cache.py, or the $OUT/warp_cuda_cache.tgz an earlier
 # call returned), carried with the install call, is restored before anything compiles (modules that differ
@@ -67,6 +71,10 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
   echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json
+  # Newton's pipeline with one collision pass per policy step (SimCfg.collision_interval = 4), stepping only.
+  timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
+    --train-iterations 0 --collision newton --collision-interval 4 --out $b/bench_collision_newton_interval4.json >> $b/bench.log 2>&1
+  echo "newton interval 4 rc=$?"; tail -c 400 $b/bench_collision_newton_interval4.json
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
 fi

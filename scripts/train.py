@@ -58,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
                    help="collision detection (SimCfg.collision; default newton): MuJoCo-Warp's own or Newton's "
                         "CollisionPipeline")
+    p.add_argument("--collision-interval", type=int, default=None,
+                   help="substeps per Newton collision pass (SimCfg.collision_interval; default 1: every substep)")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
@@ -111,6 +113,8 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
     if args.max_minutes is not None and args.max_minutes <= 0:
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
+    if args.collision_interval is not None and args.collision_interval <= 0:
+        raise SystemExit(f"train.py: --collision-interval must be > 0, got {args.collision_interval}")
     try:
         args.estimator_train = estimator_train_overrides(args)
     except ValueError as err:
@@ -140,7 +144,9 @@ def make_env(args, sim_seed: int | None = None):
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
-                   **({"collision": args.collision} if getattr(args, "collision", None) else {})),
+                   **({"collision": args.collision} if getattr(args, "collision", None) else {}),
+                   **({"collision_interval": args.collision_interval}
+                      if getattr(args, "collision_interval", None) else {})),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )
@@ -242,8 +248,11 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         env = make_env(args, sim_seed=sim_seed)
         log_dir = args.log_dir / args.variant
+        collision = env.cfg.sim.collision
+        if env.cfg.sim.collision_interval > 1:
+            collision += f" every {env.cfg.sim.collision_interval} substeps"
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
-              f"terrain={args.terrain}, collision={env.cfg.sim.collision}, variant={args.variant}; "
+              f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "
               f"logs and checkpoints in {log_dir}"
               + (" (rank 0 writes them)" if info.is_distributed else ""))
         runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),

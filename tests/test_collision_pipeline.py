@@ -1,6 +1,7 @@
 """``SimCfg.collision``: on the generated heightfield the env with Newton's CollisionPipeline ("newton") stands like
 the one with MuJoCo-Warp's own collisions ("mujoco"): same base height, the same bodies carry the same load, no
-termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode."""
+termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode; also with one
+collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts."""
 
 import pytest
 import torch
@@ -11,10 +12,10 @@ from terrains import TerrainCfg
 STEPS_PER_S = 50
 
 
-def _standing(collision: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
+def _standing(collision: str, interval: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
     terrain = TerrainSceneCfg(kind="generated", curriculum=False,
                               generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
-    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision), terrain=terrain,
+    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
     env.reset_all()
@@ -28,13 +29,26 @@ def _standing(collision: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
         # that (a robot on its side touches with more bodies); nconmax = 48 would be full.
         capacity = env.cfg.sim.nconmax * env.num_envs
         assert 0 < count <= capacity // 2, f"{count} Newton contacts for MuJoCo's capacity of {capacity}"
+        # One collision pass per `interval` substeps (run one step outside the captured graph to count them).
+        passes, collide = [], env.collision_pipeline.collide
+        env.collision_pipeline.collide = lambda *a, **k: (passes.append(1), collide(*a, **k))
+        graph, env.graph = env.graph, None
+        env.step(zeros)
+        env.graph = graph
+        assert len(passes) == env.cfg.sim.decimation // interval
     fz = env.obs_builder.observations(step=True)["est_explicit"][:, 3:].view(-1, 4, 2)[..., 1]
     return env.base_pos[:, 2].clone(), fz.sum(dim=1), torch.norm(env._contact_force, dim=-1), env.layout.body_names
 
 
-def test_newton_collisions_stand_like_mujoco_collisions():
-    z_mj, weight_mj, force_mj, names = _standing("mujoco")
-    z_nt, weight_nt, force_nt, _ = _standing("newton")
+@pytest.fixture(scope="module")
+def mujoco_standing():
+    return _standing("mujoco")
+
+
+@pytest.mark.parametrize("interval", [1, 4])
+def test_newton_collisions_stand_like_mujoco_collisions(interval, mujoco_standing):
+    z_mj, weight_mj, force_mj, names = mujoco_standing
+    z_nt, weight_nt, force_nt, _ = _standing("newton", interval)
     assert torch.allclose(z_nt, z_mj, atol=0.01), f"base height newton {z_nt.tolist()} vs mujoco {z_mj.tolist()} m"
     assert torch.allclose(weight_nt, torch.ones(4), atol=0.1), f"foot f_z / (m g) with newton: {weight_nt.tolist()}"
     assert torch.allclose(weight_mj, torch.ones(4), atol=0.1)
@@ -59,3 +73,10 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
         SimCfg(collision="bullet")
     with pytest.raises(ValueError, match="contact_gap"):
         SimCfg(contact_gap=-0.001)
+    assert SimCfg(collision_interval=2).collision_interval == 2
+    with pytest.raises(ValueError, match="collision_interval must be an int >= 1 that divides decimation"):
+        SimCfg(collision_interval=3)
+    with pytest.raises(ValueError, match="collision_interval must be an int >= 1"):
+        SimCfg(collision_interval=0)
+    with pytest.raises(ValueError, match="collision='newton' only"):
+        SimCfg(collision="mujoco", collision_interval=2)

@@ -24,9 +24,11 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     for name, value in saved["actor_state_dict"].items():
         assert torch.isfinite(value).all(), name
 
-    assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last))) == 0
+    # The resumed run collides once per policy step (--collision-interval 4 -> SimCfg.collision_interval).
+    assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
+                            "--collision-interval", "4")) == 0
     out = capsys.readouterr().out
-    assert "resumed" in out and "1 iterations" not in out
+    assert "resumed" in out and "1 iterations" not in out and "collision=newton every 4 substeps" in out
     resumed = sorted((tmp_path / "resumed" / "kivi").glob("model_*.pt"))
     assert max(torch.load(p, weights_only=False)["iter"] for p in resumed) == 3
 
@@ -37,6 +39,8 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
 def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(SystemExit, match="--resume checkpoint .* does not exist"):
         train.main(_args(tmp_path, "--resume", str(tmp_path / "missing.pt")))
+    with pytest.raises(SystemExit, match="--collision-interval must be > 0"):
+        train.main(_args(tmp_path, "--collision-interval", "0"))
     with pytest.raises(SystemExit, match="--num-envs must be > 0"):
         train.main(["--device", "cpu", "--num-envs", "0"])
 

@@ -108,6 +108,7 @@ def make_eval_env(
     depth_hook=None,
     curriculum: bool = False,
     collision: str | None = None,
+    collision_interval: int = 1,
 ) -> EvalEnv:
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
@@ -115,7 +116,8 @@ def make_eval_env(
     longer than ``seconds`` (no time-out inside a trial), the spawn is ``terrain.tile_origins`` (unless ``curriculum``: the training curriculum's tiles);
     thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
-    ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default).
+    ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
+    ``SimCfg.collision_interval``.
     """
     from sim.newton_env.sensors import SensorsCfg
 
@@ -129,7 +131,8 @@ def make_eval_env(
     rand = RandomizationCfg(enabled=randomize, camera_shake_deg=(-shake, shake))
     long = float(seconds) + 10.0
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=num_envs, device=device, seed=seed, **({"collision": collision} if collision else {})),
+        sim=SimCfg(num_envs=num_envs, device=device, seed=seed, collision_interval=collision_interval,
+                   **({"collision": collision} if collision else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),

@@ -47,6 +47,11 @@ class SimCfg:
     floods MuJoCo), 0.005 with ``"newton"`` (one 5 ms substep of approach at 1 m/s; its per-triangle heightfield
     contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028
     env-steps/s on the 2-core CPU, same stance)."""
+    collision_interval: int = 1
+    """Substeps per collision pass with ``collision="newton"`` (a divisor of ``decimation``): 1 runs Newton's
+    ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
+    its contacts, whose separations the solver re-evaluates at the bodies' current poses (contacts that newly form
+    in between are found at the next pass; the contact gap covers approach within it)."""
     collision: str = "newton"
     """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every substep; its contacts are handed to
     MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
@@ -61,6 +66,12 @@ class SimCfg:
         _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
         _require(self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval)
         _require(self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision)
+        _require(isinstance(self.collision_interval, int) and self.collision_interval >= 1
+                 and self.decimation % self.collision_interval == 0, self, "collision_interval",
+                 f"must be an int >= 1 that divides decimation ({self.decimation})", self.collision_interval)
+        _require(self.collision_interval == 1 or self.collision == "newton", self, "collision_interval",
+                 "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
+                 self.collision_interval)
         if self.nconmax is None:
             self.nconmax = 48 if self.collision == "mujoco" else 128
         if self.contact_gap is None:

@@ -226,11 +226,12 @@ class KiViEnv(VecEnv):
 
     # ------------------------------------------------------------------ physics
     def _simulate(self) -> None:
-        """One policy step of physics: ``decimation`` x (PD law, MuJoCo-Warp step), then contact forces."""
+        """One policy step of physics: ``decimation`` x ([Newton collision pass every ``collision_interval``
+        substeps,] PD law, MuJoCo-Warp step), then contact forces."""
         cfg, L = self.cfg, self.layout
         dec = cfg.sim.decimation
         for k in range(dec):
-            if self.collision_pipeline is not None:
+            if self.collision_pipeline is not None and k % cfg.sim.collision_interval == 0:
                 self.collision_pipeline.collide(self.state, self.contacts)
             wp.launch(
                 pd_torque_kernel,
