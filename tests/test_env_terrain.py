@@ -69,3 +69,42 @@ def test_curriculum_state_round_trips(terrain_env):
     env.curriculum.levels.zero_()
     env.load_state_dict(state)
     assert torch.equal(env.curriculum.levels, levels)
+
+
+def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
+    """On gaps and walls tiles (``TerrainSceneCfg.directional_types``) robots spawn heading +x within
+    ``directional_yaw_range``, get forward commands without a lateral part, and a yaw-rate command that steers the
+    heading back to +x at every step; the other tiles keep uniform headings and the full command ranges."""
+    from sim.newton_env.quaternion import roll_pitch_yaw
+
+    env = terrain_env
+    c, t = env.cfg.commands, env.cfg.terrain
+    types = [env.terrain.tile_type_names[col] for col in env.curriculum.cols.tolist()]
+    directional = torch.tensor([name in ("gaps", "walls") for name in types])
+    assert t.directional_types == ("gaps", "walls") and int(directional.sum()) == 2
+    other_yaw, other_cmd = [], []
+    for _ in range(3):
+        env.reset_all()
+        _, _, yaw = roll_pitch_yaw(env.base_quat)
+        cmd = env.commands
+        assert (yaw[directional].abs() <= t.directional_yaw_range[1] + 1e-5).all(), yaw
+        assert ((cmd[directional, 0] >= c.directional_lin_vel_x[0]) & (cmd[directional, 0] <= c.directional_lin_vel_x[1])).all()
+        assert (cmd[directional, 1] == 0).all()
+        assert torch.allclose(cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5)
+        other_yaw.append(yaw[~directional])
+        other_cmd.append(cmd[~directional])
+    other_yaw, other_cmd = torch.cat(other_yaw), torch.cat(other_cmd)
+    assert (other_yaw.abs() > 0.5).any(), "the other tiles keep a uniform heading"
+    assert ((other_cmd[:, 0] < 0) | (other_cmd[:, 1] != 0)).any(), "the other tiles keep the full command ranges"
+    # Turn the directional robots to a heading of 1 rad: the next step's yaw-rate command steers them back
+    # (between command resamplings, which come every 10 s).
+    from sim.newton_env.quaternion import quat_from_yaw
+
+    before = env.commands[directional, 2].clone()
+    env.base_quat[directional] = quat_from_yaw(torch.ones(int(directional.sum())))
+    env.step(torch.zeros(env.num_envs, 12))
+    _, _, yaw = roll_pitch_yaw(env.base_quat)
+    assert (yaw[directional] - 1.0).abs().max() < 0.1, yaw
+    expected = (-c.heading_gain * yaw).clamp(*c.ang_vel_yaw)
+    assert torch.allclose(env.commands[directional, 2], expected[directional], atol=1e-5)
+    assert (env.commands[directional, 2] < before - 0.3).all(), "turning left must command a turn to the right"

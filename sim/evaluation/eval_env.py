@@ -137,7 +137,8 @@ def make_eval_env(
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
         terrain=TerrainSceneCfg(kind="flat", spawn_yaw_range=(-yaw_jitter, yaw_jitter)) if terrain is None else TerrainSceneCfg(
-            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread, spawn_yaw_range=(-yaw_jitter, yaw_jitter)),
+            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread, spawn_yaw_range=(-yaw_jitter, yaw_jitter),
+            directional_types=()),  # every trial keeps the constant command and the +-yaw_jitter heading
         randomization=rand,
         sensors=sensors,
     )

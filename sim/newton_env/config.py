@@ -9,6 +9,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from terrains.config import check_type_name
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_ROBOT_USD = REPO_ROOT / "robots" / "lite3.usd"
 
@@ -114,10 +116,17 @@ class CommandsCfg:
     ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
     resample_time_s: float = 10.0
     small_command_threshold: float = 0.2  # |v_xy| below this is set to zero (stand still)
+    # Envs on directional tiles (TerrainSceneCfg.directional_types): forward commands towards the tile's goal
+    # direction (+x), no lateral command, and a yaw-rate command that steers the heading back to +x every step.
+    directional_lin_vel_x: tuple[float, float] = (0.3, 1.0)  # m/s
+    heading_gain: float = 0.5  # yaw-rate command (rad/s) per rad of heading error, clipped to ang_vel_yaw
 
     def __post_init__(self) -> None:
-        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw"):
+        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw", "directional_lin_vel_x"):
             _check_range(self, name, getattr(self, name))
+        _require(self.directional_lin_vel_x[0] > 0, self, "directional_lin_vel_x", "must be forward (low > 0)",
+                 self.directional_lin_vel_x)
+        _require(self.heading_gain >= 0, self, "heading_gain", "must be >= 0", self.heading_gain)
         _require(self.resample_time_s > 0, self, "resample_time_s", "must be > 0", self.resample_time_s)
 
 
@@ -175,11 +184,22 @@ class TerrainSceneCfg:
     spawn_spread: float = 0.0  # m, half-width of random xy offsets around the spawn point
     spawn_yaw_range: tuple[float, float] = (-math.pi, math.pi)  # rad, uniform heading at reset
     friction: float = 0.3  # terrain Coulomb coefficient (MuJoCo combines geoms by max: the robot's value wins)
+    directional_types: tuple[str, ...] = ("gaps", "walls")
+    """Terrain types whose tiles are laid out along their goal direction (+x: trenches across it, a corridor along
+    it). With the curriculum, envs on them spawn heading along +x (``directional_yaw_range``) and get the forward
+    commands of ``CommandsCfg.directional_lin_vel_x`` with heading control; a uniform heading would point most
+    commands across the trenches' direction or into a corridor's side wall, a distance the curriculum then reads as
+    failure."""
+    directional_yaw_range: tuple[float, float] = (-0.3, 0.3)  # rad, heading at reset on directional tiles
 
     def __post_init__(self) -> None:
         _require(self.kind in ("flat", "generated"), self, "kind", "must be 'flat' or 'generated'", self.kind)
         _require(self.flat_size > 0, self, "flat_size", "must be > 0", self.flat_size)
         _check_range(self, "spawn_yaw_range", self.spawn_yaw_range)
+        _check_range(self, "directional_yaw_range", self.directional_yaw_range)
+        self.directional_types = tuple(self.directional_types)
+        for name in self.directional_types:
+            check_type_name(name, "TerrainSceneCfg.directional_types")
 
 
 @dataclass

@@ -59,6 +59,7 @@ class KiViEnv(VecEnv):
             self._build_physics()
         self._build_buffers()
         self.curriculum = self._make_curriculum()
+        self._directional_type_ids = self._make_directional_type_ids()
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
         self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
@@ -208,6 +209,15 @@ class KiViEnv(VecEnv):
             self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed, max_init_level=self.cfg.terrain.max_init_level
         )
 
+    def _make_directional_type_ids(self) -> torch.Tensor | None:
+        """``TERRAIN_TYPES`` indices of ``TerrainSceneCfg.directional_types`` (None if there are none)."""
+        from terrains import TERRAIN_TYPES
+
+        names = self.cfg.terrain.directional_types
+        if not names:
+            return None
+        return torch.tensor([TERRAIN_TYPES.index(t) for t in names], dtype=torch.long, device=self.device)
+
     def _make_sensors(self):
         if self.cfg.sensors is None:
             return None
@@ -323,7 +333,7 @@ class KiViEnv(VecEnv):
         with section("resets"):
             self._reset_envs(self.reset_buf, in_step=True)
             self._push_model_changes()
-            self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)
+            self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)  # + heading steering
         with section("observations"):
             obs = self.obs_builder.observations(step=True)
         if self.profiler is not None:
@@ -416,6 +426,11 @@ class KiViEnv(VecEnv):
         self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
         yaw_lo, yaw_hi = self.cfg.terrain.spawn_yaw_range
         yaw = yaw_lo + (yaw_hi - yaw_lo) * torch.rand(n, generator=self.generator, device=dev)
+        directional = self._directional_envs()
+        if directional is not None:  # heading along the tile's goal direction (+x)
+            d_lo, d_hi = self.cfg.terrain.directional_yaw_range
+            d_yaw = d_lo + (d_hi - d_lo) * torch.rand(n, generator=self.generator, device=dev)
+            yaw = torch.where(directional, d_yaw, yaw)
         joints = self.default_joint_pos * self.randomizer.init_joint_factor(mask)
         joints = torch.clamp(joints, self.joint_lower, self.joint_upper)
         base_q = torch.zeros(n, 7, device=dev)
@@ -502,7 +517,31 @@ class KiViEnv(VecEnv):
         cmd = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=dev)
         small = torch.norm(cmd[:, :2], dim=1, keepdim=True) < c.small_command_threshold
         cmd[:, :2] = torch.where(small, 0.0, cmd[:, :2])
+        directional = self._directional_envs()
+        if directional is not None:  # forward only, no lateral command; the yaw rate follows the heading
+            v_lo, v_hi = c.directional_lin_vel_x
+            forward = torch.zeros_like(cmd)
+            forward[:, 0] = v_lo + (v_hi - v_lo) * torch.rand(n, generator=g, device=dev)
+            cmd = torch.where(directional[:, None], forward, cmd)
         self.commands.copy_(torch.where(mask[:, None], cmd, self.commands))
+        self._steer_heading()
+
+    def _directional_envs(self) -> torch.Tensor | None:
+        """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or
+        such types)."""
+        if self.curriculum is None or self._directional_type_ids is None:
+            return None
+        return torch.isin(self.curriculum.env_type_ids, self._directional_type_ids)
+
+    def _steer_heading(self) -> None:
+        """Yaw-rate command of the envs on directional tiles: ``heading_gain`` x the heading error to +x, clipped
+        to ``CommandsCfg.ang_vel_yaw`` (legged_gym's heading command)."""
+        directional = self._directional_envs()
+        if directional is None:
+            return
+        _, _, yaw = roll_pitch_yaw(self.base_quat)  # in (-pi, pi]: the heading error to +x
+        rate = torch.clamp(-self.cfg.commands.heading_gain * yaw, self._command_low[2], self._command_high[2])
+        self.commands[:, 2] = torch.where(directional, rate, self.commands[:, 2])
 
     # ------------------------------------------------------------------ checkpointable state
     def state_dict(self) -> dict:
