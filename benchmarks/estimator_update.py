@@ -106,26 +106,23 @@ def main(argv=None) -> int:
     result["update_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
     with mock.patch.object(estimator_module, "encode_distinct_frames", every_frame):
         result["update_every_frame_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
+    def variant(key: str, **changes) -> None:
+        """Time the update with ``EstimatorTrainCfg`` ``changes`` (a compile happens in the warm-up) as
+        ``update_<key>_s``, with ``<key>_warmup_and_timing_s`` and ``speedup_<key>_vs_eager``."""
+        t0 = time.perf_counter()
+        trainer = EstimatorTrainer(est, dataclasses.replace(cfg, **changes))
+        result[f"update_{key}_s"] = time_update(trainer, ro, args.device, args.repeats)
+        result[f"{key}_warmup_and_timing_s"] = time.perf_counter() - t0
+        result[f"speedup_{key}_vs_eager"] = result["update_s"] / result[f"update_{key}_s"]
+
     if args.bf16:
-        bf16 = EstimatorTrainer(est, dataclasses.replace(cfg, precision="bfloat16"))
-        result["update_bf16_s"] = time_update(bf16, ro, args.device, args.repeats)
-        result["speedup_bf16_vs_eager"] = result["update_s"] / result["update_bf16_s"]
+        variant("bf16", precision="bfloat16")
     if args.compile_step:
-        t0 = time.perf_counter()
-        compiled = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="step"))
-        result["update_compiled_s"] = time_update(compiled, ro, args.device, args.repeats)
-        result["compiled_warmup_and_timing_s"] = time.perf_counter() - t0
-        result["speedup_compiled_vs_eager"] = result["update_s"] / result["update_compiled_s"]
+        variant("compiled", compile_scope="step")
         if args.bf16:
-            both = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="step", precision="bfloat16"))
-            result["update_compiled_bf16_s"] = time_update(both, ro, args.device, args.repeats)
-            result["speedup_compiled_bf16_vs_eager"] = result["update_s"] / result["update_compiled_bf16_s"]
+            variant("compiled_bf16", compile_scope="step", precision="bfloat16")
     if args.compile_sequence:
-        t0 = time.perf_counter()
-        whole = EstimatorTrainer(est, dataclasses.replace(cfg, compile_scope="sequence"))
-        result["update_compiled_sequence_s"] = time_update(whole, ro, args.device, args.repeats)
-        result["compiled_sequence_warmup_and_timing_s"] = time.perf_counter() - t0
-        result["speedup_compiled_sequence_vs_eager"] = result["update_s"] / result["update_compiled_sequence_s"]
+        variant("compiled_sequence", compile_scope="sequence")
     grad_steps = args.epochs * args.mini_batches
     result["grad_step_s"] = result["update_s"] / grad_steps
     result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]
