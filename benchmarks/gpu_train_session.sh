@@ -48,12 +48,14 @@ save_cache() {  # written as soon as the kernels are built, so a call cut short 
 }
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   b=/tmp/bench; mkdir -p $b
-  # The estimator update alone (no env, 1-2 minutes): distinct-frame CNN vs every frame vs compiled step vs the
-  # compiled segment (EST_BENCH_BF16=1: also bf16). Copied to $OUT at once, so a call cut short later keeps it.
-  bf16=(); [ "${EST_BENCH_BF16:-0}" = 1 ] && bf16=(--bf16)
+  # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step
+  # (EST_BENCH_SEQUENCE=1: also the compiled segment, +2.5 min of compilation; EST_BENCH_BF16=1: also bf16).
+  # Copied to $OUT at once, so a call cut short later keeps it.
+  extra=(); [ "${EST_BENCH_BF16:-0}" = 1 ] && extra=(--bf16)
+  [ "${EST_BENCH_SEQUENCE:-0}" = 1 ] && extra+=(--compile-sequence)
   for mb in ${EST_BENCH_MINI_BATCHES:-1}; do
     timeout 240 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
-      --mini-batches $mb --compile-step --compile-sequence ${bf16[@]+"${bf16[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
+      --mini-batches $mb --compile-step ${extra[@]+"${extra[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
   cat $b/estimator_update.jsonl; cp $b/estimator_update.jsonl "$out/"
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
