@@ -175,6 +175,16 @@ def test_solver_capacity_overflow_is_counted():
     assert all(int(healthy.step(torch.zeros(2, 12))[3]["log"]["Solver/overflow_worlds"]) == 0 for _ in range(50))
 
 
+def test_solver_iteration_caps_are_counted_apart_from_capacity_overflows():
+    # One solver / line-search iteration does not converge under random actions (10 do, every step): the
+    # iteration-cap bits of MuJoCo-Warp's overflow mask are set, which is not a capacity overflow (nothing dropped).
+    env = make_env(num_envs=2, solver_iterations=1, ls_iterations=1)
+    g = torch.Generator().manual_seed(0)
+    logs = [env.step(2.0 * torch.randn(2, 12, generator=g))[3]["log"] for _ in range(30)]
+    assert max(int(log["Solver/iteration_limit_worlds"]) for log in logs) == 2
+    assert all(int(log["Solver/overflow_worlds"]) == 0 for log in logs)
+
+
 def test_observation_groups_and_time_outs():
     env = make_env(num_envs=2, termination=TerminationCfg(episode_length_s=0.2))
     obs = env.get_observations()

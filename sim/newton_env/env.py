@@ -15,6 +15,7 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+import mujoco_warp
 import newton
 from newton.sensors import SensorContact
 from sim import lite3
@@ -25,6 +26,9 @@ from sim.newton_env.quaternion import quat_from_yaw, quat_rotate_inverse, roll_p
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
 from sim.newton_env.scene import build_model
+
+#: Bits of MuJoCo-Warp's per-world overflow mask that are iteration caps, not capacities (nothing is dropped).
+ITERATION_LIMIT_BITS = int(mujoco_warp.OverflowType.ITERATIONS) | int(mujoco_warp.OverflowType.LS_ITERATIONS)
 
 
 class SimulationError(RuntimeError):
@@ -373,7 +377,11 @@ class KiViEnv(VecEnv):
         log = self.reward_manager.pop_episode_means(self.reset_buf, self.cfg.termination.episode_length_s)
         log.update(self._term_counts)
         log["Episode_Termination/time_out"] = self.time_out_buf.sum()
-        log["Solver/overflow_worlds"] = (self._overflow != 0).sum()
+        # MuJoCo-Warp's per-world bitmask mixes capacity overflows (constraint rows, contacts: dropped) with its
+        # iteration caps (solver / line search stopped before its tolerance): logged apart.
+        capped = (self._overflow & ITERATION_LIMIT_BITS) != 0
+        log["Solver/overflow_worlds"] = ((self._overflow & ~ITERATION_LIMIT_BITS) != 0).sum()
+        log["Solver/iteration_limit_worlds"] = capped.sum()
         if self.sensors is not None:  # envs of the previous step's resets whose depth refill did not fit
             log["Sensors/depth_reset_overflow"] = self.sensors.depth_sensor.reset_overflow.clone()
         log["Episode_Termination/terminated"] = terminated.sum()
