@@ -58,8 +58,9 @@ def build_env(args):
     else:
         terrain_cfg = TerrainSceneCfg(kind="flat")
     iters = {k: v for k, v in (("solver_iterations", args.solver_iterations), ("ls_iterations", args.ls_iterations),
-                               ("collision", args.collision), ("collision_interval", args.collision_interval))
-             if v is not None}
+                               ("collision", args.collision), ("collision_interval", args.collision_interval),
+                               ("contact_reduction", None if args.contact_reduction is None
+                                else args.contact_reduction == "on")) if v is not None}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
         terrain=terrain_cfg,
@@ -161,6 +162,8 @@ def main(argv=None) -> int:
     p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None, help="override SimCfg.collision")
     p.add_argument("--collision-interval", type=int, default=None, help="override SimCfg.collision_interval")
+    p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
+                   help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
     add_estimator_train_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
@@ -194,6 +197,7 @@ def main(argv=None) -> int:
         ls_iterations=env.cfg.sim.ls_iterations,
         collision=env.cfg.sim.collision,
         collision_interval=env.cfg.sim.collision_interval,
+        contact_reduction=env.cfg.sim.contact_reduction,
         build_s=round(build_s, 2),
         env_steps_per_s=round(args.steps * n / env_dt, 1),
         physics_steps_per_s=round(args.steps * n * env.cfg.sim.decimation / phys_dt, 1),

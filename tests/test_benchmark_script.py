@@ -10,7 +10,8 @@ def test_benchmark_json_keys(tmp_path, capsys):
     out = tmp_path / "bench.json"
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile",
-                     "--train-iterations", "1", "--solver-iterations", "8", "--collision", "mujoco", "--out", str(out)])
+                     "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
+                     "--contact-reduction", "off", "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
@@ -21,7 +22,8 @@ def test_benchmark_json_keys(tmp_path, capsys):
                 "step_profile_ms", "iteration_parts_s"):
         assert key in result, key
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
-    assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10) and result["collision"] == "mujoco"
+    assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10) and result["collision"] == "newton"
+    assert result["collision_interval"] == 2 and result["contact_reduction"] is False
     assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
     parts = result["step_profile_ms"]
     assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)

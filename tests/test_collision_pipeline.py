@@ -1,7 +1,8 @@
 """``SimCfg.collision``: on the generated heightfield the env with Newton's CollisionPipeline ("newton") stands like
 the one with MuJoCo-Warp's own collisions ("mujoco"): same base height, the same bodies carry the same load, no
 termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode; also with one
-collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts."""
+collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts, and
+without Newton's per-pair contact reduction (``SimCfg.contact_reduction = False``)."""
 
 import pytest
 import torch
@@ -12,10 +13,12 @@ from terrains import TerrainCfg
 STEPS_PER_S = 50
 
 
-def _standing(collision: str, interval: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
+def _standing(collision: str, interval: int = 1, reduction: bool = True
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
     terrain = TerrainSceneCfg(kind="generated", curriculum=False,
                               generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
-    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval), terrain=terrain,
+    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval,
+                                    contact_reduction=reduction), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
     env.reset_all()
@@ -24,6 +27,7 @@ def _standing(collision: str, interval: int = 1) -> tuple[torch.Tensor, torch.Te
         _, _, done, _ = env.step(zeros)
         assert not done.any(), f"{collision}: a standing robot must not terminate"
     if env.collision_pipeline is not None:
+        assert env.collision_pipeline.reduce_contacts == reduction
         count = int(env.contacts.rigid_contact_count.numpy()[0])
         # Per-triangle heightfield contacts: ~46 per world here (hind shanks down). The default leaves room for twice
         # that (a robot on its side touches with more bodies); nconmax = 48 would be full.
@@ -45,10 +49,10 @@ def mujoco_standing():
     return _standing("mujoco")
 
 
-@pytest.mark.parametrize("interval", [1, 4])
-def test_newton_collisions_stand_like_mujoco_collisions(interval, mujoco_standing):
+@pytest.mark.parametrize("interval,reduction", [(1, True), (4, True), (1, False)])
+def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, mujoco_standing):
     z_mj, weight_mj, force_mj, names = mujoco_standing
-    z_nt, weight_nt, force_nt, _ = _standing("newton", interval)
+    z_nt, weight_nt, force_nt, _ = _standing("newton", interval, reduction)
     assert torch.allclose(z_nt, z_mj, atol=0.01), f"base height newton {z_nt.tolist()} vs mujoco {z_mj.tolist()} m"
     assert torch.allclose(weight_nt, torch.ones(4), atol=0.1), f"foot f_z / (m g) with newton: {weight_nt.tolist()}"
     assert torch.allclose(weight_mj, torch.ones(4), atol=0.1)
@@ -80,3 +84,5 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
         SimCfg(collision_interval=0)
     with pytest.raises(ValueError, match="collision='newton' only"):
         SimCfg(collision="mujoco", collision_interval=2)
+    with pytest.raises(ValueError, match="contact_reduction can be turned off for collision='newton' only"):
+        SimCfg(collision="mujoco", contact_reduction=False)

@@ -54,6 +54,10 @@ class SimCfg:
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
     its contacts, whose separations the solver re-evaluates at the bodies' current poses (contacts that newly form
     in between are found at the next pass; the contact gap covers approach within it)."""
+    contact_reduction: bool = True
+    """``collision="newton"``: reduce each shape pair's heightfield contacts (Newton's ``reduce_contacts``). Off,
+    its collision pass is 40 % cheaper on the 2-core CPU (64 standing robots: 31.2 instead of 50.8 ms per policy
+    step) but leaves more contacts (43 instead of 32 per standing robot) for MuJoCo-Warp's solver and capacity."""
     collision: str = "newton"
     """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every substep; its contacts are handed to
     MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
@@ -71,6 +75,8 @@ class SimCfg:
         _require(isinstance(self.collision_interval, int) and self.collision_interval >= 1
                  and self.decimation % self.collision_interval == 0, self, "collision_interval",
                  f"must be an int >= 1 that divides decimation ({self.decimation})", self.collision_interval)
+        _require(self.contact_reduction or self.collision == "newton", self, "contact_reduction",
+                 "can be turned off for collision='newton' only", self.contact_reduction)
         _require(self.collision_interval == 1 or self.collision == "newton", self, "collision_interval",
                  "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
                  self.collision_interval)

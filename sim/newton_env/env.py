@@ -116,7 +116,8 @@ class KiViEnv(VecEnv):
             self.contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.model.device)
         else:
             self.collision_pipeline = newton.CollisionPipeline(
-                self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs
+                self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
+                reduce_contacts=cfg.sim.contact_reduction,
             )
             self.contacts = self.collision_pipeline.contacts()
         kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
