@@ -50,7 +50,7 @@ def run(spec: str, args) -> dict:
         for i in (~ok).nonzero().flatten().tolist():
             events.append(dict(
                 env=i, episode_step=int(env.episode_length_buf[i]),
-                type=env.curriculum.type_names[int(env.curriculum.env_type_ids[i])],
+                type=env.curriculum.env_type_name(i),
                 level=int(env.curriculum.levels[i]),
                 joint_speed_before=round(float(before["qd"][i, 6:].abs().max()), 1),
                 joint_speed_after=round(float(env._qd[i, 6:].abs().max()), 1),

@@ -41,7 +41,7 @@ class TerrainCurriculum:
         if max_init_level < 0:
             raise ValueError(f"max_init_level must be >= 0, got {max_init_level}")
         self.max_init_level = min(int(max_init_level), self.num_rows - 1)
-        self.type_names = list(terrain.tile_type_names)
+        self.type_names = list(terrain.tile_type_names)  # per column (not per TERRAIN_TYPES index)
         self.tile_origins = torch.as_tensor(terrain.tile_origins, dtype=torch.float32, device=self.device)
         self.col_type_ids = torch.as_tensor(terrain.tile_type_ids, dtype=torch.long, device=self.device)
         self.generator = torch.Generator(device=self.device)
@@ -55,6 +55,10 @@ class TerrainCurriculum:
     def env_type_ids(self) -> torch.Tensor:
         """``(num_envs,) long`` index into ``TERRAIN_TYPES`` of each env's tile."""
         return self.col_type_ids[self.cols]
+
+    def env_type_name(self, env: int) -> str:
+        """The terrain type of env ``env``'s tile (reads one index from the device: for logs and analysis)."""
+        return TERRAIN_TYPES[int(self.env_type_ids[env])]
 
     def spawn_positions(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
         """World spawn points ``(len(env_ids), 3)`` (tile centre on the surface) of the envs' current tiles."""

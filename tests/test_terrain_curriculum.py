@@ -88,6 +88,18 @@ def test_mean_level_per_type(terrain):
         assert float(v) == pytest.approx(cur.levels.numpy()[mask].mean())
 
 
+
+def test_env_type_name_is_its_columns_type():
+    # 8 columns: stairs and slope get two each, so the per-column list differs from TERRAIN_TYPES' order.
+    terrain = generate_terrain(TerrainCfg(num_rows=2, num_cols=8, tile_size=TILE, border_size=0.5,
+                                          obstacle_types=(), seed=1))
+    cur = TerrainCurriculum(terrain, num_envs=16, device="cpu", seed=0)
+    names = [cur.env_type_name(e) for e in range(16)]
+    assert names == [terrain.tile_type_names[c] for c in cur.cols.tolist()]
+    per_column_at_type_index = [cur.type_names[int(i)] for i in cur.env_type_ids]
+    assert names != per_column_at_type_index, "the test terrain must tell the two lookups apart"
+
+
 def test_state_dict_round_trip(terrain):
     a = TerrainCurriculum(terrain, num_envs=32, device="cpu", seed=5)
     ids = torch.arange(32)

@@ -61,7 +61,7 @@ class SimCfg:
     collision: str = "newton"
     """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every substep; its contacts are handed to
     MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
-    with random actions on an H100, but contacts metres deep where a foot touches a block's side on the large
+    with random actions on an H100, but contacts metres deep where a foot touches a step's side on the large
     heightfield, 2.2 diverged worlds per policy step of 4096 in training; Newton's: none)."""
 
     def __post_init__(self) -> None:
