@@ -9,8 +9,8 @@
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
 #    bench_profile_train.json, [bench_caps_4_6.json,] bench_collision_<other>.json,
-#    bench_collision_newton_interval4[_noreduce].json, bench.log; the first two are also
-#    copied to $OUT as soon as they exist), train.log.
+#    bench_collision_newton_interval4[_noreduce].json, bench.log; the JSON files are also copied to $OUT as soon as
+#    they exist), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
 set -u
@@ -72,16 +72,16 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
-  echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json
+  echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json; cp $b/bench_collision_$other.json "$out/" 2>/dev/null
   # Newton's pipeline with one collision pass per policy step (SimCfg.collision_interval = 4), stepping only.
   timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --collision newton --collision-interval 4 --out $b/bench_collision_newton_interval4.json >> $b/bench.log 2>&1
-  echo "newton interval 4 rc=$?"; tail -c 400 $b/bench_collision_newton_interval4.json
+  echo "newton interval 4 rc=$?"; tail -c 400 $b/bench_collision_newton_interval4.json; cp $b/bench_collision_newton_interval4.json "$out/" 2>/dev/null
   # ... and without Newton's per-pair contact reduction (SimCfg.contact_reduction = False).
   timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
     --train-iterations 0 --collision newton --collision-interval 4 --contact-reduction off \
     --out $b/bench_collision_newton_interval4_noreduce.json >> $b/bench.log 2>&1
-  echo "newton interval 4, no reduction rc=$?"; tail -c 400 $b/bench_collision_newton_interval4_noreduce.json
+  echo "newton interval 4, no reduction rc=$?"; tail -c 400 $b/bench_collision_newton_interval4_noreduce.json; cp $b/bench_collision_newton_interval4_noreduce.json "$out/" 2>/dev/null
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
 fi
