@@ -136,7 +136,8 @@ class EstimatorTrainCfg:
     visuospatial step (memory transformer) that the truncated BPTT runs once per rollout step, fewer and fused
     kernels within a step (about 24 s of compilation on an H100 at the first update); "sequence": the whole segment
     after the depth CNN (``Estimator.forward_tokens``: proprio tokens, the T steps unrolled, heads, kinesthetic
-    module) as one graph, fused across steps and with one backward graph."""
+    module) as one graph, fused across steps and with one backward graph (about 130 s of compilation on an H100;
+    4096-env update 0.45 s instead of 0.49 s with "step")."""
     precision: str = "float32"
     """Compute dtype of the update's forward pass: "float32" or "bfloat16" (``torch.autocast``: matmuls,
     convolutions and attention in bfloat16; parameters, gradients, Adam state and the loss stay float32, so no loss

@@ -380,9 +380,8 @@ class KiViEnv(VecEnv):
         log["Episode_Termination/time_out"] = self.time_out_buf.sum()
         # MuJoCo-Warp's per-world bitmask mixes capacity overflows (constraint rows, contacts: dropped) with its
         # iteration caps (solver / line search stopped before its tolerance): logged apart.
-        capped = (self._overflow & ITERATION_LIMIT_BITS) != 0
         log["Solver/overflow_worlds"] = ((self._overflow & ~ITERATION_LIMIT_BITS) != 0).sum()
-        log["Solver/iteration_limit_worlds"] = capped.sum()
+        log["Solver/iteration_limit_worlds"] = ((self._overflow & ITERATION_LIMIT_BITS) != 0).sum()
         if self.sensors is not None:  # envs of the previous step's resets whose depth refill did not fit
             log["Sensors/depth_reset_overflow"] = self.sensors.depth_sensor.reset_overflow.clone()
         log["Episode_Termination/terminated"] = terminated.sum()
