@@ -1,6 +1,7 @@
 """Build Warp's CUDA kernels ahead of time, on a machine without a GPU, for the GPU session.
 
-    python benchmarks/warp_cuda_cache.py [--arch 90] [--out .gpu/warp_cuda_cache.tgz] [--collision mujoco,newton]
+    python benchmarks/warp_cuda_cache.py [--arch 90] [--out .gpu/warp_cuda_cache.tgz]
+        [--collision mujoco,newton,newton-noreduce]
         [--merge-with .gpu/warp_cuda_cache.tgz]
 
 A fresh GPU machine spends 3-4 minutes of its device time compiling the env's Warp modules (MuJoCo-Warp, Newton,
@@ -10,8 +11,8 @@ H200) at the module's default block size, and packs the results in the layout of
 (``wp_<module>_<hash>/wp_<module>_<hash>.sm<arch>.cubin`` + ``.meta``), the archive
 ``benchmarks/gpu_train_session.sh`` restores before anything compiles. Modules that a CUDA run builds
 differently (another block size, CUDA-only code paths) are simply compiled there as before; Warp's load lines on
-the GPU ("(cached)" / "(compiled)") show the hit rate. ``--collision``: one env per ``SimCfg.collision`` value, so
-both pipelines' modules are built; ``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU
+the GPU ("(cached)" / "(compiled)") show the hit rate. ``--collision``: one env per ``SimCfg.collision`` value (and
+``newton-noreduce``: Newton's pipeline without contact reduction), so every pipeline's modules are built; ``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU
 call returned, which holds the CUDA-only modules) that this build does not replace. One JSON line (modules,
 failures, seconds) to stdout.
 """
@@ -39,15 +40,18 @@ from sim.runtime import quiet_warp  # noqa: E402
 
 
 def loaded_modules(collisions=("mujoco",)) -> list:
-    """The Warp modules a few steps of a small CPU env per collision pipeline load (generated terrain, sensors on)."""
+    """The Warp modules a few steps of a small CPU env per collision pipeline load (generated terrain, sensors on);
+    "newton-noreduce" is Newton's pipeline with ``SimCfg.contact_reduction = False`` (other narrow-phase kernels)."""
     import warp._src.context as wp_context
 
     from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
     from sim.newton_env.sensors import SensorsCfg
     from terrains import TerrainCfg
 
-    for collision in collisions:
-        cfg = EnvCfg(sim=SimCfg(num_envs=4, device="cpu", seed=0, collision=collision), sensors=SensorsCfg(),
+    for spec in collisions:
+        collision, reduction = (spec, True) if spec != "newton-noreduce" else ("newton", False)
+        cfg = EnvCfg(sim=SimCfg(num_envs=4, device="cpu", seed=0, collision=collision, contact_reduction=reduction),
+                     sensors=SensorsCfg(),
                      terrain=TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6,
                                                                                      tile_size=4.0, border_size=1.0)))
         env = KiViEnv(cfg)
@@ -100,7 +104,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (90: H100 / H200)")
     p.add_argument("--out", type=Path, default=ROOT / ".gpu" / "warp_cuda_cache.tgz")
-    p.add_argument("--collision", default="mujoco,newton", help="comma-separated SimCfg.collision values")
+    p.add_argument("--collision", default="mujoco,newton,newton-noreduce",
+                   help="comma-separated SimCfg.collision values, newton-noreduce: newton without contact reduction")
     p.add_argument("--merge-with", type=Path, default=None, help="an earlier cache archive to include")
     args = p.parse_args(argv)
     if args.merge_with is not None and not args.merge_with.is_file():
