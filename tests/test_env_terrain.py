@@ -108,3 +108,19 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
     expected = (-c.heading_gain * yaw).clamp(*c.ang_vel_yaw)
     assert torch.allclose(env.commands[directional, 2], expected[directional], atol=1e-5)
     assert (env.commands[directional, 2] < before - 0.3).all(), "turning left must command a turn to the right"
+
+
+def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():
+    """``make_eval_env(curriculum=True)`` (the training tiles, e.g. for benchmarks/collision_divergence.py) turns
+    the directional tiles off: every trial, gaps and walls ones included, keeps the constant command."""
+    from sim.evaluation.eval_env import make_eval_env
+
+    terrain = generate_terrain(TerrainCfg(num_rows=2, num_cols=len(TERRAIN_TYPES), tile_size=4.0, border_size=1.0,
+                                          seed=1))
+    env = make_eval_env("blind", terrain, num_envs=len(TERRAIN_TYPES), seconds=1.0, command=(0.6, 0.0, 0.0),
+                        curriculum=True)
+    assert env._directional_envs() is None
+    env.reset()
+    for _ in range(3):
+        env.step(torch.zeros(env.num_envs, 12))
+        assert torch.equal(env.commands, torch.tensor([[0.6, 0.0, 0.0]]).expand(env.num_envs, 3))
