@@ -106,6 +106,7 @@ def main(argv=None) -> int:
     result["update_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
     with mock.patch.object(estimator_module, "encode_distinct_frames", every_frame):
         result["update_every_frame_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
+
     def variant(key: str, **changes) -> None:
         """Time the update with ``EstimatorTrainCfg`` ``changes`` (a compile happens in the warm-up) as
         ``update_<key>_s``, with ``<key>_warmup_and_timing_s`` and ``speedup_<key>_vs_eager``."""

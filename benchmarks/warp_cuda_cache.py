@@ -12,8 +12,9 @@ H200) at the module's default block size, and packs the results in the layout of
 ``benchmarks/gpu_train_session.sh`` restores before anything compiles. Modules that a CUDA run builds
 differently (another block size, CUDA-only code paths) are simply compiled there as before; Warp's load lines on
 the GPU ("(cached)" / "(compiled)") show the hit rate. ``--collision``: one env per ``SimCfg.collision`` value (and
-``newton-noreduce``: Newton's pipeline without contact reduction), so every pipeline's modules are built; ``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU
-call returned, which holds the CUDA-only modules) that this build does not replace. One JSON line (modules,
+``newton-noreduce``: Newton's pipeline without contact reduction), so every pipeline's modules are built;
+``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU call returned, which holds the
+CUDA-only modules) that this build does not replace. One JSON line (modules,
 failures, seconds) to stdout.
 """
 

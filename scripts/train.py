@@ -142,11 +142,11 @@ def make_env(args, sim_seed: int | None = None):
                                                                           border_size=1.0, seed=args.seed))
     else:
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
+    # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
+    overrides = {k: getattr(args, k, None) for k in ("collision", "collision_interval")}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
-                   **({"collision": args.collision} if getattr(args, "collision", None) else {}),
-                   **({"collision_interval": args.collision_interval}
-                      if getattr(args, "collision_interval", None) else {})),
+                   **{k: v for k, v in overrides.items() if v is not None}),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )

@@ -75,7 +75,7 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
     """On gaps and walls tiles (``TerrainSceneCfg.directional_types``) robots spawn heading +x within
     ``directional_yaw_range``, get forward commands without a lateral part, and a yaw-rate command that steers the
     heading back to +x at every step; the other tiles keep uniform headings and the full command ranges."""
-    from sim.newton_env.quaternion import roll_pitch_yaw
+    from sim.newton_env.quaternion import quat_from_yaw, roll_pitch_yaw
 
     env = terrain_env
     c, t = env.cfg.commands, env.cfg.terrain
@@ -98,8 +98,6 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
     assert ((other_cmd[:, 0] < 0) | (other_cmd[:, 1] != 0)).any(), "the other tiles keep the full command ranges"
     # Turn the directional robots to a heading of 1 rad: the next step's yaw-rate command steers them back
     # (between command resamplings, which come every 10 s).
-    from sim.newton_env.quaternion import quat_from_yaw
-
     before = env.commands[directional, 2].clone()
     env.base_quat[directional] = quat_from_yaw(torch.ones(int(directional.sum())))
     env.step(torch.zeros(env.num_envs, 12))

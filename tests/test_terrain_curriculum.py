@@ -88,7 +88,6 @@ def test_mean_level_per_type(terrain):
         assert float(v) == pytest.approx(cur.levels.numpy()[mask].mean())
 
 
-
 def test_env_type_name_is_its_columns_type():
     # 8 columns: stairs and slope get two each, so the per-column list differs from TERRAIN_TYPES' order.
     terrain = generate_terrain(TerrainCfg(num_rows=2, num_cols=8, tile_size=TILE, border_size=0.5,

@@ -59,8 +59,8 @@ class SimCfg:
     its collision pass is 40 % cheaper on the 2-core CPU (64 standing robots: 31.2 instead of 50.8 ms per policy
     step) but leaves more contacts (43 instead of 32 per standing robot) for MuJoCo-Warp's solver and capacity."""
     collision: str = "newton"
-    """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every substep; its contacts are handed to
-    MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
+    """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every ``collision_interval``-th substep;
+    its contacts are handed to MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
     with random actions on an H100, but contacts metres deep where a foot touches a step's side on the large
     heightfield, 2.2 diverged worlds per policy step of 4096 in training; Newton's: none)."""
 

@@ -122,8 +122,9 @@ class KiViEnv(VecEnv):
             self.contacts = self.collision_pipeline.contacts()
         kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
-        # Capacity overflows (constraint rows, heightfield contacts, solver iterations) are counted per world in
-        # extras["log"]["Solver/overflow_worlds"] instead of being printed by MuJoCo-Warp at every substep.
+        # Capacity overflows (constraint rows, heightfield contacts) and iteration caps are counted per world in
+        # extras["log"]["Solver/overflow_worlds"] / ["Solver/iteration_limit_worlds"] instead of being printed by
+        # MuJoCo-Warp at every substep.
         self.solver.mjw_model.opt.warn_overflow = 0
 
     def _build_buffers(self) -> None:
@@ -532,7 +533,8 @@ class KiViEnv(VecEnv):
             forward[:, 0] = v_lo + (v_hi - v_lo) * torch.rand(n, generator=g, device=dev)
             cmd = torch.where(directional[:, None], forward, cmd)
         self.commands.copy_(torch.where(mask[:, None], cmd, self.commands))
-        self._steer_heading()
+        if directional is not None:
+            self._steer_heading(directional)
 
     def _directional_envs(self) -> torch.Tensor | None:
         """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or
@@ -541,12 +543,9 @@ class KiViEnv(VecEnv):
             return None
         return torch.isin(self.curriculum.env_type_ids, self._directional_type_ids)
 
-    def _steer_heading(self) -> None:
-        """Yaw-rate command of the envs on directional tiles: ``heading_gain`` x the heading error to +x, clipped
-        to ``CommandsCfg.ang_vel_yaw`` (legged_gym's heading command)."""
-        directional = self._directional_envs()
-        if directional is None:
-            return
+    def _steer_heading(self, directional: torch.Tensor) -> None:
+        """Yaw-rate command of the envs in ``directional (N,) bool``: ``heading_gain`` x the heading error to +x,
+        clipped to ``CommandsCfg.ang_vel_yaw`` (legged_gym's heading command)."""
         _, _, yaw = roll_pitch_yaw(self.base_quat)  # in (-pi, pi]: the heading error to +x
         rate = torch.clamp(-self.cfg.commands.heading_gain * yaw, self._command_low[2], self._command_high[2])
         self.commands[:, 2] = torch.where(directional, rate, self.commands[:, 2])
