@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # One GPU training session (issue 6), run by the device tool after install.sh, in the repo root:
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
-# 1. (unless SKIP_BENCH=1) the estimator update alone, a profile of one env step (4096 envs, default terrain,
-#    sensors) with training throughput (3 iterations), stepping with the other collision pipeline (CAPS=1: and with
-#    solver caps 4 / 6);
+# 1. (unless SKIP_BENCH=1) the estimator update alone (unless EST_BENCH=0), a profile of one env step (4096 envs,
+#    default terrain, sensors) with training throughput (3 iterations), stepping with the other collision pipeline
+#    (CAPS=1: and with solver caps 4 / 6); every stepping run also splits its physics step (--physics-breakdown:
+#    collision passes vs the rest, the heaviest CUDA kernels);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
@@ -53,13 +54,15 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # Copied to $OUT at once, so a call cut short later keeps it.
   extra=(); [ "${EST_BENCH_BF16:-0}" = 1 ] && extra=(--bf16)
   [ "${EST_BENCH_SEQUENCE:-0}" = 1 ] && extra+=(--compile-sequence)
-  for mb in ${EST_BENCH_MINI_BATCHES:-1}; do
+  # EST_BENCH=0 skips it (measured in sessions 3-5; the training iterations below time the update too).
+  [ "${EST_BENCH:-1}" = 0 ] && EST_BENCH_MINI_BATCHES=""
+  for mb in ${EST_BENCH_MINI_BATCHES-1}; do
     timeout 240 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
       --mini-batches $mb --compile-step ${extra[@]+"${extra[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
-  cat $b/estimator_update.jsonl; cp $b/estimator_update.jsonl "$out/"
+  [ -s $b/estimator_update.jsonl ] && cat $b/estimator_update.jsonl && cp $b/estimator_update.jsonl "$out/"
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --profile --train-iterations 3 "${est[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_profile_train.json >> $b/bench.log 2>&1
+    --profile --physics-breakdown --train-iterations 3 "${est[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_profile_train.json >> $b/bench.log 2>&1
   echo "bench rc=$?"; grep "^|" $b/bench.log; tail -c 600 $b/bench_profile_train.json
   cp $b/bench_profile_train.json "$out/" 2>/dev/null; save_cache
   if [ "${CAPS:-0}" = 1 ]; then
@@ -71,15 +74,15 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # Stepping with the other collision pipeline (MuJoCo-Warp's unless COLLISION=mujoco was profiled above).
   other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
+    --train-iterations 0 --physics-breakdown --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
   echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json; cp $b/bench_collision_$other.json "$out/" 2>/dev/null
   # Newton's pipeline with one collision pass per policy step (SimCfg.collision_interval = 4), stepping only.
   timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --collision newton --collision-interval 4 --out $b/bench_collision_newton_interval4.json >> $b/bench.log 2>&1
+    --train-iterations 0 --physics-breakdown --collision newton --collision-interval 4 --out $b/bench_collision_newton_interval4.json >> $b/bench.log 2>&1
   echo "newton interval 4 rc=$?"; tail -c 400 $b/bench_collision_newton_interval4.json; cp $b/bench_collision_newton_interval4.json "$out/" 2>/dev/null
   # ... and without Newton's per-pair contact reduction (SimCfg.contact_reduction = False).
   timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --collision newton --collision-interval 4 --contact-reduction off \
+    --train-iterations 0 --physics-breakdown --collision newton --collision-interval 4 --contact-reduction off \
     --out $b/bench_collision_newton_interval4_noreduce.json >> $b/bench.log 2>&1
   echo "newton interval 4, no reduction rc=$?"; tail -c 400 $b/bench_collision_newton_interval4_noreduce.json; cp $b/bench_collision_newton_interval4_noreduce.json "$out/" 2>/dev/null
   (cd $b && tar czf "$out/bench.tgz" *)

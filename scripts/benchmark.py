@@ -7,8 +7,9 @@ Steps the env with random actions after a warm-up and prints, as its last stdout
 ``device``, ``num_envs``, ``env_steps_per_s`` (full env step: physics + sensors + rewards + resets),
 ``physics_steps_per_s`` (200 Hz substeps per second, all worlds), ``physics_only_env_steps_per_s`` (the
 captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``terrain_generation_s``,
-``terrain_triangles``, ``depth_rays_per_s``, ``scan_rays_per_s``, ``depth_resolution``, and with
-``--train-iterations`` ``rollout_env_steps_per_s`` and ``train_env_steps_per_s``.
+``terrain_triangles``, ``depth_rays_per_s``, ``scan_rays_per_s``, ``depth_resolution``, with
+``--train-iterations`` ``rollout_env_steps_per_s`` and ``train_env_steps_per_s``, and with ``--physics-breakdown``
+``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels).
 """
 
 from __future__ import annotations
@@ -167,6 +168,8 @@ def main(argv=None) -> int:
     add_estimator_train_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
+    p.add_argument("--physics-breakdown", action="store_true",
+                   help="also time the collision passes apart from the physics step (and, on CUDA, its kernels)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
@@ -211,6 +214,10 @@ def main(argv=None) -> int:
         result["step_profile_ms"] = env.profiler.table()
         print(env.profiler.markdown())
         env.profiler = None
+    if args.physics_breakdown:
+        from sim.newton_env.profiling import physics_breakdown
+
+        result["physics_breakdown"] = physics_breakdown(env, args.steps)
     if env.sensors is not None:
         from sim.raycast_depth import measure_sensor_throughput
 

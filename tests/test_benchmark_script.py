@@ -9,7 +9,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     bench = load_script("benchmark")
     out = tmp_path / "bench.json"
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
-                     "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile",
+                     "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
                      "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
                      "--contact-reduction", "off", "--out", str(out)])
     assert rc == 0
@@ -28,6 +28,9 @@ def test_benchmark_json_keys(tmp_path, capsys):
     parts = result["step_profile_ms"]
     assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)
                                         - parts["total"]) < 1e-2
+    # Interval 2 at decimation 4: two collision passes per policy step, a part of the physics graph's time.
+    breakdown = result["physics_breakdown"]
+    assert 0 < breakdown["collision_ms"] < breakdown["physics_ms"] and "kernels" not in breakdown  # kernels: CUDA only
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
 

@@ -49,3 +49,52 @@ class StepProfiler:
                   for k, v in rows.items() if k != "total"]
         lines.append(f"| total | {rows['total']:.3f} | 100 % |")
         return "\n".join(lines)
+
+
+def physics_breakdown(env, steps: int, top: int = 25) -> dict:
+    """Where the captured physics step's time goes: Newton's collision passes apart from the rest, and on CUDA the
+    heaviest kernels. ``env`` is a ``KiViEnv``; its state advances by ``2 * steps`` policy steps (no actions applied).
+
+    Returns ``physics_ms`` (the env's physics graph: collision passes, PD law, solver substeps, contact sensor;
+    ms per policy step), ``collision_ms`` (the collision passes of one policy step, captured alone; 0 with
+    MuJoCo-Warp's own collisions, which run inside the solver), ``collision_share``, and on CUDA ``kernels``:
+    ``[{"name", "ms_per_step", "launches_per_step"}]`` of the ``top`` kernels by GPU time of an uncaptured
+    ``_simulate`` (Warp's CUDA activity timer; uncaptured launches run the same kernels as the graph).
+    """
+    import warp as wp
+
+    device, sim = str(env.device), env.cfg.sim
+    if env.graph is None:
+        raise ValueError("physics_breakdown needs the captured physics graph (SimCfg.use_graph = True)")
+    with wp.ScopedDevice(env.wp_device):
+        def timed(launch) -> float:
+            synchronize(device)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                launch()
+            synchronize(device)
+            return 1e3 * (time.perf_counter() - t0) / steps
+
+        out = {"physics_ms": round(timed(lambda: wp.capture_launch(env.graph)), 4), "collision_ms": 0.0}
+        if env.collision_pipeline is not None:
+            passes = sim.decimation // sim.collision_interval
+            with wp.ScopedCapture(device=env.wp_device) as capture:
+                for _ in range(passes):
+                    env.collision_pipeline.collide(env.state, env.contacts)
+            out["collision_ms"] = round(timed(lambda: wp.capture_launch(capture.graph)), 4)
+        out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
+        if device.startswith("cuda"):
+            wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+            for _ in range(steps):
+                env._simulate()
+            results = wp.timing_end()
+            per_kernel: dict[str, list[float]] = {}
+            for r in results:
+                acc = per_kernel.setdefault(r.name, [0.0, 0])
+                acc[0] += r.elapsed
+                acc[1] += 1
+            ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1][0])
+            out["kernels_total_ms"] = round(sum(v[0] for v in per_kernel.values()) / steps, 4)
+            out["kernels"] = [{"name": name, "ms_per_step": round(ms / steps, 4), "launches_per_step": n / steps}
+                              for name, (ms, n) in ranked[:top]]
+    return out
