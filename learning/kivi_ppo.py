@@ -13,6 +13,7 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
 
 from learning.estimator.config import EstimatorTrainCfg
+from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
 from learning.models import FEATURE_KEY, KiViActor
@@ -27,7 +28,9 @@ class KiViPPO(PPO):
     - ``process_env_step``: records o_{t+1} and dones; the actor resets its estimator state on dones.
     - ``update``: PPO (optimizer over actor-without-estimator + critic), then :class:`EstimatorTrainer` (own Adam,
       truncated BPTT over the rollout segments), then the estimator's history normaliser. Estimator loss terms
-      are returned as ``estimator_*`` (logged by rsl-rl as ``Loss/estimator_*``).
+      are returned as ``estimator_*`` (logged by rsl-rl as ``Loss/estimator_*``). With
+      ``EstimatorTrainCfg.overlap`` the estimator part runs in the background during the next rollout
+      (:class:`OverlappedEstimatorUpdate`) and its losses are logged one iteration later.
 
     rsl-rl's RolloutStorage only keeps the actor/critic groups + cached features; depth and the estimator targets
     live in the side buffer (depth as ``estimator_cfg['depth_dtype']``, float16 by default).
@@ -56,13 +59,25 @@ class KiViPPO(PPO):
         if not isinstance(estimator_cfg, EstimatorTrainCfg):
             estimator_cfg = EstimatorTrainCfg(**(estimator_cfg or {}))
         self.estimator_cfg = estimator_cfg
-        self.est_rollout = estimator_rollout
-        self.est_trainer = EstimatorTrainer(
-            self._raw_actor.estimator, estimator_cfg, self.gpu_world_size, self.grad_reduce_bucket_mb
-        )
+        self.overlap: OverlappedEstimatorUpdate | None = None
+        if estimator_cfg.overlap:
+            self.overlap = OverlappedEstimatorUpdate(
+                self._raw_actor.estimator, estimator_rollout, estimator_cfg, self.gpu_world_size
+            )
+            self.est_trainer = self.overlap.trainer  # trains the learner copy; its optimizer is the one saved
+        else:
+            self._est_rollout = estimator_rollout
+            self.est_trainer = EstimatorTrainer(
+                self._raw_actor.estimator, estimator_cfg, self.gpu_world_size, self.grad_reduce_bucket_mb
+            )
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
+
+    @property
+    def est_rollout(self) -> EstimatorRollout:
+        """The estimator buffer the current rollout writes into (with ``overlap``, one of two in turn)."""
+        return self.overlap.rollout if self.overlap is not None else self._est_rollout
 
     # --- rollout ---------------------------------------------------------------------------------------------
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -89,20 +104,36 @@ class KiViPPO(PPO):
         return loss_dict
 
     def update_estimator(self) -> dict[str, float]:
-        """Estimator epochs on the current rollout, then its history normaliser update."""
+        """Estimator epochs on the current rollout, then its history normaliser update.
+
+        With ``overlap``: waits for the update of the previous rollout (its weights go to the acting estimator) and
+        starts the one of this rollout in the background; returns the finished update's losses (none at the first
+        iteration).
+        """
+        if self.overlap is not None:
+            self.overlap.finish()
+            losses = self.overlap.take_losses() or {}
+            self.overlap.start()
+            return losses
         losses = self.est_trainer.update(self.est_rollout)
         self._raw_actor.estimator.update_normalization(self.est_rollout.history)
         return losses
 
     # --- persistence -----------------------------------------------------------------------------------------
     def save(self) -> dict:
+        if self.overlap is not None:
+            self.overlap.finish()  # the checkpoint holds the newest estimator (its losses are logged next update)
         saved = super().save()
         saved["estimator_optimizer_state_dict"] = self.est_trainer.optimizer.state_dict()
         saved["completed_iterations"] = self.completed_iterations
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        if self.overlap is not None:
+            self.overlap.finish()
         load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if self.overlap is not None:
+            self.overlap.load_from_acting()
         if load_cfg is None or load_cfg.get("optimizer"):
             self.est_trainer.optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
         if load_iteration:

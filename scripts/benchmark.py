@@ -111,33 +111,57 @@ def time_training(env, args) -> dict:
     rollout = args.steps * env.num_envs / (time.perf_counter() - t0)
     runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # warm-up
     spent = time_update_parts(runner.alg, args.device)
+    # With EstimatorTrainCfg.overlap the timed span starts and ends with no update in flight: it holds the timed
+    # iterations' updates, the last of them not overlapped with any rollout (a conservative figure).
+    overlap = runner.alg.overlap
+    if overlap is not None:
+        overlap.finish()
     sync(args.device)
     t0 = time.perf_counter()
     runner.learn(num_learning_iterations=args.train_iterations)
+    sync_main_streams(args.device)
+    t1 = time.perf_counter()
+    if overlap is not None:
+        overlap.finish()
     sync(args.device)
     dt = time.perf_counter() - t0
+    tail = time.perf_counter() - t1  # the last background update's rest (overlap), else ~0
     steps = args.train_iterations * runner.cfg["num_steps_per_env"] * env.num_envs
     per_it = {k: round(v / args.train_iterations, 4) for k, v in spent.items()}
     per_it["ppo_update_s"] = round(per_it.pop("update_s") - per_it["estimator_update_s"], 4)
-    per_it["collection_s"] = round(dt / args.train_iterations - per_it["ppo_update_s"]
+    per_it["collection_s"] = round((dt - tail) / args.train_iterations - per_it["ppo_update_s"]
                                    - per_it["estimator_update_s"], 4)
+    if overlap is not None:
+        per_it["estimator_tail_s"] = round(tail, 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
             "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
+            "estimator_overlap": overlap is not None,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 
 
+def sync_main_streams(device: str) -> None:
+    """Wait for torch's current stream and Warp's stream of ``device`` (not for other CUDA streams)."""
+    if device.startswith("cuda"):
+        import warp as wp
+
+        torch.cuda.current_stream(device).synchronize()
+        wp.synchronize_stream(wp.get_stream(device))
+
+
 def time_update_parts(alg, device: str) -> dict[str, float]:
-    """Wrap ``alg.update`` (PPO + estimator) and ``alg.update_estimator`` with synchronised timers; returns the
-    dict of accumulated seconds that the wrappers fill in."""
+    """Wrap ``alg.update`` (PPO + estimator) and ``alg.update_estimator`` with timers synchronised with the main
+    streams (torch's current and Warp's: a background estimator update on its own stream keeps running, and
+    ``estimator_update_s`` is the time the iteration waits for it); returns the dict of accumulated seconds that the
+    wrappers fill in."""
     spent = {"update_s": 0.0, "estimator_update_s": 0.0}
 
     def timed(fn, key):
         def wrapper(*a, **kw):
-            sync(device)
+            sync_main_streams(device)
             t = time.perf_counter()
             out = fn(*a, **kw)
-            sync(device)
+            sync_main_streams(device)
             spent[key] += time.perf_counter() - t
             return out
         return wrapper

@@ -24,13 +24,18 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     for name, value in saved["actor_state_dict"].items():
         assert torch.isfinite(value).all(), name
 
-    # The resumed run collides once per policy step (--collision-interval 4 -> SimCfg.collision_interval).
+    # The resumed run collides once per policy step (--collision-interval 4 -> SimCfg.collision_interval) and
+    # updates the estimator in the background (--estimator-overlap): its checkpoint holds the finished update.
     assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
-                            "--collision-interval", "4")) == 0
+                            "--collision-interval", "4", "--estimator-overlap")) == 0
     out = capsys.readouterr().out
     assert "resumed" in out and "1 iterations" not in out and "collision=newton every 4 substeps" in out
-    resumed = sorted((tmp_path / "resumed" / "kivi").glob("model_*.pt"))
-    assert max(torch.load(p, weights_only=False)["iter"] for p in resumed) == 3
+    resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]
+    newest = max(resumed, key=lambda s: s["iter"])
+    assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True
+    est_keys = [k for k in saved["actor_state_dict"] if k.startswith("estimator.") and "normalizer" not in k]
+    assert est_keys and any(not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
+                            for k in est_keys), "the background update finished before the save"
 
     with pytest.raises(CheckpointMismatchError, match="variant 'kivi' != requested 'no_memory'"):
         train.main(_args(tmp_path / "bad", "--variant", "no_memory", "--max-iterations", "1", "--resume", str(last)))

@@ -142,6 +142,11 @@ class EstimatorTrainCfg:
     """Compute dtype of the update's forward pass: "float32" or "bfloat16" (``torch.autocast``: matmuls,
     convolutions and attention in bfloat16; parameters, gradients, Adam state and the loss stay float32, so no loss
     scaling is needed). The rollout's inference path stays float32."""
+    overlap: bool = False
+    """Run the update in the background while the env collects the next rollout
+    (:class:`learning.estimator.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
+    rollout i+1, so the policy acts with estimator weights one update behind; a second rollout buffer is allocated.
+    Single process only."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):
@@ -153,6 +158,8 @@ class EstimatorTrainCfg:
                              f"got '{self.compile_scope}'")
         if self.precision not in PRECISIONS:
             raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
+        if not isinstance(self.overlap, bool):
+            raise ValueError(f"EstimatorTrainCfg.overlap must be a bool, got {self.overlap!r}")
         for name in ("num_learning_epochs", "num_mini_batches"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -30,6 +30,7 @@ class EstimatorRollout:
         device: str | torch.device = "cpu",
     ) -> None:
         T, N = num_steps, num_envs
+        self._args = (num_envs, num_steps, dims, groups, state_shape, depth_dtype, device)
         self.num_steps, self.num_envs, self.groups = T, N, groups
         self.depth_dtype = _DTYPES[depth_dtype]
         z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
@@ -41,6 +42,10 @@ class EstimatorRollout:
         self.height_scan = z(T, N, dims.height_scan_dim) if dims.depth_shape is not None else None
         self.foot_scan = z(T, N, dims.foot_scan_dim) if dims.depth_shape is not None else None
         self.initial_state = z(N, *state_shape) if state_shape is not None else None
+
+    def empty_like(self) -> EstimatorRollout:
+        """A second buffer of the same sizes, dtypes and device (zeros)."""
+        return EstimatorRollout(*self._args)
 
     def record_obs(self, step: int, obs: TensorDict, state: torch.Tensor | None) -> None:
         """Store the inputs/targets of step ``step``; ``state`` (N, ...) is the recurrent state before step 0."""

@@ -1,0 +1,90 @@
+"""``EstimatorTrainCfg.overlap``: the background update trains the learner exactly as the synchronous update trains
+the estimator, the acting estimator lags one update behind, a failure surfaces in the main thread, and a training
+run with it saves and resumes."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from learning.estimator import EstimatorTrainCfg
+from learning.estimator.overlap import OverlappedEstimatorUpdate
+from learning.estimator.trainer import EstimatorTrainer
+from tests.conftest import load_script
+
+synthetic_rollout = load_script("estimator_update", "benchmarks").synthetic_rollout
+
+torch.set_num_threads(2)
+
+
+def _fill(rollout, seed: int) -> None:
+    """Distinct data per rollout (the second buffer starts as zeros)."""
+    g = torch.Generator().manual_seed(seed)
+    for t in (rollout.history, rollout.explicit, rollout.next_obs, rollout.height_scan, rollout.foot_scan):
+        t.copy_(torch.randn(t.shape, generator=g))
+    rollout.depth.copy_(torch.rand(rollout.depth.shape, generator=g).to(rollout.depth.dtype))
+
+
+def _params(module) -> list[torch.Tensor]:
+    return [v.detach().clone() for v in module.state_dict().values()]
+
+
+def _equal(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+def test_overlapped_update_matches_the_synchronous_one_and_lags_one_update():
+    cfg = EstimatorTrainCfg(num_learning_epochs=2, num_mini_batches=2)
+    est, rollout = synthetic_rollout(4, 10, 5, "cpu")
+    reference = copy.deepcopy(est)
+    ref_trainer = EstimatorTrainer(reference, cfg)
+    overlap = OverlappedEstimatorUpdate(est, rollout, cfg)
+    assert overlap.rollout is rollout and overlap.rollouts[1] is not rollout
+    assert overlap.rollouts[1].depth.shape == rollout.depth.shape and overlap.rollouts[1].depth.dtype == torch.float16
+    initial = _params(est)
+
+    data = [rollout, overlap.rollouts[1]]
+    for i, seed in enumerate((1, 2, 3)):
+        # The rollout writes into the buffer overlap.rollout points at (alternating).
+        assert overlap.rollout is data[i % 2]
+        _fill(overlap.rollout, seed)
+        torch.manual_seed(100 + i)  # randperm and the reparameterised sample draw from the global generator
+        ref_losses = ref_trainer.update(overlap.rollout)
+        reference.update_normalization(overlap.rollout.history)
+        before = _params(est)
+        torch.manual_seed(100 + i)
+        overlap.start()  # finishes the previous update first (the acting estimator takes its weights)
+        assert overlap.running
+        overlap._thread.join()  # the update has run, but the acting estimator keeps its weights until finish()
+        assert _equal(_params(est), before)
+        overlap.finish()
+        losses = overlap.take_losses()
+        assert overlap.take_losses() is None
+        assert losses.keys() == ref_losses.keys()
+        assert all(abs(losses[k] - ref_losses[k]) <= 1e-6 * abs(ref_losses[k]) + 1e-9 for k in losses)
+        after = _params(est)
+        assert not _equal(after, before)
+        for name, a, r in zip(est.state_dict(), after, _params(reference)):
+            assert torch.allclose(a, r, rtol=1e-5, atol=1e-6), name  # parameters and the history normaliser
+    assert not _equal(_params(est), initial)
+
+
+def test_background_failure_is_raised_in_the_main_thread():
+    est, rollout = synthetic_rollout(4, 10, 5, "cpu")
+    overlap = OverlappedEstimatorUpdate(est, rollout, EstimatorTrainCfg(num_mini_batches=1))
+    rollout.depth = rollout.depth[:, :, :1]  # one depth channel: the CNN's first convolution rejects it
+    overlap.start()
+    with pytest.raises(RuntimeError, match="background estimator update failed") as info:
+        overlap.finish()
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert not overlap.running
+
+
+def test_overlap_refuses_several_processes():
+    est, rollout = synthetic_rollout(4, 10, 5, "cpu")
+    with pytest.raises(ValueError, match="single process"):
+        OverlappedEstimatorUpdate(est, rollout, EstimatorTrainCfg(), world_size=2)
+    with pytest.raises(ValueError, match="overlap must be a bool"):
+        EstimatorTrainCfg(overlap="yes")
