@@ -131,9 +131,11 @@ def add_estimator_train_args(parser) -> None:
     parser.add_argument("--estimator-bf16", action="store_true",
                         help="run the estimator update's forward pass under bfloat16 autocast "
                              "(EstimatorTrainCfg.precision; parameters and loss stay float32)")
-    parser.add_argument("--estimator-overlap", action="store_true",
+    parser.add_argument("--estimator-overlap", nargs="?", const="priority", default=None, choices=("priority", "plain"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
-                             "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only)")
+                             "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
+                             "priority (the default): the rollout on a high-priority CUDA stream, plain: on the "
+                             "default streams (EstimatorTrainCfg.overlap_priority)")
 
 
 def estimator_train_overrides(args) -> dict:
@@ -153,8 +155,9 @@ def estimator_train_overrides(args) -> dict:
         out["compile_scope"] = args.estimator_compile
     if getattr(args, "estimator_bf16", False):
         out["precision"] = "bfloat16"
-    if getattr(args, "estimator_overlap", False):
+    if getattr(args, "estimator_overlap", None):
         out["overlap"] = True
+        out["overlap_priority"] = args.estimator_overlap == "priority"
     return out
 
 

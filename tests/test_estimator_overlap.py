@@ -8,15 +8,22 @@ import copy
 
 import pytest
 import torch
+import warp as wp
 
 from learning.estimator import EstimatorTrainCfg
-from learning.estimator.overlap import OverlappedEstimatorUpdate
+from learning.estimator.overlap import OverlappedEstimatorUpdate, use_priority_stream
 from learning.estimator.trainer import EstimatorTrainer
 from tests.conftest import load_script
 
 synthetic_rollout = load_script("estimator_update", "benchmarks").synthetic_rollout
 
 torch.set_num_threads(2)
+
+
+@wp.kernel
+def _double_kernel(x: wp.array(dtype=float)):
+    i = wp.tid()
+    x[i] = 2.0 * x[i]
 
 
 def _fill(rollout, seed: int) -> None:
@@ -88,3 +95,22 @@ def test_overlap_refuses_several_processes():
         OverlappedEstimatorUpdate(est, rollout, EstimatorTrainCfg(), world_size=2)
     with pytest.raises(ValueError, match="overlap must be a bool"):
         EstimatorTrainCfg(overlap="yes")
+    with pytest.raises(ValueError, match="overlap_priority must be a bool"):
+        EstimatorTrainCfg(overlap=True, overlap_priority=1)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the rollout's high-priority stream needs CUDA")
+def test_priority_stream_carries_torch_and_warp_work():
+
+    device = torch.device("cuda")
+    before = torch.cuda.current_stream(device)
+    try:
+        stream = use_priority_stream(device)
+        assert torch.cuda.current_stream(device) == stream and stream.priority < before.priority
+        assert wp.get_stream("cuda").cuda_stream == stream.cuda_stream
+        x = torch.arange(1000, device=device, dtype=torch.float32)
+        wp.launch(_double_kernel, dim=1000, inputs=[wp.from_torch(x)], device="cuda")  # ordered after arange
+        assert torch.equal(x, 2 * torch.arange(1000, device=device, dtype=torch.float32))
+    finally:
+        torch.cuda.set_stream(before)
+        wp.set_stream(wp.stream_from_torch(before), device="cuda")

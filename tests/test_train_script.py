@@ -33,6 +33,7 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]
     newest = max(resumed, key=lambda s: s["iter"])
     assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True
+    assert newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap_priority"] is True
     est_keys = [k for k in saved["actor_state_dict"] if k.startswith("estimator.") and "normalizer" not in k]
     assert est_keys and any(not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
                             for k in est_keys), "the background update finished before the save"

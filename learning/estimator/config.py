@@ -147,6 +147,10 @@ class EstimatorTrainCfg:
     (:class:`learning.estimator.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
     rollout i+1, so the policy acts with estimator weights one update behind; a second rollout buffer is allocated.
     Single process only."""
+    overlap_priority: bool = True
+    """With ``overlap`` on CUDA: the main thread's torch and Warp work (the rollout) moves to a high-priority CUDA
+    stream, so the GPU's block scheduler runs the rollout's small physics kernels ahead of the background
+    update's large ones instead of queueing them behind."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):
@@ -158,8 +162,9 @@ class EstimatorTrainCfg:
                              f"got '{self.compile_scope}'")
         if self.precision not in PRECISIONS:
             raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
-        if not isinstance(self.overlap, bool):
-            raise ValueError(f"EstimatorTrainCfg.overlap must be a bool, got {self.overlap!r}")
+        for name in ("overlap", "overlap_priority"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"EstimatorTrainCfg.{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("num_learning_epochs", "num_mini_batches"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

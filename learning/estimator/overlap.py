@@ -4,7 +4,8 @@ A learner copy of the estimator trains on rollout i in a worker thread (on its o
 collects rollout i+1 with the acting estimator into the other of two rollout buffers. At the next update the
 acting estimator takes the learner's weights and history normaliser, so the policy acts with estimator weights one
 update behind those of the synchronous update. Why: the rollout's physics kernels run one thread per world and leave
-most of a GPU idle; the estimator's update (about 40 % of an iteration at 4096 envs) can fill it.
+most of a GPU idle; the estimator's update (about 40 % of an iteration at 4096 envs) can fill it. With
+``EstimatorTrainCfg.overlap_priority`` the rollout runs on a high-priority stream (:func:`use_priority_stream`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,19 @@ from learning.estimator.config import EstimatorTrainCfg
 from learning.estimator.estimator import Estimator
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
+
+
+def use_priority_stream(device: torch.device) -> torch.cuda.Stream:
+    """Move this thread's torch work and Warp's launches on ``device`` to one new highest-priority CUDA stream
+    (after the work queued so far); returns it. The env's captured physics graph then launches on it too."""
+    import warp as wp
+
+    stream = torch.cuda.Stream(device, priority=-100)  # lower is higher; torch clamps to the highest there is
+    wp.synchronize_device(str(device))
+    stream.wait_stream(torch.cuda.current_stream(device))
+    torch.cuda.set_stream(stream)
+    wp.set_stream(wp.stream_from_torch(stream), device=str(device))
+    return stream
 
 
 class OverlappedEstimatorUpdate:
@@ -43,6 +57,9 @@ class OverlappedEstimatorUpdate:
         self._collecting = 0
         device = next(acting.parameters()).device
         self.stream = torch.cuda.Stream(device) if device.type == "cuda" else None
+        self.rollout_stream = None
+        if self.stream is not None and cfg.overlap_priority:
+            self.rollout_stream = use_priority_stream(device)
         self._thread: threading.Thread | None = None
         self._result: dict[str, float] | None = None
         self._error: BaseException | None = None
