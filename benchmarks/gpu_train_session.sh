@@ -4,7 +4,7 @@
 # 1. (unless SKIP_BENCH=1) the estimator update alone (unless EST_BENCH=0), a profile of one env step (4096 envs,
 #    default terrain, sensors) with training throughput (3 iterations), stepping with the other collision pipeline
 #    (CAPS=1: and with solver caps 4 / 6), training throughput with the estimator update overlapped with the next
-#    rollout (bench_train_overlap.json; with EST_OVERLAP=1 the synchronous update instead, bench_train_sync.json);
+#    rollout (bench_train_{plain,priority}.json; with EST_OVERLAP set the synchronous update, bench_train_sync.json);
 #    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
 #    heaviest CUDA kernels);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
@@ -28,8 +28,12 @@ est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_
 case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) est+=(--estimator-compile sequence);; esac
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
-# EST_OVERLAP=1: the estimator update in the background during the next rollout (EstimatorTrainCfg.overlap).
-[ "${EST_OVERLAP:-0}" = 1 ] && est+=(--estimator-overlap)
+# EST_OVERLAP=1 (or =plain): the estimator update in the background during the next rollout
+# (EstimatorTrainCfg.overlap; session 6: +7 % in training); EST_OVERLAP=priority: with the rollout on a
+# highest-priority CUDA stream (EstimatorTrainCfg.overlap_priority).
+overlap=()
+case "${EST_OVERLAP:-0}" in 1|plain) overlap=(--estimator-overlap plain);; priority) overlap=(--estimator-overlap priority);; esac
+est+=(${overlap[@]+"${overlap[@]}"})
 # COLLISION=mujoco|newton: SimCfg.collision for the profile benchmark and the training (default: SimCfg's, newton:
 # Newton's CollisionPipeline; session 5 trained 520 iterations with it on an H100, no diverged worlds).
 # COLLISION_INTERVAL=k: SimCfg.collision_interval (one Newton collision pass every k substeps; 2-core CPU, 64 standing
@@ -75,13 +79,20 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
     echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
   fi
-  # Training throughput with the estimator update overlapped with the next rollout (unless EST_OVERLAP=1 already
-  # profiled it above; then without): 5 timed iterations, kernels cached by now.
-  ov=--estimator-overlap; ovname=overlap; [ "${EST_OVERLAP:-0}" = 1 ] && ov="" && ovname=sync
-  ovest=(); for a in "${est[@]}"; do [ "$a" != --estimator-overlap ] && ovest+=("$a"); done
-  timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-    --train-iterations 5 "${ovest[@]}" $ov ${coll[@]+"${coll[@]}"} --out $b/bench_train_$ovname.json >> $b/bench.log 2>&1
-  echo "train ($ovname) rc=$?"; tail -c 700 $b/bench_train_$ovname.json; cp $b/bench_train_$ovname.json "$out/" 2>/dev/null
+  # Training throughput with the estimator update overlapped with the next rollout, on the default streams and with
+  # the rollout on a high-priority stream (unless EST_OVERLAP is set: then the synchronous update), 5 timed
+  # iterations each, kernels cached by now.
+  sync_est=(); skip=0
+  for a in "${est[@]}"; do
+    if [ $skip = 1 ]; then skip=0; elif [ "$a" = --estimator-overlap ]; then skip=1; else sync_est+=("$a"); fi
+  done
+  if [ ${#overlap[@]} = 0 ]; then modes="plain priority"; else modes=sync; fi
+  for mode in $modes; do
+    ov=(); [ $mode != sync ] && ov=(--estimator-overlap $mode)
+    timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
+      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} --out $b/bench_train_$mode.json >> $b/bench.log 2>&1
+    echo "train ($mode) rc=$?"; tail -c 700 $b/bench_train_$mode.json; cp $b/bench_train_$mode.json "$out/" 2>/dev/null
+  done
   # Stepping with the other collision pipeline (MuJoCo-Warp's unless COLLISION=mujoco was profiled above).
   other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
   timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
@@ -124,7 +135,10 @@ if [ "${DISTRIBUTED:-0}" = 1 ]; then
     if [ $left -gt 60 ]; then
       # A failure inside torch.compile (dynamo / inductor) would fail the plain run too: that one runs eager.
       if grep -qiE "dynamo|inductor" "$out/train.log"; then
-        eager=(); for a in "${train_args[@]}"; do [ "$a" != --estimator-compile ] && eager+=("$a"); done
+        eager=(); skip=0  # drop --estimator-compile and its value
+        for a in "${train_args[@]}"; do
+          if [ $skip = 1 ]; then skip=0; elif [ "$a" = --estimator-compile ]; then skip=1; else eager+=("$a"); fi
+        done
         train_args=("${eager[@]}"); echo "plain run without --estimator-compile"
       fi
       mv "$out/train.log" /tmp/train_torchrun.log

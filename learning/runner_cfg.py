@@ -131,11 +131,11 @@ def add_estimator_train_args(parser) -> None:
     parser.add_argument("--estimator-bf16", action="store_true",
                         help="run the estimator update's forward pass under bfloat16 autocast "
                              "(EstimatorTrainCfg.precision; parameters and loss stay float32)")
-    parser.add_argument("--estimator-overlap", nargs="?", const="priority", default=None, choices=("priority", "plain"),
+    parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
                              "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
-                             "priority (the default): the rollout on a high-priority CUDA stream, plain: on the "
-                             "default streams (EstimatorTrainCfg.overlap_priority)")
+                             "plain (the default): the rollout on the default streams, priority: on a high-priority "
+                             "CUDA stream (EstimatorTrainCfg.overlap_priority)")
 
 
 def estimator_train_overrides(args) -> dict:

@@ -25,9 +25,10 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
         assert torch.isfinite(value).all(), name
 
     # The resumed run collides once per policy step (--collision-interval 4 -> SimCfg.collision_interval) and
-    # updates the estimator in the background (--estimator-overlap): its checkpoint holds the finished update.
+    # updates the estimator in the background (--estimator-overlap priority; the priority stream is CUDA-only, a
+    # no-op here): its checkpoint holds the finished update.
     assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
-                            "--collision-interval", "4", "--estimator-overlap")) == 0
+                            "--collision-interval", "4", "--estimator-overlap", "priority")) == 0
     out = capsys.readouterr().out
     assert "resumed" in out and "1 iterations" not in out and "collision=newton every 4 substeps" in out
     resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]

@@ -147,10 +147,10 @@ class EstimatorTrainCfg:
     (:class:`learning.estimator.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
     rollout i+1, so the policy acts with estimator weights one update behind; a second rollout buffer is allocated.
     Single process only."""
-    overlap_priority: bool = True
+    overlap_priority: bool = False
     """With ``overlap`` on CUDA: the main thread's torch and Warp work (the rollout) moves to a high-priority CUDA
-    stream, so the GPU's block scheduler runs the rollout's small physics kernels ahead of the background
-    update's large ones instead of queueing them behind."""
+    stream, so the GPU's block scheduler runs the rollout's kernels ahead of the background update's instead of
+    queueing them behind (off by default until a GPU run has measured it)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.loss, dict):
