@@ -186,12 +186,13 @@ def state_digest(state_dict: Mapping[str, torch.Tensor], prefix: str = "") -> st
 
 
 # --- logging -------------------------------------------------------------------------------------------------------
-from rsl_rl.utils.logger import Logger  # noqa: E402
+from learning.episode_logger import DeferredEpisodeLogger  # noqa: E402
 
 
-class ReducingLogger(Logger):
-    """rsl-rl :class:`Logger` that, in a distributed run, logs the all-reduced mean (over ranks) of the env's
-    ``extras['log']`` entries whose name starts with one of ``reduce_prefixes`` (default ``Curriculum/``).
+class ReducingLogger(DeferredEpisodeLogger):
+    """rsl-rl :class:`Logger` (without its per-step host sync: :class:`DeferredEpisodeLogger`) that, in a
+    distributed run, logs the all-reduced mean (over ranks) of the env's ``extras['log']`` entries whose name starts
+    with one of ``reduce_prefixes`` (default ``Curriculum/``).
 
     rsl-rl only collects the env extras on rank 0 (the rank with a writer). Here the other ranks keep references
     to their matching entries per step (no device work, no host sync, no collective in the step loop); once per

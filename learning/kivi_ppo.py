@@ -47,6 +47,7 @@ class KiViPPO(PPO):
         estimator_cfg: dict | EstimatorTrainCfg | None = None,
         optimizer: str = "adam",
         learning_rate: float = 1e-3,
+        check_for_nan: bool = True,
         **kwargs,
     ) -> None:
         if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
@@ -73,6 +74,9 @@ class KiViPPO(PPO):
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
+        self.check_for_nan = check_for_nan
+        self._nan_seen: torch.Tensor | None = None
+        self._nan_sources: list[str] = []
 
     @property
     def est_rollout(self) -> EstimatorRollout:
@@ -92,11 +96,34 @@ class KiViPPO(PPO):
     def process_env_step(
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
     ) -> None:
+        if self.check_for_nan:
+            self._record_nan(obs, rewards)
         self.est_rollout.record_next(self.storage.step, obs, dones)
         super().process_env_step(obs, rewards, dones, extras)
 
+    def _record_nan(self, obs: TensorDict, rewards: torch.Tensor) -> None:
+        """Accumulate, on the device, whether each observation group and the rewards held a NaN this rollout
+        (rsl-rl's ``check_for_nan`` tests them at every step with a host sync each; :meth:`update` checks once)."""
+        flags = torch.stack([torch.isnan(t).any() for t in obs.values()] + [torch.isnan(rewards).any()])
+        if self._nan_seen is None:
+            self._nan_sources = [f"observation group '{k}'" for k in obs.keys()] + ["rewards"]
+            self._nan_seen = flags
+        else:
+            self._nan_seen |= flags
+
+    def _raise_on_nan(self) -> None:
+        """Raise ``ValueError`` naming what held NaNs during the rollout (one host sync per iteration)."""
+        if self._nan_seen is None:
+            return
+        seen, self._nan_seen = self._nan_seen.tolist(), None
+        bad = [name for name, flag in zip(self._nan_sources, seen) if flag]
+        if bad:
+            raise ValueError(f"the env returned NaN values in its {', '.join(bad)} during the last rollout; the update "
+                             "was not run (this usually indicates a bug in the env's step() or reset())")
+
     # --- update ----------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
+        self._raise_on_nan()
         loss_dict = super().update()
         est_losses = self.update_estimator()
         loss_dict.update({f"estimator_{k}": v for k, v in est_losses.items()})

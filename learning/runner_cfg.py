@@ -79,6 +79,7 @@ def make_train_cfg(
         "use_clipped_value_loss": True,
         "max_grad_norm": 1.0,
         "optimizer": "adam",
+        "check_for_nan": True,
         "estimator_cfg": train.to_dict(),
     }
     return {
@@ -87,7 +88,9 @@ def make_train_cfg(
         "experiment_name": experiment_name,
         "run_name": variant,
         "logger": logger,
-        "check_for_nan": True,
+        # rsl-rl's NaN check syncs with the device at every step; KiViPPO's checks once per iteration, before the
+        # update (algorithm "check_for_nan").
+        "check_for_nan": False,
         "torch_compile_mode": None,
         "obs_groups": copy.deepcopy(obs_groups) if obs_groups is not None else obs_groups_for(
             variant, estimator_overrides=estimator_overrides

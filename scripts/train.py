@@ -67,6 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--sync-report", type=Path, default=None,
                    help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)")
     args = p.parse_args(argv)
+    if args.distributed and args.estimator_overlap:
+        raise SystemExit("train.py: --estimator-overlap runs in one process only; drop it or --distributed")
     return args
 
 

@@ -50,6 +50,8 @@ def test_bad_arguments_are_named(tmp_path):
         train.main(_args(tmp_path, "--collision-interval", "0"))
     with pytest.raises(SystemExit, match="--num-envs must be > 0"):
         train.main(["--device", "cpu", "--num-envs", "0"])
+    with pytest.raises(SystemExit, match="--estimator-overlap runs in one process only"):
+        train.main(_args(tmp_path, "--distributed", "--estimator-overlap"))
 
 
 def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
