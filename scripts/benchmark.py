@@ -91,10 +91,12 @@ def time_physics_only(env, steps: int, device: str) -> float:
 
 
 def time_training(env, args) -> dict:
-    from learning.runner_cfg import make_runner
+    from learning.runner_cfg import make_runner, make_train_cfg
 
-    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device),
-                         estimator_train=args.estimator_train)
+    cfg = make_train_cfg(args.variant, estimator_train=args.estimator_train)
+    if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before session 6
+        cfg["check_for_nan"], cfg["algorithm"]["check_for_nan"] = True, False
+    runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
     # Rollout: env stepping with policy inference (estimator + actor), no learning.
     policy = runner.get_inference_policy()
     obs = env.get_observations()
@@ -135,7 +137,7 @@ def time_training(env, args) -> dict:
         per_it["estimator_tail_s"] = round(tail, 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
             "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
-            "estimator_overlap": overlap is not None,
+            "estimator_overlap": overlap is not None, "per_step_nan_check": args.per_step_nan_check,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 
@@ -192,6 +194,9 @@ def main(argv=None) -> int:
     add_estimator_train_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
+    p.add_argument("--per-step-nan-check", action="store_true",
+                   help="training: rsl-rl's NaN check at every rollout step (a host sync each) instead of KiViPPO's "
+                        "once per iteration, for comparison")
     p.add_argument("--physics-breakdown", action="store_true",
                    help="also time the collision passes apart from the physics step (and, on CUDA, its kernels)")
     p.add_argument("--out", type=Path, default=None)

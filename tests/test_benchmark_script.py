@@ -11,7 +11,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
                      "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
-                     "--contact-reduction", "off", "--estimator-overlap", "--out", str(out)])
+                     "--contact-reduction", "off", "--estimator-overlap", "--per-step-nan-check", "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
@@ -34,6 +34,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for
+    assert result["per_step_nan_check"] is True
 
 
 def test_solver_iteration_caps_benchmark(tmp_path, capsys):
