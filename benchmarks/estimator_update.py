@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -33,7 +32,7 @@ from learning.estimator import estimator as estimator_module  # noqa: E402
 from learning.estimator.rollout import EstimatorRollout  # noqa: E402
 from learning.estimator.trainer import EstimatorTrainer  # noqa: E402
 from learning.variants import get_variant  # noqa: E402
-from sim.runtime import device_name  # noqa: E402  (no Warp import: this benchmark runs without Warp)
+from sim.runtime import device_name, emit_json  # noqa: E402  (no Warp import: this benchmark runs without Warp)
 
 DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 48, 64),
                      height_scan_dim=187, foot_scan_dim=36)
@@ -129,11 +128,7 @@ def main(argv=None) -> int:
     result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]
     if args.device.startswith("cuda"):
         result["peak_memory_gb"] = torch.cuda.max_memory_allocated() / 1e9
-    line = json.dumps(result)
-    print(line)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n")
+    emit_json(result, args.out)
     return 0
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 from contextlib import contextmanager
@@ -25,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim  # noqa: E402,F401  (thread policy before torch)
-from sim.runtime import device_name, quiet_warp, resolve_device  # noqa: E402
+from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 from torch.profiler import ProfilerActivity, profile, record_function  # noqa: E402
 
@@ -151,11 +150,7 @@ def main(argv=None) -> int:
         "other_ops": sections.get("other", 0.0),
         "top_ops": top,
     }
-    line = json.dumps(result)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n")
-    print(line)
+    emit_json(result, args.out)
     return 0
 
 

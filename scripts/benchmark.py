@@ -15,7 +15,6 @@ captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``te
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -26,7 +25,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
-from sim.runtime import device_name, quiet_warp, resolve_device  # noqa: E402
+from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
 import torch  # noqa: E402
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
@@ -255,11 +254,7 @@ def main(argv=None) -> int:
     if args.train_iterations > 0:
         result.update(time_training(env, args))
     result["peak_memory_mb"] = peak_memory_mb(args.device)
-    line = json.dumps(result)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(line + "\n")
-    print(line)
+    emit_json(result, args.out)
     return 0
 
 

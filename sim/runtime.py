@@ -53,3 +53,16 @@ def device_name(device: str) -> str:
     except OSError:
         pass
     return f"CPU: {platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
+
+def emit_json(result: dict, out=None) -> None:
+    """Print ``result`` as one JSON line (a benchmark's last stdout line) and write it to ``out`` (a path) too."""
+    import json
+    from pathlib import Path
+
+    line = json.dumps(result)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(line + "\n")
+    print(line)
