@@ -3,8 +3,9 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. (unless SKIP_BENCH=1) the estimator update alone (unless EST_BENCH=0), a profile of one env step (4096 envs,
 #    default terrain, sensors) with training throughput (3 iterations), stepping with the other collision pipeline
-#    (CAPS=1: and with solver caps 4 / 6), training throughput with the estimator update overlapped with the next
-#    rollout (bench_train_{plain,priority}.json; with EST_OVERLAP set the synchronous update, bench_train_sync.json);
+#    (CAPS=1: and with solver caps 4 / 6), training throughput synchronous / with rsl-rl's per-step NaN check /
+#    overlapped on the default streams / overlapped with a priority stream (bench_train_{sync,nancheck,plain,
+#    priority}.json; TRAIN_MODES picks);
 #    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
 #    heaviest CUDA kernels);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
@@ -79,16 +80,16 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
     echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
   fi
-  # Training throughput with the estimator update overlapped with the next rollout, on the default streams and with
-  # the rollout on a high-priority stream (unless EST_OVERLAP is set: then the synchronous update), 5 timed
-  # iterations each, kernels cached by now.
+  # Training throughput, 5 timed iterations each, kernels cached by now: the synchronous update (sync), the same
+  # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
+  # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
+  # stream (priority). TRAIN_MODES overrides the list.
   sync_est=(); skip=0
   for a in "${est[@]}"; do
     if [ $skip = 1 ]; then skip=0; elif [ "$a" = --estimator-overlap ]; then skip=1; else sync_est+=("$a"); fi
   done
-  if [ ${#overlap[@]} = 0 ]; then modes="plain priority"; else modes=sync; fi
-  for mode in $modes; do
-    ov=(); [ $mode != sync ] && ov=(--estimator-overlap $mode)
+  for mode in ${TRAIN_MODES:-sync nancheck plain priority}; do
+    case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
       --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} --out $b/bench_train_$mode.json >> $b/bench.log 2>&1
     echo "train ($mode) rc=$?"; tail -c 700 $b/bench_train_$mode.json; cp $b/bench_train_$mode.json "$out/" 2>/dev/null
