@@ -42,23 +42,26 @@ def run(spec: str, args) -> dict:
                         collision=collision, collision_interval=int(interval or 1))
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
-    healthy = env._healthy_worlds
+    refresh = env._refresh_derived
     before: dict[str, torch.Tensor] = {}
 
-    def recording_healthy_worlds() -> torch.Tensor:  # the env's own test, with a record of what it rejects
-        ok = healthy()
+    def recording_refresh(check_health: bool = False) -> torch.Tensor:  # the env's own test, recording rejections
+        if not check_health:
+            return refresh(False)
+        after = env._qd.clone()  # the physics' result, before the check zeroes the rejected worlds
+        ok = refresh(True)
         for i in (~ok).nonzero().flatten().tolist():
             events.append(dict(
                 env=i, episode_step=int(env.episode_length_buf[i]),
                 type=env.curriculum.env_type_name(i),
                 level=int(env.curriculum.levels[i]),
                 joint_speed_before=round(float(before["qd"][i, 6:].abs().max()), 1),
-                joint_speed_after=round(float(env._qd[i, 6:].abs().max()), 1),
-                base_speed_after=round(float(env._qd[i, :3].norm()), 2),
+                joint_speed_after=round(float(after[i, 6:].abs().max()), 1),
+                base_speed_after=round(float(after[i, :3].norm()), 2),
             ))
         return ok
 
-    env._healthy_worlds = recording_healthy_worlds
+    env._refresh_derived = recording_refresh
     env.reset()
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool))
     obs = env.get_observations()

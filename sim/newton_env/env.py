@@ -20,9 +20,10 @@ import newton
 from newton.sensors import SensorContact
 from sim import lite3
 from sim.newton_env.config import EnvCfg
+from sim.newton_env.derived_state import DerivedState
 from sim.newton_env.observations import ObservationBuilder
 from sim.newton_env.pd_control import pd_torque_kernel
-from sim.newton_env.quaternion import quat_from_yaw, quat_rotate_inverse, roll_pitch_yaw
+from sim.newton_env.quaternion import quat_from_yaw, roll_pitch_yaw
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
 from sim.newton_env.scene import build_model
@@ -167,6 +168,15 @@ class KiViEnv(VecEnv):
         self.projected_gravity = torch.zeros(n, 3, device=dev)
         self.foot_pos = torch.zeros(n, 4, 3, device=dev)
         self.foot_forces = torch.zeros(n, 4, 3, device=dev)
+        self.healthy = torch.ones(n, dtype=torch.bool, device=dev)
+        """``(N,) bool``: this step's state was finite and below the divergence bounds (else zeroed and reset)."""
+        t = self.cfg.termination
+        self._derived = DerivedState(
+            self.state.joint_q, self.state.joint_qd, self.state.body_q, self.contact_sensor.total_force,
+            L.foot_bodies, n, t.max_joint_speed, t.max_base_speed, dev, healthy=self.healthy,
+            lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, gravity_b=self.projected_gravity,
+            foot_pos=self.foot_pos, foot_force=self.foot_forces,
+        )
         self.last_joint_vel = torch.zeros(n, 12, device=dev)
         self.joint_acc = torch.zeros(n, 12, device=dev)
         self.commands = torch.zeros(n, 3, device=dev)
@@ -183,7 +193,6 @@ class KiViEnv(VecEnv):
         self.spawn_pos = torch.zeros(n, 3, device=dev)
         self.common_step_counter = 0
         self.nan_resets = torch.zeros((), dtype=torch.long, device=dev)
-        self._gravity_w = torch.tensor([0.0, 0.0, -1.0], device=dev).expand(n, 3)
         # Masks as Warp views for eval_fk (per articulation) and solver.reset (per world + global).
         self._reset_mask_ext = torch.zeros(n + 1, dtype=torch.bool, device=dev)
         self._wp_world_mask = wp.from_torch(self._reset_mask_ext, dtype=wp.bool)
@@ -202,7 +211,6 @@ class KiViEnv(VecEnv):
         shape_mu = wp.to_torch(self.model.shape_material_mu)
         self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
         # Body index sets as device tensors (indexing with a Python list copies it to the device every time).
-        self._feet = torch.tensor(L.foot_bodies, dtype=torch.long, device=dev)
         self._non_feet = torch.tensor(L.non_foot_bodies, dtype=torch.long, device=dev)
         self._thighs = torch.tensor(L.thigh_bodies, dtype=torch.long, device=dev)
 
@@ -276,16 +284,14 @@ class KiViEnv(VecEnv):
             with wp.ScopedDevice(self.wp_device):
                 self._simulate()
 
-    def _refresh_derived(self) -> None:
-        """Base-frame velocities, projected gravity, feet and contact forces from the current state."""
-        q = self.base_quat
-        lin_w = self._qd[:, 0:3]
-        ang_w = self._qd[:, 3:6]
-        self.base_lin_vel.copy_(quat_rotate_inverse(q, lin_w))
-        self.base_ang_vel.copy_(quat_rotate_inverse(q, ang_w))
-        self.projected_gravity.copy_(quat_rotate_inverse(q, self._gravity_w))
-        self.foot_pos.copy_(self._body_q[:, self._feet, 0:3])
-        self.foot_forces.copy_(self._contact_force[:, self._feet])
+    def _refresh_derived(self, check_health: bool = False) -> torch.Tensor:
+        """Base-frame velocities, projected gravity, feet and contact forces from the current state, one Warp
+        launch (``sim/newton_env/derived_state.py``). ``check_health``: first test every world (finite, joint
+        speeds < ``max_joint_speed``, base speed < ``max_base_speed``: a solver blow-up is not NaN at first but
+        joint speeds of 1e3-1e9 rad/s that would poison rewards and value targets) and zero the state of the
+        others. Returns :attr:`healthy` ``(N,) bool`` (valid after a ``check_health`` call)."""
+        self._derived.update(check_health)
+        return self.healthy
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
@@ -308,11 +314,9 @@ class KiViEnv(VecEnv):
         with section("state"):
             self.episode_length_buf += 1
             self.common_step_counter += 1
-            finite = self._healthy_worlds()
-            # Keep NaNs and diverged states out of every downstream tensor: such worlds are terminated and reset below.
-            self._q.copy_(torch.where(finite[:, None], self._q, 0.0))
-            self._qd.copy_(torch.where(finite[:, None], self._qd, 0.0))
-            self._refresh_derived()
+            # Keep NaNs and diverged states out of every downstream tensor: such worlds are zeroed here, terminated
+            # and reset below.
+            finite = self._refresh_derived(check_health=True)
             self.joint_acc.copy_((self.joint_vel - self.last_joint_vel) / self.dt)
         if self.sensors is not None:
             with section("sensors"):
@@ -349,15 +353,6 @@ class KiViEnv(VecEnv):
     @property
     def _resample_steps(self) -> int:
         return max(1, int(round(self.cfg.commands.resample_time_s / self.dt)))
-
-    def _healthy_worlds(self) -> torch.Tensor:
-        """``(N,) bool``: state finite and velocities below the divergence bounds (a solver blow-up is not NaN
-        at first: it shows as joint speeds of 1e3-1e9 rad/s that would poison rewards and value targets)."""
-        t = self.cfg.termination
-        finite = torch.isfinite(self._q).all(dim=1) & torch.isfinite(self._qd).all(dim=1)
-        qd = torch.nan_to_num(self._qd, nan=0.0, posinf=0.0, neginf=0.0).abs()
-        bounded = (qd[:, 6:].amax(dim=1) < t.max_joint_speed) & (qd[:, :3].amax(dim=1) < t.max_base_speed)
-        return finite & bounded
 
     def _check_termination(self, in_contact: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
         t = self.cfg.termination
