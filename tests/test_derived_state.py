@@ -3,7 +3,7 @@ with the health check zeroing a NaN world and a diverged one and leaving the oth
 
 import torch
 
-from sim.newton_env.quaternion import quat_rotate_inverse
+from sim.newton_env.quaternion import quat_rotate_inverse, roll_pitch_yaw
 from tests.test_env_core import make_env
 
 
@@ -27,6 +27,7 @@ def test_derived_state_matches_torch_and_zeroes_unhealthy_worlds():
         "base_lin_vel": quat_rotate_inverse(quat, env._qd[:, 0:3]),
         "base_ang_vel": quat_rotate_inverse(quat, env._qd[:, 3:6]),
         "projected_gravity": quat_rotate_inverse(quat, torch.tensor([0.0, 0.0, -1.0]).expand(6, 3)),
+        "base_rpy": torch.stack(roll_pitch_yaw(quat), dim=1),
         "foot_pos": env._body_q[:, list(env.layout.foot_bodies), 0:3],
         "foot_forces": env._contact_force[:, list(env.layout.foot_bodies)],
     }

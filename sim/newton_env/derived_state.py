@@ -2,7 +2,7 @@
 
 Per world: optionally the health check (finite state, joint and base speeds below the divergence bounds; an
 unhealthy world's ``joint_q`` / ``joint_qd`` are zeroed), then base-frame linear / angular velocity, projected
-gravity, foot positions and foot contact forces.
+gravity, the base's roll / pitch / yaw, foot positions and foot contact forces.
 """
 
 from __future__ import annotations
@@ -20,6 +20,15 @@ def rotate_inverse(xyz: wp.vec3, w: float, v: wp.vec3) -> wp.vec3:
     return v - w * t + wp.cross(xyz, t)
 
 
+@wp.func
+def roll_pitch_yaw(x: float, y: float, z: float, w: float) -> wp.vec3:
+    """ZYX Euler angles (rad) of the quaternion ``(x, y, z, w)`` (the torch helper's formula)."""
+    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = wp.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return wp.vec3(roll, pitch, yaw)
+
+
 @wp.kernel
 def derived_state_kernel(
     joint_q: wp.array2d(dtype=float),
@@ -34,6 +43,7 @@ def derived_state_kernel(
     lin_vel_b: wp.array(dtype=wp.vec3),
     ang_vel_b: wp.array(dtype=wp.vec3),
     gravity_b: wp.array(dtype=wp.vec3),
+    rpy: wp.array(dtype=wp.vec3),
     foot_pos: wp.array2d(dtype=wp.vec3),
     foot_force: wp.array2d(dtype=wp.vec3),
 ):
@@ -62,6 +72,7 @@ def derived_state_kernel(
     lin_vel_b[i] = rotate_inverse(xyz, w, wp.vec3(joint_qd[i, 0], joint_qd[i, 1], joint_qd[i, 2]))
     ang_vel_b[i] = rotate_inverse(xyz, w, wp.vec3(joint_qd[i, 3], joint_qd[i, 4], joint_qd[i, 5]))
     gravity_b[i] = rotate_inverse(xyz, w, wp.vec3(0.0, 0.0, -1.0))
+    rpy[i] = roll_pitch_yaw(xyz[0], xyz[1], xyz[2], w)
     for k in range(feet.shape[0]):
         b = feet[k]
         foot_pos[i, k] = wp.transform_get_translation(body_q[i, b])
@@ -75,8 +86,9 @@ class DerivedState:
         joint_q / joint_qd: Newton state arrays (flat, ``num_envs * coords`` / ``num_envs * dofs``; free base first).
         body_q / body_force: flat ``(num_envs * bodies)`` transforms and contact forces (N).
         feet: local body indices of the feet.
-        outputs: torch tensors written in place: ``healthy (N,) bool``, ``lin_vel_b``, ``ang_vel_b``,
-            ``gravity_b`` ``(N, 3)``, ``foot_pos``, ``foot_force`` ``(N, F, 3)``.
+        outputs: torch tensors written in place: ``healthy (N,) bool``, ``lin_vel_b``, ``ang_vel_b`` (base frame),
+            ``gravity_b`` (unit, base frame), ``rpy`` (ZYX Euler angles of the base, rad) ``(N, 3)``, ``foot_pos``
+            (m, world), ``foot_force`` (N, world) ``(N, F, 3)``.
     """
 
     def __init__(self, joint_q, joint_qd, body_q, body_force, feet: tuple[int, ...], num_envs: int,
@@ -97,6 +109,7 @@ class DerivedState:
             wp.from_torch(o["lin_vel_b"], dtype=wp.vec3),
             wp.from_torch(o["ang_vel_b"], dtype=wp.vec3),
             wp.from_torch(o["gravity_b"], dtype=wp.vec3),
+            wp.from_torch(o["rpy"], dtype=wp.vec3),
             wp.from_torch(o["foot_pos"], dtype=wp.vec3),
             wp.from_torch(o["foot_force"], dtype=wp.vec3),
         ]

@@ -23,7 +23,7 @@ from sim.newton_env.config import EnvCfg
 from sim.newton_env.derived_state import DerivedState
 from sim.newton_env.observations import ObservationBuilder
 from sim.newton_env.pd_control import pd_torque_kernel
-from sim.newton_env.quaternion import quat_from_yaw, roll_pitch_yaw
+from sim.newton_env.quaternion import quat_from_yaw
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
 from sim.newton_env.scene import build_model
@@ -168,6 +168,8 @@ class KiViEnv(VecEnv):
         self.projected_gravity = torch.zeros(n, 3, device=dev)
         self.foot_pos = torch.zeros(n, 4, 3, device=dev)
         self.foot_forces = torch.zeros(n, 4, 3, device=dev)
+        self.base_rpy = torch.zeros(n, 3, device=dev)
+        """``(N, 3)`` rad: the base's ZYX Euler angles (roll, pitch, yaw; yaw in (-pi, pi])."""
         self.healthy = torch.ones(n, dtype=torch.bool, device=dev)
         """``(N,) bool``: this step's state was finite and below the divergence bounds (else zeroed and reset)."""
         t = self.cfg.termination
@@ -175,7 +177,7 @@ class KiViEnv(VecEnv):
             self.state.joint_q, self.state.joint_qd, self.state.body_q, self.contact_sensor.total_force,
             L.foot_bodies, n, t.max_joint_speed, t.max_base_speed, dev, healthy=self.healthy,
             lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, gravity_b=self.projected_gravity,
-            foot_pos=self.foot_pos, foot_force=self.foot_forces,
+            rpy=self.base_rpy, foot_pos=self.foot_pos, foot_force=self.foot_forces,
         )
         self.last_joint_vel = torch.zeros(n, 12, device=dev)
         self.joint_acc = torch.zeros(n, 12, device=dev)
@@ -361,7 +363,7 @@ class KiViEnv(VecEnv):
             done |= in_contact[:, self.layout.base_body]
         if t.terminate_on_thigh_contact:
             done |= in_contact[:, self._thighs].any(dim=1)
-        roll, pitch, _ = roll_pitch_yaw(self.base_quat)
+        roll, pitch = self.base_rpy[:, 0], self.base_rpy[:, 1]
         done |= (torch.abs(roll) > t.max_roll) | (torch.abs(pitch) > t.max_pitch)
         self._term_counts = {
             "Episode_Termination/diverged": (~finite).sum(),
@@ -541,7 +543,7 @@ class KiViEnv(VecEnv):
     def _steer_heading(self, directional: torch.Tensor) -> None:
         """Yaw-rate command of the envs in ``directional (N,) bool``: ``heading_gain`` x the heading error to +x,
         clipped to ``CommandsCfg.ang_vel_yaw`` (legged_gym's heading command)."""
-        _, _, yaw = roll_pitch_yaw(self.base_quat)  # in (-pi, pi]: the heading error to +x
+        yaw = self.base_rpy[:, 2]  # in (-pi, pi]: the heading error to +x
         rate = torch.clamp(-self.cfg.commands.heading_gain * yaw, self._command_low[2], self._command_high[2])
         self.commands[:, 2] = torch.where(directional, rate, self.commands[:, 2])
 
