@@ -85,7 +85,7 @@ class TerrainCurriculum:
             distance, commanded_distance: ``(num_envs,)`` as in ``update`` (ignored where ``mask`` is False).
         """
         mask = mask.to(self.device, torch.bool)
-        self.levels.copy_(torch.where(mask, self._next_levels(self.levels, distance, commanded_distance), self.levels))
+        torch.where(mask, self._next_levels(self.levels, distance, commanded_distance), self.levels, out=self.levels)
 
     def _next_levels(self, levels: torch.Tensor, distance: torch.Tensor, commanded: torch.Tensor) -> torch.Tensor:
         distance = distance.to(self.device, torch.float32)

@@ -429,7 +429,7 @@ class KiViEnv(VecEnv):
             self.randomizer.sample(mask)
             self._apply_randomization(mask)
         spawn = self._spawn_points(mask)
-        self.spawn_pos.copy_(torch.where(m2, spawn, self.spawn_pos))
+        torch.where(m2, spawn, self.spawn_pos, out=self.spawn_pos)
         yaw_lo, yaw_hi = self.cfg.terrain.spawn_yaw_range
         yaw = yaw_lo + (yaw_hi - yaw_lo) * torch.rand(n, generator=self.generator, device=dev)
         directional = self._directional_envs()
@@ -447,7 +447,7 @@ class KiViEnv(VecEnv):
         drop = lite3.leg_drop(legs[:, :, 1], legs[:, :, 2]).amax(dim=1)
         base_q[:, 2] += drop + lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin
         base_q[:, 3:7] = quat_from_yaw(yaw)
-        self._q.copy_(torch.where(m2, torch.cat([base_q, joints], dim=1), self._q))
+        torch.where(m2, torch.cat([base_q, joints], dim=1), self._q, out=self._q)
         self._qd.masked_fill_(m2, 0.0)
         self.actions.masked_fill_(m2, 0.0)
         self.last_actions.masked_fill_(m2, 0.0)
@@ -491,9 +491,9 @@ class KiViEnv(VecEnv):
         """
         p, L = self.randomizer.params, self.layout
         m2 = mask[:, None]
-        self.kp.copy_(torch.where(m2, self.cfg.robot.kp * p.kp_factor, self.kp))
-        self.kd.copy_(torch.where(m2, self.cfg.robot.kd * p.kd_factor, self.kd))
-        self.delay_substeps.copy_(torch.where(mask, p.delay_substeps, self.delay_substeps))
+        torch.where(m2, self.cfg.robot.kp * p.kp_factor, self.kp, out=self.kp)
+        torch.where(m2, self.cfg.robot.kd * p.kd_factor, self.kd, out=self.kd)
+        torch.where(mask, p.delay_substeps, self.delay_substeps, out=self.delay_substeps)
         if not self.rand_cfg.enabled:
             return
         b = L.base_body
@@ -506,7 +506,7 @@ class KiViEnv(VecEnv):
         self._body_inertia[:, b] = torch.where(m3, self._nominal_base_inertia * scale, self._body_inertia[:, b])
         self._body_inv_inertia[:, b] = torch.where(m3, self._nominal_base_inv_inertia / scale, self._body_inv_inertia[:, b])
         mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
-        self._robot_shape_mu.copy_(torch.where(m2, mu, self._robot_shape_mu))
+        torch.where(m2, mu, self._robot_shape_mu, out=self._robot_shape_mu)
         self._model_dirty = True
 
     def _push_model_changes(self, force: bool = False) -> None:
@@ -529,7 +529,7 @@ class KiViEnv(VecEnv):
             forward = torch.zeros_like(cmd)
             forward[:, 0] = v_lo + (v_hi - v_lo) * torch.rand(n, generator=g, device=dev)
             cmd = torch.where(directional[:, None], forward, cmd)
-        self.commands.copy_(torch.where(mask[:, None], cmd, self.commands))
+        torch.where(mask[:, None], cmd, self.commands, out=self.commands)
         if directional is not None:
             self._steer_heading(directional)
 

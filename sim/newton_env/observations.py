@@ -92,7 +92,7 @@ class ObservationBuilder:
         obs = clean + noise
         restart = e.episode_length_buf == 0 if reset_mask is None else reset_mask
         self.history.copy_(torch.cat([self.history[:, 1:], obs[:, None]], dim=1))
-        self.history.copy_(torch.where(restart[:, None, None], obs[:, None].expand_as(self.history), self.history))
+        torch.where(restart[:, None, None], obs[:, None].expand_as(self.history), self.history, out=self.history)
         c = self.cfg.foot_force_clip
         forces = torch.clamp(self.foot_force_features() / self.weight, -c, c)
         critic = [e.base_lin_vel, clean, forces]

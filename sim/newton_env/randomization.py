@@ -108,18 +108,18 @@ class DomainRandomizer:
         p = self.params
         m1 = mask
         m2 = mask[:, None]
-        p.payload.copy_(torch.where(m1, uniform(*c.payload_kg, (n,), g, d), p.payload))
-        p.com_shift.copy_(torch.where(m2, uniform(*c.com_shift_m, (n, 3), g, d), p.com_shift))
-        p.kp_factor.copy_(torch.where(m2, uniform(*c.kp_factor, (n, 12), g, d), p.kp_factor))
-        p.kd_factor.copy_(torch.where(m2, uniform(*c.kd_factor, (n, 12), g, d), p.kd_factor))
+        torch.where(m1, uniform(*c.payload_kg, (n,), g, d), p.payload, out=p.payload)
+        torch.where(m2, uniform(*c.com_shift_m, (n, 3), g, d), p.com_shift, out=p.com_shift)
+        torch.where(m2, uniform(*c.kp_factor, (n, 12), g, d), p.kp_factor, out=p.kp_factor)
+        torch.where(m2, uniform(*c.kd_factor, (n, 12), g, d), p.kd_factor, out=p.kd_factor)
         sf = uniform(*c.static_friction, (n,), g, d)
         df = uniform(*c.dynamic_friction, (n,), g, d)
-        p.static_friction.copy_(torch.where(m1, sf, p.static_friction))
-        p.dynamic_friction.copy_(torch.where(m1, df, p.dynamic_friction))
+        torch.where(m1, sf, p.static_friction, out=p.static_friction)
+        torch.where(m1, df, p.dynamic_friction, out=p.dynamic_friction)
         lo = c.system_delay_s[0] / self.physics_dt
         hi = c.system_delay_s[1] / self.physics_dt
         delay = torch.round(uniform(lo, hi, (n,), g, d)).clamp(0, self.max_delay).to(torch.int32)
-        p.delay_substeps.copy_(torch.where(m1, delay, p.delay_substeps))
+        torch.where(m1, delay, p.delay_substeps, out=p.delay_substeps)
 
     def applied_friction(self) -> torch.Tensor:
         p = self.params

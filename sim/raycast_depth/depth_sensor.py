@@ -137,8 +137,8 @@ class DepthSensor:
             deliver = ((c >= 0) & (c % period == 0)).view(-1, 1, 1)
             slot = (c.clamp_min(0) // period) % self.ring_size
             new = self.ring[slot, self._arange]
-            self.frames[:, 0].copy_(torch.where(deliver, self.frames[:, 1], self.frames[:, 0]))
-            self.frames[:, 1].copy_(torch.where(deliver, new, self.frames[:, 1]))
+            torch.where(deliver, self.frames[:, 1], self.frames[:, 0], out=self.frames[:, 0])
+            torch.where(deliver, new, self.frames[:, 1], out=self.frames[:, 1])
         self._step = s + 1
         return self.frames
 
@@ -188,14 +188,14 @@ class DepthSensor:
             extra = torch.randint(0, lat_cfg.max_extra_steps + 1, (n,), device=self.device, generator=self.generator)
             draw = torch.rand(n, device=self.device, generator=self.generator) < lat_cfg.prob
             new_latency = self.cfg.latency + extra * draw.long()
-            self.latency.copy_(torch.where(mask, new_latency, self.latency))
+            torch.where(mask, new_latency, self.latency, out=self.latency)
         if not compact:
             ids = torch.where(mask, self._arange, -1).to(torch.int32)
             depth = self._render(base_pos, base_quat, ids)
             img = self._disturb_normalise(depth.clone(), self._norm)
             m3 = mask.view(-1, 1, 1)
-            self.ring.copy_(torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring))
-            self.frames.copy_(torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames))
+            torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring, out=self.ring)
+            torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames, out=self.frames)
         return self.frames
 
     def _compact_refill(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:

@@ -236,7 +236,7 @@ def apply_disturbances(
         col_top = torch.where(cover, top, float(h)).amin(dim=1)  # (n, w)
         rows = torch.arange(h, device=dev, dtype=col_top.dtype).view(1, h, 1)
         grass = rows >= col_top.view(n, 1, w)
-        depth.copy_(torch.where(grass, torch.minimum(depth, col_depth.view(n, 1, w)), depth))
+        torch.where(grass, torch.minimum(depth, col_depth.view(n, 1, w)), depth, out=depth)
 
     oc = cfg.occlusion
     if oc.prob > 0.0 and oc.num_patches > 0 and oc.max_size > 0.0:
