@@ -34,6 +34,7 @@ case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) 
 # highest-priority CUDA stream (EstimatorTrainCfg.overlap_priority).
 overlap=()
 case "${EST_OVERLAP:-0}" in 1|plain) overlap=(--estimator-overlap plain);; priority) overlap=(--estimator-overlap priority);; esac
+sync_est=("${est[@]}")  # the estimator settings without EST_OVERLAP (the benchmark's training modes add their own)
 est+=(${overlap[@]+"${overlap[@]}"})
 # COLLISION=mujoco|newton: SimCfg.collision for the profile benchmark and the training (default: SimCfg's, newton:
 # Newton's CollisionPipeline; session 5 trained 520 iterations with it on an H100, no diverged worlds).
@@ -84,10 +85,6 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
   # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
   # stream (priority). TRAIN_MODES overrides the list.
-  sync_est=(); skip=0
-  for a in "${est[@]}"; do
-    if [ $skip = 1 ]; then skip=0; elif [ "$a" = --estimator-overlap ]; then skip=1; else sync_est+=("$a"); fi
-  done
   for mode in ${TRAIN_MODES:-sync nancheck plain priority}; do
     case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \

@@ -88,18 +88,16 @@ def count_ops(prof, steps: int) -> tuple[dict[str, float], list[tuple[str, float
 
 
 def build(args):
+    """The env of ``scripts/train.py`` for ``--terrain`` (its ``make_env``) and a kivi runner without logging."""
     from learning.runner_cfg import make_runner
-    from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
-    from sim.newton_env.sensors import SensorsCfg
-    from terrains import TerrainCfg
 
-    terrain = (TerrainSceneCfg(kind="flat") if args.terrain == "flat"
-               else TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0)))
-    cfg = EnvCfg(sim=SimCfg(num_envs=args.num_envs, device=args.device, collision_interval=args.collision_interval),
-                 terrain=terrain, sensors=SensorsCfg())
-    env = KiViEnv(cfg)
-    runner = make_runner(env, "kivi", log_dir=None, device=args.device)
-    return env, runner
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import train as train_script
+
+    env_args = argparse.Namespace(num_envs=args.num_envs, device=args.device, terrain=args.terrain, variant="kivi",
+                                  seed=0, collision_interval=args.collision_interval)
+    env = train_script.make_env(env_args)
+    return env, make_runner(env, "kivi", log_dir=None, device=args.device)
 
 
 def main(argv=None) -> int:

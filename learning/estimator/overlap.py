@@ -3,8 +3,9 @@
 A learner copy of the estimator trains on rollout i in a worker thread (on its own CUDA stream) while the env
 collects rollout i+1 with the acting estimator into the other of two rollout buffers. At the next update the
 acting estimator takes the learner's weights and history normaliser, so the policy acts with estimator weights one
-update behind those of the synchronous update. Why: the rollout's physics kernels run one thread per world and leave
-most of a GPU idle; the estimator's update (about 40 % of an iteration at 4096 envs) can fill it. With
+update behind those of the synchronous update. Why: the estimator's update is about 40 % of an iteration at 4096
+envs and the rollout's kernels do not fill every GPU all the time. Measured on an H100 with a collision pass every
+substep, Newton's contact kernel keeps the GPU busy, so only about 0.1 s of the update's 0.5 s was hidden (+7 %). With
 ``EstimatorTrainCfg.overlap_priority`` the rollout runs on a high-priority stream (:func:`use_priority_stream`).
 """
 
@@ -33,6 +34,13 @@ def use_priority_stream(device: torch.device) -> torch.cuda.Stream:
     torch.cuda.set_stream(stream)
     wp.set_stream(wp.stream_from_torch(stream), device=str(device))
     return stream
+
+
+def _copy_state(dst: torch.nn.Module, src: torch.nn.Module) -> None:
+    """``dst``'s parameters and buffers take ``src``'s values in place (same architecture)."""
+    with torch.no_grad():
+        for d, s in zip(dst.state_dict().values(), src.state_dict().values()):
+            d.copy_(s)
 
 
 class OverlappedEstimatorUpdate:
@@ -114,17 +122,13 @@ class OverlappedEstimatorUpdate:
 
     def sync_acting(self) -> None:
         """Copy the learner's parameters and buffers into the acting estimator (in place)."""
-        with torch.no_grad():
-            for dst, src in zip(self.acting.state_dict().values(), self.learner.state_dict().values()):
-                dst.copy_(src)
+        _copy_state(self.acting, self.learner)
 
     def load_from_acting(self) -> None:
         """After the acting estimator was loaded from a checkpoint: the learner takes its state (nothing may run)."""
         if self.running:
             raise RuntimeError("load_from_acting while a background estimator update runs")
-        with torch.no_grad():
-            for dst, src in zip(self.learner.state_dict().values(), self.acting.state_dict().values()):
-                dst.copy_(src)
+        _copy_state(self.learner, self.acting)
 
     def take_losses(self) -> dict[str, float] | None:
         """Loss terms of the last finished update (None if none finished since the last call)."""
