@@ -5,7 +5,7 @@
 #    default terrain, sensors) with training throughput (3 iterations), stepping with the other collision pipeline
 #    (CAPS=1: and with solver caps 4 / 6), training throughput synchronous / with rsl-rl's per-step NaN check /
 #    overlapped on the default streams / overlapped with a priority stream (bench_train_{sync,nancheck,plain,
-#    priority}.json; TRAIN_MODES picks);
+#    priority}.json; TRAIN_MODES picks, a mode@k runs it at --collision-interval k); STEP_RUNS picks the stepping runs;
 #    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
 #    heaviest CUDA kernels);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
@@ -85,26 +85,33 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
   # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
   # stream (priority). TRAIN_MODES overrides the list.
-  for mode in ${TRAIN_MODES:-sync nancheck plain priority}; do
+  # A mode may end in @k: the same with one Newton collision pass every k substeps (--collision-interval k),
+  # e.g. plain@4 (bench_train_plain_k4.json).
+  for spec in ${TRAIN_MODES:-sync nancheck plain priority}; do
+    mode=${spec%@*}; name=$mode; ki=()
+    [ "$spec" != "$mode" ] && ki=(--collision-interval "${spec#*@}") && name=${mode}_k${spec#*@}
     case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} --out $b/bench_train_$mode.json >> $b/bench.log 2>&1
-    echo "train ($mode) rc=$?"; tail -c 700 $b/bench_train_$mode.json; cp $b/bench_train_$mode.json "$out/" 2>/dev/null
+      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
+      --out $b/bench_train_$name.json >> $b/bench.log 2>&1
+    echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$name.json; cp $b/bench_train_$name.json "$out/" 2>/dev/null
   done
-  # Stepping with the other collision pipeline (MuJoCo-Warp's unless COLLISION=mujoco was profiled above).
-  other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
-  timeout 240 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --physics-breakdown --collision $other --out $b/bench_collision_$other.json >> $b/bench.log 2>&1
-  echo "collision $other rc=$?"; tail -c 400 $b/bench_collision_$other.json; cp $b/bench_collision_$other.json "$out/" 2>/dev/null
-  # Newton's pipeline with one collision pass per policy step (SimCfg.collision_interval = 4), stepping only.
-  timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --physics-breakdown --collision newton --collision-interval 4 --out $b/bench_collision_newton_interval4.json >> $b/bench.log 2>&1
-  echo "newton interval 4 rc=$?"; tail -c 400 $b/bench_collision_newton_interval4.json; cp $b/bench_collision_newton_interval4.json "$out/" 2>/dev/null
-  # ... and without Newton's per-pair contact reduction (SimCfg.contact_reduction = False).
-  timeout 150 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-    --train-iterations 0 --physics-breakdown --collision newton --collision-interval 4 --contact-reduction off \
-    --out $b/bench_collision_newton_interval4_noreduce.json >> $b/bench.log 2>&1
-  echo "newton interval 4, no reduction rc=$?"; tail -c 400 $b/bench_collision_newton_interval4_noreduce.json; cp $b/bench_collision_newton_interval4_noreduce.json "$out/" 2>/dev/null
+  # Stepping only, with physics breakdowns; STEP_RUNS picks among: other (the other collision pipeline: MuJoCo-Warp's
+  # unless COLLISION=mujoco was profiled above), k4 (Newton's pipeline, one collision pass per policy step,
+  # SimCfg.collision_interval = 4), k4noreduce (the same without Newton's per-pair contact reduction).
+  for run in ${STEP_RUNS:-other k4 k4noreduce}; do
+    case $run in
+      other) other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
+             args=(--collision $other); name=collision_$other;;
+      k4) args=(--collision newton --collision-interval 4); name=collision_newton_interval4;;
+      k4noreduce) args=(--collision newton --collision-interval 4 --contact-reduction off)
+                  name=collision_newton_interval4_noreduce;;
+      *) echo "unknown STEP_RUNS entry $run"; continue;;
+    esac
+    timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
+      --train-iterations 0 --physics-breakdown "${args[@]}" --out $b/bench_$name.json >> $b/bench.log 2>&1
+    echo "stepping ($run) rc=$?"; tail -c 400 $b/bench_$name.json; cp $b/bench_$name.json "$out/" 2>/dev/null
+  done
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
 fi
