@@ -136,7 +136,9 @@ def time_training(env, args) -> dict:
         per_it["estimator_tail_s"] = round(tail, 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
             "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
-            "estimator_overlap": overlap is not None, "per_step_nan_check": args.per_step_nan_check,
+            "estimator_overlap": overlap is not None,
+            "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
+            "per_step_nan_check": args.per_step_nan_check,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 

@@ -34,6 +34,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for
+    assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
 
 
