@@ -1,13 +1,19 @@
 """Diverged worlds per collision pipeline: a policy on the default terrain with MuJoCo-Warp's and Newton's collisions.
 
     python benchmarks/collision_divergence.py [--checkpoint checkpoints/kivi.pt] [--num-envs 64] [--steps 500]
-        [--collision mujoco,newton,newton:4] [--device cpu] [--out benchmarks/results/....json]
+        [--collision mujoco,newton,newton:4,newton:4:0.02] [--device cpu] [--out benchmarks/results/....json]
 
 Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)``, training curriculum tiles) and
 seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``SimCfg.collision_interval = k``
-(one collision pass every k substeps). A diverged world (non-finite state, a joint speed > 100 rad/s or a base
-speed > 20 m/s; the env terminates and resets it) is recorded with its terrain type and level, its episode step and
-its joint / base speeds before and after the step. One JSON object per pipeline to stdout, all of them to ``--out``.
+(one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m). A diverged
+world (non-finite state, a joint speed > 100 rad/s or a base speed > 20 m/s; the env terminates and resets it) is
+recorded with its terrain type and level, its episode step and its joint / base speeds before and after the step.
+
+Foot penetration, at the end of every policy step (the most substeps after the last collision pass when k > 1):
+``terrain height under the foot centre + foot radius - foot centre height`` (m, vertical), over the feet on smooth
+ground (the surface within 3 cm of the foot varies by < 3 cm, so a foot beside a step's riser is not counted),
+summarised as quantiles of the positive values and the share of samples deeper than 5 mm. One JSON object per
+pipeline to stdout, all of them to ``--out``.
 """
 
 from __future__ import annotations
@@ -24,7 +30,40 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
+
+
+def parse_spec(spec: str) -> tuple[str, int, float | None]:
+    """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` -> (collision, collision_interval, contact_gap)."""
+    collision, _, rest = spec.partition(":")
+    interval, _, gap = rest.partition(":")
+    try:
+        return collision, int(interval or 1), (float(gap) if gap else None)
+    except ValueError:
+        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k' or 'newton:k:gap'") from None
+
+
+def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03) -> np.ndarray:
+    """Vertical penetration (m, > 0: into the ground) of the feet ``(N, 4, 3)`` (world, sphere centres) on smooth
+    ground: feet where the surface within ``probe`` m varies by ``max_relief`` m or more are left out."""
+    from sim import lite3
+
+    x, y, z = (feet[..., i].reshape(-1).astype(np.float64) for i in range(3))
+    offsets = ((0.0, 0.0), (probe, 0.0), (-probe, 0.0), (0.0, probe), (0.0, -probe))
+    h = np.stack([terrain.height_at(x + dx, y + dy) for dx, dy in offsets])
+    smooth = h.max(axis=0) - h.min(axis=0) < max_relief
+    return (h[0] + lite3.FOOT_RADIUS - z)[smooth]
+
+
+def penetration_summary(depth: np.ndarray) -> dict:
+    """Quantiles (mm) of the positive penetrations and the shares of samples in contact / deeper than 5 mm."""
+    inside = depth[depth > 0.0]
+    q = np.quantile(inside, (0.5, 0.9, 0.99)) * 1e3 if inside.size else np.zeros(3)
+    return dict(samples=int(depth.size), share_below_surface=round(float(inside.size / max(depth.size, 1)), 4),
+                share_deeper_than_5mm=round(float((depth > 0.005).mean()) if depth.size else 0.0, 5),
+                p50_mm=round(float(q[0]), 2), p90_mm=round(float(q[1]), 2), p99_mm=round(float(q[2]), 2),
+                max_mm=round(float(inside.max() * 1e3) if inside.size else 0.0, 2))
 
 
 def run(spec: str, args) -> dict:
@@ -35,11 +74,11 @@ def run(spec: str, args) -> dict:
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 
-    collision, _, interval = spec.partition(":")
+    collision, interval, gap = parse_spec(spec)
     terrain = generate_terrain(TerrainCfg(seed=0))
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
-                        collision=collision, collision_interval=int(interval or 1))
+                        collision=collision, collision_interval=interval, contact_gap=gap)
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived
@@ -66,6 +105,7 @@ def run(spec: str, args) -> dict:
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool))
     obs = env.get_observations()
     terminations, vx = 0, 0.0
+    depths: list[np.ndarray] = []
     t0 = time.perf_counter()
     with torch.no_grad():
         for _ in range(args.steps):
@@ -74,6 +114,7 @@ def run(spec: str, args) -> dict:
             policy.reset(dones)
             terminations += int((dones & ~extras["time_outs"]).sum())
             vx += float(env.base_lin_vel[:, 0].mean())
+            depths.append(foot_penetration(terrain, env.foot_pos[~dones].cpu().numpy()))
     wall = time.perf_counter() - t0
     env_steps = args.steps * env.num_envs
     return dict(
@@ -82,6 +123,7 @@ def run(spec: str, args) -> dict:
         checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
+        contact_gap=env.cfg.sim.contact_gap, foot_penetration=penetration_summary(np.concatenate(depths)),
         env_steps_per_s=round(env_steps / wall, 1), events=events,
     )
 
@@ -92,7 +134,8 @@ def main(argv=None) -> int:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--collision", default="mujoco,newton",
-                   help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k")
+                   help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k, "
+                        "'newton:k:gap' also with contact_gap gap (m)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)
@@ -101,8 +144,12 @@ def main(argv=None) -> int:
         raise SystemExit(f"collision_divergence.py: no checkpoint at {args.checkpoint}")
     if args.num_envs <= 0 or args.steps <= 0:
         p.error("--num-envs and --steps must be > 0")
+    try:
+        specs = [parse_spec(c.strip()) and c.strip() for c in args.collision.split(",")]
+    except ValueError as exc:
+        p.error(str(exc))
     results = []
-    for collision in args.collision.split(","):
+    for collision in specs:
         result = run(collision.strip(), args)
         print(json.dumps({k: v for k, v in result.items() if k != "events"}), flush=True)
         results.append(result)

@@ -2,7 +2,7 @@
 
     python scripts/play.py --checkpoint logs/kivi/model_100.pt [--num-envs 4 --seconds 5 --device cpu]
         [--command 0.6,0,0] [--terrain small|default|flat|high_platform|obstacle|tall_grass|blocked_camera]
-        [--collision mujoco|newton] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
+        [--collision mujoco|newton] [--collision-interval 4] [--contact-gap 0.02] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
 
 ``--video``: left, a chase camera rendered by our own Warp ray caster (shaded heightfield + the robot's
 collision primitives, 320x240); right, the robot's own depth view (newest delivered frame, colormapped; near =
@@ -40,6 +40,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
                    help="collision detection (SimCfg.collision, default newton): MuJoCo-Warp's own or Newton's "
                         "CollisionPipeline")
+    p.add_argument("--collision-interval", type=int, default=1,
+                   help="substeps per Newton collision pass (SimCfg.collision_interval; 4: one per policy step)")
+    p.add_argument("--contact-gap", type=float, default=None,
+                   help="contact detection distance in m (SimCfg.contact_gap; default: SimCfg's)")
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")
     p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
@@ -111,17 +115,22 @@ def main(argv=None) -> int:
     if hasattr(terrain, "criterion"):  # a Scenario
         scenario, terrain = terrain, terrain.terrain
     t0 = time.perf_counter()
-    env = make_eval_env(variant, terrain, args.num_envs, args.seconds, command=command,
-                        disturbances=scenario.disturbances if scenario is not None else None, device=args.device,
-                        seed=args.seed, spawn_spread=0.1 if scenario is not None else 0.0, curriculum=curriculum,
-                        depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
-                        collision=args.collision)
+    try:
+        env = make_eval_env(variant, terrain, args.num_envs, args.seconds, command=command,
+                            disturbances=scenario.disturbances if scenario is not None else None, device=args.device,
+                            seed=args.seed, spawn_spread=0.1 if scenario is not None else 0.0, curriculum=curriculum,
+                            depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
+                            collision=args.collision, collision_interval=args.collision_interval,
+                            contact_gap=args.contact_gap)
+    except ValueError as exc:  # a config value out of range (e.g. --collision-interval 3 at decimation 4)
+        return _fail(str(exc))
     try:
         policy = load_policy(env, variant, args.checkpoint, args.device)
     except EvalInputError as exc:
         return _fail(str(exc))
     print(f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
-          f"terrain {args.terrain}, collision {env.cfg.sim.collision}, command {command}; ready in {time.perf_counter() - t0:.1f} s")
+          f"terrain {args.terrain}, collision {env.cfg.sim.collision} (pass every {env.cfg.sim.collision_interval} "
+          f"substeps, gap {env.cfg.sim.contact_gap} m), command {command}; ready in {time.perf_counter() - t0:.1f} s")
     return run(env, policy, args)
 
 

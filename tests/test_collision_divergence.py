@@ -1,0 +1,57 @@
+"""benchmarks/collision_divergence.py: pipeline specs, the foot-penetration measure, and one short run."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import collision_divergence as cd  # noqa: E402
+from sim import lite3  # noqa: E402
+
+
+class StepTerrain:
+    """Flat ground at z = 0 for x < 0, a 0.1 m step for x >= 0."""
+
+    @staticmethod
+    def height_at(x, y):
+        return np.where(np.asarray(x) >= 0.0, 0.1, 0.0) + 0.0 * np.asarray(y)
+
+
+def test_parse_spec():
+    assert cd.parse_spec("mujoco") == ("mujoco", 1, None)
+    assert cd.parse_spec("newton:4") == ("newton", 4, None)
+    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02)
+    with pytest.raises(ValueError, match="newton:k:gap"):
+        cd.parse_spec("newton:four")
+
+
+def test_foot_penetration_counts_smooth_ground_only():
+    r = lite3.FOOT_RADIUS
+    feet = np.array([[[-0.5, 0.0, r - 0.004],  # 4 mm into the lower floor
+                      [0.5, 0.0, 0.1 + r + 0.01],  # 1 cm above the step's top
+                      [0.01, 0.0, r - 0.05],  # beside the riser: left out
+                      [-0.5, 1.0, r - 0.012]]])  # 12 mm deep
+    depth = cd.foot_penetration(StepTerrain(), feet)
+    assert np.allclose(np.sort(depth), [-0.01, 0.004, 0.012])
+    summary = cd.penetration_summary(depth)
+    assert summary["samples"] == 3 and summary["share_below_surface"] == pytest.approx(2 / 3, abs=1e-4)
+    assert summary["share_deeper_than_5mm"] == pytest.approx(1 / 3, abs=1e-4) and summary["max_mm"] == 12.0
+    assert 4.0 < summary["p50_mm"] < 12.0
+
+
+def test_short_run_writes_penetration_and_gap(tmp_path):
+    checkpoint = ROOT / "checkpoints" / "kivi.pt"
+    if not checkpoint.is_file():
+        pytest.skip("checkpoints/kivi.pt is not in this checkout")
+    out = tmp_path / "collision.json"
+    assert cd.main(["--num-envs", "4", "--steps", "6", "--collision", "newton:2:0.012", "--out", str(out)]) == 0
+    (result,) = json.loads(out.read_text())
+    assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012
+    pen = result["foot_penetration"]
+    assert pen["samples"] > 0 and 0.0 <= pen["share_below_surface"] <= 1.0 and pen["max_mm"] >= pen["p50_mm"] >= 0.0
+    assert result["env_steps"] == 24 and result["diverged"] == 0
