@@ -12,7 +12,8 @@ recorded with its terrain type and level, its episode step and its joint / base 
 Foot penetration, at the end of every policy step (the most substeps after the last collision pass when k > 1):
 ``terrain height under the foot centre + foot radius - foot centre height`` (m, vertical), over the feet on smooth
 ground (the surface within 3 cm of the foot varies by < 3 cm, so a foot beside a step's riser is not counted),
-summarised as quantiles of the positive values and the share of samples deeper than 5 mm. One JSON object per
+summarised as quantiles of the positive values and the share of samples deeper than 5 mm; and over all feet, the
+share whose centre is below the surface (more than a radius deep, also through a riser). One JSON object per
 pipeline to stdout, all of them to ``--out``.
 """
 
@@ -44,26 +45,35 @@ def parse_spec(spec: str) -> tuple[str, int, float | None]:
         raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k' or 'newton:k:gap'") from None
 
 
-def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03) -> np.ndarray:
-    """Vertical penetration (m, > 0: into the ground) of the feet ``(N, 4, 3)`` (world, sphere centres) on smooth
-    ground: feet where the surface within ``probe`` m varies by ``max_relief`` m or more are left out."""
+def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Penetration of the feet ``(N, 4, 3)`` (world, sphere centres) into the terrain.
+
+    Returns ``(depth, centre_inside)``: ``depth`` (m, > 0: into the ground) is the vertical penetration of the feet on
+    smooth ground (feet where the surface within ``probe`` m varies by ``max_relief`` m or more are left out);
+    ``centre_inside`` (bool, every foot) marks foot centres below the surface, i.e. more than a foot radius into the
+    terrain, which also catches a foot pushed through a step's riser."""
     from sim import lite3
 
     x, y, z = (feet[..., i].reshape(-1).astype(np.float64) for i in range(3))
     offsets = ((0.0, 0.0), (probe, 0.0), (-probe, 0.0), (0.0, probe), (0.0, -probe))
     h = np.stack([terrain.height_at(x + dx, y + dy) for dx, dy in offsets])
     smooth = h.max(axis=0) - h.min(axis=0) < max_relief
-    return (h[0] + lite3.FOOT_RADIUS - z)[smooth]
+    return (h[0] + lite3.FOOT_RADIUS - z)[smooth], h[0] > z
 
 
-def penetration_summary(depth: np.ndarray) -> dict:
-    """Quantiles (mm) of the positive penetrations and the shares of samples in contact / deeper than 5 mm."""
+def penetration_summary(depth: np.ndarray, centre_inside: np.ndarray | None = None) -> dict:
+    """Quantiles (mm) of the positive penetrations, the shares of samples in contact / deeper than 5 mm, and the
+    share of all foot samples whose centre is inside the terrain."""
     inside = depth[depth > 0.0]
     q = np.quantile(inside, (0.5, 0.9, 0.99)) * 1e3 if inside.size else np.zeros(3)
-    return dict(samples=int(depth.size), share_below_surface=round(float(inside.size / max(depth.size, 1)), 4),
-                share_deeper_than_5mm=round(float((depth > 0.005).mean()) if depth.size else 0.0, 5),
-                p50_mm=round(float(q[0]), 2), p90_mm=round(float(q[1]), 2), p99_mm=round(float(q[2]), 2),
-                max_mm=round(float(inside.max() * 1e3) if inside.size else 0.0, 2))
+    out = dict(samples=int(depth.size), share_below_surface=round(float(inside.size / max(depth.size, 1)), 4),
+               share_deeper_than_5mm=round(float((depth > 0.005).mean()) if depth.size else 0.0, 5),
+               p50_mm=round(float(q[0]), 2), p90_mm=round(float(q[1]), 2), p99_mm=round(float(q[2]), 2),
+               max_mm=round(float(inside.max() * 1e3) if inside.size else 0.0, 2))
+    if centre_inside is not None:
+        out["share_centre_inside_terrain"] = round(float(centre_inside.mean()) if centre_inside.size else 0.0, 6)
+    return out
 
 
 def run(spec: str, args) -> dict:
@@ -106,6 +116,8 @@ def run(spec: str, args) -> dict:
     obs = env.get_observations()
     terminations, vx = 0, 0.0
     depths: list[np.ndarray] = []
+    centres: list[np.ndarray] = []
+    contacts, overflow = 0, 0
     t0 = time.perf_counter()
     with torch.no_grad():
         for _ in range(args.steps):
@@ -114,7 +126,11 @@ def run(spec: str, args) -> dict:
             policy.reset(dones)
             terminations += int((dones & ~extras["time_outs"]).sum())
             vx += float(env.base_lin_vel[:, 0].mean())
-            depths.append(foot_penetration(terrain, env.foot_pos[~dones].cpu().numpy()))
+            contacts += int(env.contacts.rigid_contact_count.numpy()[0])  # the last collision pass's, all worlds
+            overflow += int(extras["log"]["Solver/overflow_worlds"])
+            depth, centre_inside = foot_penetration(terrain, env.foot_pos[~dones].cpu().numpy())
+            depths.append(depth)
+            centres.append(centre_inside)
     wall = time.perf_counter() - t0
     env_steps = args.steps * env.num_envs
     return dict(
@@ -123,7 +139,8 @@ def run(spec: str, args) -> dict:
         checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
-        contact_gap=env.cfg.sim.contact_gap, foot_penetration=penetration_summary(np.concatenate(depths)),
+        contact_gap=env.cfg.sim.contact_gap, contacts_per_world=round(contacts / env_steps, 2),
+        overflow_worlds_per_env_step=overflow / env_steps, foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
         env_steps_per_s=round(env_steps / wall, 1), events=events,
     )
 

@@ -59,7 +59,7 @@ def build_env(args):
         terrain_cfg = TerrainSceneCfg(kind="flat")
     iters = {k: v for k, v in (("solver_iterations", args.solver_iterations), ("ls_iterations", args.ls_iterations),
                                ("collision", args.collision), ("collision_interval", args.collision_interval),
-                               ("contact_reduction", None if args.contact_reduction is None
+                               ("contact_gap", args.contact_gap), ("contact_reduction", None if args.contact_reduction is None
                                 else args.contact_reduction == "on")) if v is not None}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
@@ -190,6 +190,8 @@ def main(argv=None) -> int:
     p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None, help="override SimCfg.collision")
     p.add_argument("--collision-interval", type=int, default=None, help="override SimCfg.collision_interval")
+    p.add_argument("--contact-gap", type=float, default=None,
+                   help="override SimCfg.contact_gap (m; default 0.005 x collision interval with Newton's collisions)")
     p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
                    help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
     add_estimator_train_args(p)
@@ -230,6 +232,8 @@ def main(argv=None) -> int:
         ls_iterations=env.cfg.sim.ls_iterations,
         collision=env.cfg.sim.collision,
         collision_interval=env.cfg.sim.collision_interval,
+        contact_gap=env.cfg.sim.contact_gap,
+        nconmax=env.cfg.sim.nconmax,
         contact_reduction=env.cfg.sim.contact_reduction,
         build_s=round(build_s, 2),
         env_steps_per_s=round(args.steps * n / env_dt, 1),

@@ -36,12 +36,13 @@ def test_foot_penetration_counts_smooth_ground_only():
                       [0.5, 0.0, 0.1 + r + 0.01],  # 1 cm above the step's top
                       [0.01, 0.0, r - 0.05],  # beside the riser: left out
                       [-0.5, 1.0, r - 0.012]]])  # 12 mm deep
-    depth = cd.foot_penetration(StepTerrain(), feet)
+    depth, centre_inside = cd.foot_penetration(StepTerrain(), feet)
     assert np.allclose(np.sort(depth), [-0.01, 0.004, 0.012])
-    summary = cd.penetration_summary(depth)
+    assert centre_inside.tolist() == [False, False, True, False]  # only the foot pushed into the riser
+    summary = cd.penetration_summary(depth, centre_inside)
     assert summary["samples"] == 3 and summary["share_below_surface"] == pytest.approx(2 / 3, abs=1e-4)
     assert summary["share_deeper_than_5mm"] == pytest.approx(1 / 3, abs=1e-4) and summary["max_mm"] == 12.0
-    assert 4.0 < summary["p50_mm"] < 12.0
+    assert 4.0 < summary["p50_mm"] < 12.0 and summary["share_centre_inside_terrain"] == 0.25
 
 
 def test_short_run_writes_penetration_and_gap(tmp_path):
@@ -54,4 +55,6 @@ def test_short_run_writes_penetration_and_gap(tmp_path):
     assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012
     pen = result["foot_penetration"]
     assert pen["samples"] > 0 and 0.0 <= pen["share_below_surface"] <= 1.0 and pen["max_mm"] >= pen["p50_mm"] >= 0.0
+    assert 0.0 <= pen["share_centre_inside_terrain"] <= 1.0
+    assert result["contacts_per_world"] > 0 and result["overflow_worlds_per_env_step"] == 0.0
     assert result["env_steps"] == 24 and result["diverged"] == 0

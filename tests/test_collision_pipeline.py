@@ -29,8 +29,9 @@ def _standing(collision: str, interval: int = 1, reduction: bool = True
     if env.collision_pipeline is not None:
         assert env.collision_pipeline.reduce_contacts == reduction
         count = int(env.contacts.rigid_contact_count.numpy()[0])
-        # Per-triangle heightfield contacts: ~46 per world here (hind shanks down). The default leaves room for twice
-        # that (a robot on its side touches with more bodies); nconmax = 48 would be full.
+        # Per-triangle heightfield contacts: ~46 per world here (hind shanks down), ~76 at interval 4 (its default
+        # gap is 4x wider). The default capacity leaves room for twice that (a robot on its side touches with more
+        # bodies); nconmax = 48 would be full.
         capacity = env.cfg.sim.nconmax * env.num_envs
         assert 0 < count <= capacity // 2, f"{count} Newton contacts for MuJoCo's capacity of {capacity}"
         # One collision pass per `interval` substeps (run one step outside the captured graph to count them).
@@ -72,6 +73,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     assert SimCfg().collision == "newton"
     assert (SimCfg(collision="mujoco").nconmax, SimCfg(collision="mujoco").contact_gap) == (48, 0.01)
     assert (SimCfg().nconmax, SimCfg().contact_gap) == (128, 0.005)
+    # One pass every k substeps: the gap covers k substeps of approach at 1 m/s; an explicit gap is kept.
+    assert SimCfg(collision_interval=4).contact_gap == pytest.approx(0.02) and SimCfg(collision_interval=4).nconmax == 256
+    assert SimCfg(collision_interval=2, contact_gap=0.004).contact_gap == 0.004
     assert (SimCfg(nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")

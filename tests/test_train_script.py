@@ -30,7 +30,8 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
                             "--collision-interval", "4", "--estimator-overlap", "priority")) == 0
     out = capsys.readouterr().out
-    assert "resumed" in out and "1 iterations" not in out and "collision=newton every 4 substeps" in out
+    assert "resumed" in out and "1 iterations" not in out
+    assert "collision=newton every 4 substeps (contact gap 0.02 m)" in out  # the gap follows the interval
     resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]
     newest = max(resumed, key=lambda s: s["iter"])
     assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True
@@ -48,6 +49,8 @@ def test_bad_arguments_are_named(tmp_path):
         train.main(_args(tmp_path, "--resume", str(tmp_path / "missing.pt")))
     with pytest.raises(SystemExit, match="--collision-interval must be > 0"):
         train.main(_args(tmp_path, "--collision-interval", "0"))
+    with pytest.raises(SystemExit, match="--contact-gap must be >= 0"):
+        train.main(_args(tmp_path, "--contact-gap", "-0.01"))
     with pytest.raises(SystemExit, match="--num-envs must be > 0"):
         train.main(["--device", "cpu", "--num-envs", "0"])
     with pytest.raises(SystemExit, match="--estimator-overlap runs in one process only"):

@@ -38,7 +38,9 @@ class SimCfg:
     nconmax: int | None = None
     """MuJoCo contacts per world; None: 48 with ``collision="mujoco"`` (heightfield contacts come several per geom),
     128 with ``"newton"`` (its heightfield contacts are per triangle: up to ~60 per world with the hind shanks on
-    the ground in the soft stance, 24 at most while walking)."""
+    the ground in the soft stance, 24 at most while walking), 256 with ``"newton"`` and a contact gap above 5 mm
+    (76 per world in that stance at 20 mm). Contacts within the gap but not touching take a slot here, no
+    constraint rows (``njmax``)."""
     # Newton-solver / line-search iteration caps of MuJoCo-Warp. 10/10 converges (bitwise equal to 50/50 over 1 s
     # of random actions); 4/6 is 0.05-0.5 mm off after 1 s but no faster on CPU (benchmarks/solver_iterations.py).
     solver_iterations: int = 10
@@ -46,9 +48,12 @@ class SimCfg:
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float | None = None
     """m, contact detection distance beyond touching; None: 0.01 with ``collision="mujoco"`` (Newton's default 0.1
-    floods MuJoCo), 0.005 with ``"newton"`` (one 5 ms substep of approach at 1 m/s; its per-triangle heightfield
-    contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028
-    env-steps/s on the 2-core CPU, same stance)."""
+    floods MuJoCo), 0.005 x ``collision_interval`` with ``"newton"``: the approach at 1 m/s between two collision
+    passes (5 ms per substep; contacts found within the gap stay inactive until the shapes touch). At k = 1 its
+    per-triangle heightfield contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics
+    634 / 882 / 1028 env-steps/s on the 2-core CPU, same stance. At k = 4 a gap of 0.02 m instead of 0.005 m brings
+    the feet's penetration back to k = 1's (``benchmarks/collision_divergence.py``, trained policy, 64 envs x 500
+    steps: 99th percentile on smooth ground 12.4 mm against 12.1 mm at k = 1 and 24.2 mm at k = 4 with 0.005 m)."""
     collision_interval: int = 1
     """Substeps per collision pass with ``collision="newton"`` (a divisor of ``decimation``): 1 runs Newton's
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
@@ -80,10 +85,10 @@ class SimCfg:
         _require(self.collision_interval == 1 or self.collision == "newton", self, "collision_interval",
                  "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
                  self.collision_interval)
-        if self.nconmax is None:
-            self.nconmax = 48 if self.collision == "mujoco" else 128
         if self.contact_gap is None:
-            self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005
+            self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005 * self.collision_interval
+        if self.nconmax is None:
+            self.nconmax = 48 if self.collision == "mujoco" else (128 if self.contact_gap <= 0.005 else 256)
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
