@@ -5,7 +5,8 @@
 
 Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)``, training curriculum tiles) and
 seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``SimCfg.collision_interval = k``
-(one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m). A diverged
+(one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m),
+``newton:k:gap:foot_gap`` also with ``SimCfg.foot_contact_gap = foot_gap`` (an empty field keeps a default). A diverged
 world (non-finite state, a joint speed > 100 rad/s or a base speed > 20 m/s; the env terminates and resets it) is
 recorded with its terrain type and level, its episode step and its joint / base speeds before and after the step.
 
@@ -13,7 +14,9 @@ Foot penetration, at the end of every policy step (the most substeps after the l
 ``terrain height under the foot centre + foot radius - foot centre height`` (m, vertical), over the feet on smooth
 ground (the surface within 3 cm of the foot varies by < 3 cm, so a foot beside a step's riser is not counted),
 summarised as quantiles of the positive values and the share of samples deeper than 5 mm; and over all feet, the
-share whose centre is below the surface (more than a radius deep, also through a riser). One JSON object per
+share whose centre is below the surface (more than a radius deep, also through a riser). The cost of Newton's
+collisions, every 10th policy step: the heightfield triangle-shape pairs of the last pass (per world, by robot link)
+and the time of one policy step's collision passes replayed alone (a captured graph, median). One JSON object per
 pipeline to stdout, all of them to ``--out``.
 """
 
@@ -35,14 +38,19 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 
-def parse_spec(spec: str) -> tuple[str, int, float | None]:
-    """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` -> (collision, collision_interval, contact_gap)."""
+def parse_spec(spec: str) -> tuple[str, int, float | None, float | None]:
+    """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` / ``"newton:k:gap:foot_gap"`` ->
+    (collision, collision_interval, contact_gap, foot_contact_gap); an empty field keeps the default."""
     collision, _, rest = spec.partition(":")
-    interval, _, gap = rest.partition(":")
+    fields = rest.split(":") if rest else []
     try:
-        return collision, int(interval or 1), (float(gap) if gap else None)
+        if len(fields) > 3:
+            raise ValueError
+        interval, gap, foot_gap = (fields + ["", "", ""])[:3]
+        return (collision, int(interval or 1), float(gap) if gap else None, float(foot_gap) if foot_gap else None)
     except ValueError:
-        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k' or 'newton:k:gap'") from None
+        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap' or "
+                         "'newton:k:gap:foot_gap'") from None
 
 
 def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
@@ -76,6 +84,76 @@ def penetration_summary(depth: np.ndarray, centre_inside: np.ndarray | None = No
     return out
 
 
+class TrianglePairCounter:
+    """Heightfield triangle-shape pairs of Newton's last collision pass (what its contact kernel runs GJK / MPR on,
+    the GPU cost of a pass), per world and by the robot link they come from; nothing for MuJoCo's collisions."""
+
+    def __init__(self, env) -> None:
+        from sim import lite3
+
+        pipeline = env.collision_pipeline
+        narrow = getattr(pipeline, "narrow_phase", None)
+        self.narrow = narrow if getattr(narrow, "triangle_pairs_count", None) is not None else None
+        names = env.layout.body_names
+        shape_body = env.model.shape_body.numpy()[: env.layout.robot_shapes]
+        # Link kind of each shape of one robot: "base", "hip", "thigh", "shank" or "foot".
+        self.kind = np.array(["base" if names[b] == lite3.BASE_NAME else names[b].rsplit("_", 1)[-1] for b in shape_body])
+        self.robot_shapes = env.layout.robot_shapes
+        self.num_envs = env.num_envs
+        self.total = self.samples = 0
+        self.by_kind: collections.Counter = collections.Counter()
+
+    def add(self) -> None:
+        if self.narrow is None:
+            return
+        count = int(self.narrow.triangle_pairs_count.numpy()[0])
+        pairs = self.narrow.triangle_pairs.numpy()[: min(count, self.narrow.triangle_pairs.shape[0])]
+        self.total += count
+        self.samples += self.num_envs
+        self.by_kind.update(self.kind[pairs[:, 1] % self.robot_shapes].tolist())
+
+    def summary(self) -> dict:
+        if self.narrow is None or not self.samples:
+            return {}
+        return dict(triangle_pairs_per_world=round(self.total / self.samples, 1),
+                    triangle_pairs_share={k: round(v / max(self.total, 1), 3) for k, v in sorted(self.by_kind.items())})
+
+
+class CollisionPassTimer:
+    """Time of one policy step's Newton collision passes (``decimation / collision_interval`` of them) at the env's
+    current state, replayed alone from a captured graph; nothing for MuJoCo's collisions. The replay rewrites the
+    contacts of the last pass, which the next step's first substep replaces."""
+
+    def __init__(self, env, repeats: int = 3) -> None:
+        import warp as wp
+
+        self.env, self.repeats, self.samples = env, repeats, []
+        self.graph = None
+        if env.collision_pipeline is not None:
+            passes = env.cfg.sim.decimation // env.cfg.sim.collision_interval
+            with wp.ScopedDevice(env.wp_device), wp.ScopedCapture(device=env.wp_device) as capture:
+                for _ in range(passes):
+                    env.collision_pipeline.collide(env.state, env.contacts)
+            self.graph = capture.graph
+
+    def sample(self) -> None:
+        import warp as wp
+
+        if self.graph is None:
+            return
+        wp.synchronize_device(self.env.wp_device)
+        t0 = time.perf_counter()
+        for _ in range(self.repeats):
+            wp.capture_launch(self.graph)
+        wp.synchronize_device(self.env.wp_device)
+        self.samples.append((time.perf_counter() - t0) / self.repeats)
+
+    def summary(self) -> dict:
+        if not self.samples:
+            return {}
+        return dict(collision_ms_per_step=round(1e3 * float(np.median(self.samples)), 2))
+
+
 def run(spec: str, args) -> dict:
     """Roll the policy out with the pipeline ``spec`` ("mujoco", "newton", "newton:k"); return the counts and the
     diverged worlds."""
@@ -84,11 +162,12 @@ def run(spec: str, args) -> dict:
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 
-    collision, interval, gap = parse_spec(spec)
+    collision, interval, gap, foot_gap = parse_spec(spec)
     terrain = generate_terrain(TerrainCfg(seed=0))
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
-                        collision=collision, collision_interval=interval, contact_gap=gap)
+                        collision=collision, collision_interval=interval, contact_gap=gap,
+                        foot_contact_gap=foot_gap)
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived
@@ -118,9 +197,12 @@ def run(spec: str, args) -> dict:
     depths: list[np.ndarray] = []
     centres: list[np.ndarray] = []
     contacts, overflow = 0, 0
+    pair_counter = TrianglePairCounter(env)
+    collision_timer = CollisionPassTimer(env)
+    timing_s = 0.0
     t0 = time.perf_counter()
     with torch.no_grad():
-        for _ in range(args.steps):
+        for step in range(args.steps):
             before["qd"] = env._qd.clone()
             obs, _, dones, extras = env.step(policy(obs))
             policy.reset(dones)
@@ -128,10 +210,15 @@ def run(spec: str, args) -> dict:
             vx += float(env.base_lin_vel[:, 0].mean())
             contacts += int(env.contacts.rigid_contact_count.numpy()[0])  # the last collision pass's, all worlds
             overflow += int(extras["log"]["Solver/overflow_worlds"])
+            if step % 10 == 0:
+                pair_counter.add()
+                t_timing = time.perf_counter()
+                collision_timer.sample()
+                timing_s += time.perf_counter() - t_timing
             depth, centre_inside = foot_penetration(terrain, env.foot_pos[~dones].cpu().numpy())
             depths.append(depth)
             centres.append(centre_inside)
-    wall = time.perf_counter() - t0
+    wall = time.perf_counter() - t0 - timing_s
     env_steps = args.steps * env.num_envs
     return dict(
         device=device_name(args.device), collision=collision, collision_interval=env.cfg.sim.collision_interval,
@@ -139,8 +226,8 @@ def run(spec: str, args) -> dict:
         checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
-        contact_gap=env.cfg.sim.contact_gap, contacts_per_world=round(contacts / env_steps, 2),
-        overflow_worlds_per_env_step=overflow / env_steps, foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
+        contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap, contacts_per_world=round(contacts / env_steps, 2),
+        overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(), foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
         env_steps_per_s=round(env_steps / wall, 1), events=events,
     )
 
@@ -152,7 +239,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--collision", default="mujoco,newton",
                    help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k, "
-                        "'newton:k:gap' also with contact_gap gap (m)")
+                        "'newton:k:gap' also with contact_gap gap (m), 'newton:k:gap:foot_gap' also with foot_contact_gap")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)

@@ -23,11 +23,13 @@ class StepTerrain:
 
 
 def test_parse_spec():
-    assert cd.parse_spec("mujoco") == ("mujoco", 1, None)
-    assert cd.parse_spec("newton:4") == ("newton", 4, None)
-    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02)
-    with pytest.raises(ValueError, match="newton:k:gap"):
-        cd.parse_spec("newton:four")
+    assert cd.parse_spec("mujoco") == ("mujoco", 1, None, None)
+    assert cd.parse_spec("newton:4") == ("newton", 4, None, None)
+    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02, None)
+    assert cd.parse_spec("newton:4::0.03") == ("newton", 4, None, 0.03)
+    for bad in ("newton:four", "newton:4:0.01:0.02:1"):
+        with pytest.raises(ValueError, match="newton:k:gap"):
+            cd.parse_spec(bad)
 
 
 def test_foot_penetration_counts_smooth_ground_only():
@@ -50,11 +52,16 @@ def test_short_run_writes_penetration_and_gap(tmp_path):
     if not checkpoint.is_file():
         pytest.skip("checkpoints/kivi.pt is not in this checkout")
     out = tmp_path / "collision.json"
-    assert cd.main(["--num-envs", "4", "--steps", "6", "--collision", "newton:2:0.012", "--out", str(out)]) == 0
+    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02", "--out", str(out)]) == 0
     (result,) = json.loads(out.read_text())
-    assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012
+    assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012 and result["foot_contact_gap"] == 0.02
+    assert result["collision_ms_per_step"] > 0  # two passes per policy step, replayed at steps 0 and 10
     pen = result["foot_penetration"]
     assert pen["samples"] > 0 and 0.0 <= pen["share_below_surface"] <= 1.0 and pen["max_mm"] >= pen["p50_mm"] >= 0.0
     assert 0.0 <= pen["share_centre_inside_terrain"] <= 1.0
     assert result["contacts_per_world"] > 0 and result["overflow_worlds_per_env_step"] == 0.0
-    assert result["env_steps"] == 24 and result["diverged"] == 0
+    assert result["env_steps"] == 48 and result["diverged"] == 0
+    # Triangle pairs of the last pass, per world, by link: the feet stand on the terrain, so they have some.
+    assert result["triangle_pairs_per_world"] > 0 and result["triangle_pairs_share"]["foot"] > 0
+    assert set(result["triangle_pairs_share"]) <= {"base", "hip", "thigh", "shank", "foot"}
+    assert sum(result["triangle_pairs_share"].values()) == pytest.approx(1.0, abs=0.01)

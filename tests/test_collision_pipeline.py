@@ -21,6 +21,8 @@ def _standing(collision: str, interval: int = 1, reduction: bool = True
                                     contact_reduction=reduction), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
+    gaps = env.model.shape_gap.numpy()  # robot shapes and terrain alike: SimCfg.contact_gap is per shape
+    assert gaps.min() == gaps.max() == pytest.approx(env.cfg.sim.contact_gap)
     env.reset_all()
     zeros = torch.zeros(env.num_envs, 12)
     for _ in range(2 * STEPS_PER_S):  # settle into the soft stance (Known issues: ~0.235 m)
@@ -69,6 +71,20 @@ def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, muj
     assert float(force_nt[:, upper].max()) < 1.0 and float(force_mj[:, upper].max()) < 1.0
 
 
+def test_foot_contact_gap_reaches_the_foot_shapes_only():
+    """``SimCfg.foot_contact_gap``: the foot spheres' gap in the built model; every other shape keeps contact_gap."""
+    from sim.newton_env.scene import build_model
+
+    model, layout = build_model(EnvCfg(sim=SimCfg(num_envs=2, contact_gap=0.004, foot_contact_gap=0.03),
+                                       terrain=TerrainSceneCfg(kind="flat")))
+    gaps = model.shape_gap.numpy()
+    robot = layout.robot_shapes
+    feet = [w * robot + s for w in range(2) for s in layout.foot_shapes]
+    assert len(feet) == 8 and gaps[feet] == pytest.approx(0.03)
+    others = [i for i in range(len(gaps)) if i not in feet]  # the other robot shapes and the ground
+    assert len(others) == 2 * robot - 8 + 1 and gaps[others] == pytest.approx(0.004)
+
+
 def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refused():
     assert SimCfg().collision == "newton"
     assert (SimCfg(collision="mujoco").nconmax, SimCfg(collision="mujoco").contact_gap) == (48, 0.01)
@@ -81,6 +97,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
         SimCfg(collision="bullet")
     with pytest.raises(ValueError, match="contact_gap"):
         SimCfg(contact_gap=-0.001)
+    assert SimCfg(contact_gap=0.004).foot_contact_gap == 0.004  # None: the feet keep contact_gap
+    with pytest.raises(ValueError, match="foot_contact_gap"):
+        SimCfg(foot_contact_gap=-0.01)
     assert SimCfg(collision_interval=2).collision_interval == 2
     with pytest.raises(ValueError, match="collision_interval must be an int >= 1 that divides decimation"):
         SimCfg(collision_interval=3)
@@ -90,3 +109,22 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
         SimCfg(collision="mujoco", collision_interval=2)
     with pytest.raises(ValueError, match="contact_reduction can be turned off for collision='newton' only"):
         SimCfg(collision="mujoco", contact_reduction=False)
+
+
+@pytest.mark.parametrize("separation, contacts", [(0.008, 1), (0.015, 1), (0.025, 0)])
+def test_newton_detects_a_pair_within_the_sum_of_its_shapes_gaps(separation, contacts):
+    """What ``SimCfg.contact_gap``'s docstring relies on: with both shapes at a 0.01 m gap Newton's pipeline finds a
+    sphere 15 mm above a plane (the sum, 0.02 m) but not one 25 mm above it."""
+    import newton
+    import warp as wp
+
+    builder = newton.ModelBuilder()
+    builder.rigid_gap = 0.01
+    body = builder.add_body(xform=wp.transform((0.0, 0.0, 0.1 + separation), wp.quat_identity()))
+    builder.add_shape_sphere(body, radius=0.1)
+    builder.add_ground_plane()
+    model = builder.finalize(device="cpu")
+    pipeline = newton.CollisionPipeline(model)
+    found = pipeline.contacts()
+    pipeline.collide(model.state(), found)
+    assert int(found.rigid_contact_count.numpy()[0]) == contacts

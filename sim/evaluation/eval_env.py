@@ -110,6 +110,7 @@ def make_eval_env(
     collision: str | None = None,
     collision_interval: int = 1,
     contact_gap: float | None = None,
+    foot_contact_gap: float | None = None,
 ) -> EvalEnv:
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
@@ -118,7 +119,8 @@ def make_eval_env(
     thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
     ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
-    ``SimCfg.collision_interval``, ``contact_gap``: ``SimCfg.contact_gap`` (m; None: its default).
+    ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap``: ``SimCfg.contact_gap`` / ``SimCfg.foot_contact_gap`` (m; None: its
+    default).
     """
     from sim.newton_env.sensors import SensorsCfg
 
@@ -133,7 +135,8 @@ def make_eval_env(
     long = float(seconds) + 10.0
     cfg = EnvCfg(
         sim=SimCfg(num_envs=num_envs, device=device, seed=seed, collision_interval=collision_interval,
-                   contact_gap=contact_gap, **({"collision": collision} if collision else {})),
+                   contact_gap=contact_gap, foot_contact_gap=foot_contact_gap,
+                   **({"collision": collision} if collision else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),

@@ -47,13 +47,19 @@ class SimCfg:
     ls_iterations: int = 10
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float | None = None
-    """m, contact detection distance beyond touching; None: 0.01 with ``collision="mujoco"`` (Newton's default 0.1
-    floods MuJoCo), 0.005 x ``collision_interval`` with ``"newton"``: the approach at 1 m/s between two collision
-    passes (5 ms per substep; contacts found within the gap stay inactive until the shapes touch). At k = 1 its
-    per-triangle heightfield contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics
-    634 / 882 / 1028 env-steps/s on the 2-core CPU, same stance. At k = 4 a gap of 0.02 m instead of 0.005 m brings
-    the feet's penetration back to k = 1's (``benchmarks/collision_divergence.py``, trained policy, 64 envs x 500
-    steps: 99th percentile on smooth ground 12.4 mm against 12.1 mm at k = 1 and 24.2 mm at k = 4 with 0.005 m)."""
+    """m, contact gap of every shape (robot and terrain): contacts are detected this far beyond touching and stay
+    inactive until the shapes touch. Newton's pipeline detects a pair within the *sum* of its shapes' gaps, so a
+    robot-terrain pair within 2 x ``contact_gap``; MuJoCo's own collisions within the larger of the two. None: 0.01
+    with ``collision="mujoco"`` (Newton's default 0.1 floods MuJoCo), 0.005 x ``collision_interval`` with
+    ``"newton"`` (robot-terrain pairs detected 10 mm x k ahead, twice the approach at 1 m/s over the k 5 ms substeps
+    between two collision passes). At k = 1 its per-triangle heightfield contacts are 64 / 32 / 22 per standing robot
+    at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028 env-steps/s on the 2-core CPU, same stance. At k = 4 a
+    gap of 0.02 m instead of 0.005 m brings the feet's penetration back to k = 1's (``benchmarks/
+    collision_divergence.py``, the 2140-iteration policy, 64 envs x 500 steps: 99th percentile on smooth ground
+    12.6 mm against 12.1 mm at k = 1 and 24.2 mm at k = 4 with 0.005 m; contacts per world 36.9 / 11.5 / 11.7)."""
+    foot_contact_gap: float | None = None
+    """m, contact gap of the four foot spheres (the shapes that land at speed); None: ``contact_gap``. Newton's
+    pipeline detects a foot-terrain pair within ``foot_contact_gap + contact_gap``."""
     collision_interval: int = 1
     """Substeps per collision pass with ``collision="newton"`` (a divisor of ``decimation``): 1 runs Newton's
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
@@ -89,7 +95,10 @@ class SimCfg:
             self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005 * self.collision_interval
         if self.nconmax is None:
             self.nconmax = 48 if self.collision == "mujoco" else (128 if self.contact_gap <= 0.005 else 256)
+        if self.foot_contact_gap is None:
+            self.foot_contact_gap = self.contact_gap
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
+        _require(self.foot_contact_gap >= 0.0, self, "foot_contact_gap", "must be >= 0", self.foot_contact_gap)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property

@@ -36,6 +36,10 @@ def _robot_builder(cfg: EnvCfg) -> newton.ModelBuilder:
     rb.default_shape_cfg.mu = cfg.robot.friction
     rb.rigid_gap = cfg.sim.contact_gap
     rb.add_usd(str(cfg.robot.usd_path), floating=True, enable_self_collisions=False)
+    foot_bodies = {b for b, label in enumerate(rb.body_label) if label.rsplit("/", 1)[-1] in lite3.FOOT_NAMES}
+    for s, body in enumerate(rb.shape_body):
+        if body in foot_bodies:
+            rb.shape_gap[s] = cfg.sim.foot_contact_gap
     names = tuple(label.rsplit("/", 1)[-1] for label in rb.joint_label)
     revolute = [n for n, t in zip(names, rb.joint_type) if t == newton.JointType.REVOLUTE]
     if tuple(revolute) != lite3.JOINT_NAMES:
