@@ -59,7 +59,8 @@ def build_env(args):
         terrain_cfg = TerrainSceneCfg(kind="flat")
     iters = {k: v for k, v in (("solver_iterations", args.solver_iterations), ("ls_iterations", args.ls_iterations),
                                ("collision", args.collision), ("collision_interval", args.collision_interval),
-                               ("contact_gap", args.contact_gap), ("contact_reduction", None if args.contact_reduction is None
+                               ("contact_gap", args.contact_gap), ("foot_contact_gap", args.foot_contact_gap),
+                               ("contact_reduction", None if args.contact_reduction is None
                                 else args.contact_reduction == "on")) if v is not None}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
@@ -191,7 +192,8 @@ def main(argv=None) -> int:
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None, help="override SimCfg.collision")
     p.add_argument("--collision-interval", type=int, default=None, help="override SimCfg.collision_interval")
     p.add_argument("--contact-gap", type=float, default=None,
-                   help="override SimCfg.contact_gap (m; default 0.005 x collision interval with Newton's collisions)")
+                   help="override SimCfg.contact_gap (m; every shape but the feet)")
+    p.add_argument("--foot-contact-gap", type=float, default=None, help="override SimCfg.foot_contact_gap (m)")
     p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
                    help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
     add_estimator_train_args(p)
@@ -233,6 +235,7 @@ def main(argv=None) -> int:
         collision=env.cfg.sim.collision,
         collision_interval=env.cfg.sim.collision_interval,
         contact_gap=env.cfg.sim.contact_gap,
+        foot_contact_gap=env.cfg.sim.foot_contact_gap,
         nconmax=env.cfg.sim.nconmax,
         contact_reduction=env.cfg.sim.contact_reduction,
         build_s=round(build_s, 2),

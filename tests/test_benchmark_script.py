@@ -24,8 +24,10 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
     assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10) and result["collision"] == "newton"
     assert result["collision_interval"] == 2 and result["contact_reduction"] is False
-    # The contact gap follows the interval (5 mm per substep between collision passes), the capacity the gap.
-    assert abs(result["contact_gap"] - 0.01) < 1e-12 and result["nconmax"] == 256
+    # The feet's contact gap follows the interval (10 mm per substep between passes, with the terrain's), the
+    # capacity the gaps.
+    assert result["contact_gap"] == 0.005 and abs(result["foot_contact_gap"] - 0.015) < 1e-12
+    assert result["nconmax"] == 256
     assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
     parts = result["step_profile_ms"]
     assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)

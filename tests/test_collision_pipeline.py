@@ -21,8 +21,8 @@ def _standing(collision: str, interval: int = 1, reduction: bool = True
                                     contact_reduction=reduction), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
-    gaps = env.model.shape_gap.numpy()  # robot shapes and terrain alike: SimCfg.contact_gap is per shape
-    assert gaps.min() == gaps.max() == pytest.approx(env.cfg.sim.contact_gap)
+    gaps, sim = env.model.shape_gap.numpy(), env.cfg.sim  # per shape: the feet's, and everything else's
+    assert sorted(set(gaps.round(6).tolist())) == pytest.approx(sorted({sim.contact_gap, sim.foot_contact_gap}))
     env.reset_all()
     zeros = torch.zeros(env.num_envs, 12)
     for _ in range(2 * STEPS_PER_S):  # settle into the soft stance (Known issues: ~0.235 m)
@@ -31,9 +31,9 @@ def _standing(collision: str, interval: int = 1, reduction: bool = True
     if env.collision_pipeline is not None:
         assert env.collision_pipeline.reduce_contacts == reduction
         count = int(env.contacts.rigid_contact_count.numpy()[0])
-        # Per-triangle heightfield contacts: ~46 per world here (hind shanks down), ~76 at interval 4 (its default
-        # gap is 4x wider). The default capacity leaves room for twice that (a robot on its side touches with more
-        # bodies); nconmax = 48 would be full.
+        # Per-triangle heightfield contacts: ~46 per world here (hind shanks down), more at interval 4 (its feet's
+        # default gap is 7x wider). The default capacity leaves room for twice that (a robot on its side touches
+        # with more bodies); nconmax = 48 would be full.
         capacity = env.cfg.sim.nconmax * env.num_envs
         assert 0 < count <= capacity // 2, f"{count} Newton contacts for MuJoCo's capacity of {capacity}"
         # One collision pass per `interval` substeps (run one step outside the captured graph to count them).
@@ -89,9 +89,14 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     assert SimCfg().collision == "newton"
     assert (SimCfg(collision="mujoco").nconmax, SimCfg(collision="mujoco").contact_gap) == (48, 0.01)
     assert (SimCfg().nconmax, SimCfg().contact_gap) == (128, 0.005)
-    # One pass every k substeps: the gap covers k substeps of approach at 1 m/s; an explicit gap is kept.
-    assert SimCfg(collision_interval=4).contact_gap == pytest.approx(0.02) and SimCfg(collision_interval=4).nconmax == 256
+    assert SimCfg().foot_contact_gap == 0.005 and SimCfg(collision="mujoco").foot_contact_gap == 0.01
+    # One pass every k substeps: the feet's gap grows by 10 mm per substep without a pass, the other shapes keep
+    # contact_gap; explicit gaps are kept.
+    k4 = SimCfg(collision_interval=4)
+    assert (k4.contact_gap, k4.foot_contact_gap, k4.nconmax) == (0.005, pytest.approx(0.035), 256)
     assert SimCfg(collision_interval=2, contact_gap=0.004).contact_gap == 0.004
+    assert SimCfg(collision_interval=2, contact_gap=0.004).foot_contact_gap == pytest.approx(0.014)
+    assert SimCfg(collision_interval=4, foot_contact_gap=0.01).foot_contact_gap == 0.01
     assert (SimCfg(nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")

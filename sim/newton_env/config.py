@@ -38,33 +38,34 @@ class SimCfg:
     nconmax: int | None = None
     """MuJoCo contacts per world; None: 48 with ``collision="mujoco"`` (heightfield contacts come several per geom),
     128 with ``"newton"`` (its heightfield contacts are per triangle: up to ~60 per world with the hind shanks on
-    the ground in the soft stance, 24 at most while walking), 256 with ``"newton"`` and a contact gap above 5 mm
-    (76 per world in that stance at 20 mm). Contacts within the gap but not touching take a slot here, no
-    constraint rows (``njmax``)."""
+    the ground in the soft stance, 24 at most while walking), 256 with ``"newton"`` and a contact gap (feet
+    included) above 5 mm (76 per world in that stance with every gap at 20 mm). Contacts within the gap but not
+    touching take a slot here, no constraint rows (``njmax``)."""
     # Newton-solver / line-search iteration caps of MuJoCo-Warp. 10/10 converges (bitwise equal to 50/50 over 1 s
     # of random actions); 4/6 is 0.05-0.5 mm off after 1 s but no faster on CPU (benchmarks/solver_iterations.py).
     solver_iterations: int = 10
     ls_iterations: int = 10
     model_update_interval: int = 24  # policy steps between pushes of randomized masses/friction to MuJoCo
     contact_gap: float | None = None
-    """m, contact gap of every shape (robot and terrain): contacts are detected this far beyond touching and stay
-    inactive until the shapes touch. Newton's pipeline detects a pair within the *sum* of its shapes' gaps, so a
-    robot-terrain pair within 2 x ``contact_gap``; MuJoCo's own collisions within the larger of the two. None: 0.01
-    with ``collision="mujoco"`` (Newton's default 0.1 floods MuJoCo), 0.005 x ``collision_interval`` with
-    ``"newton"`` (robot-terrain pairs detected 10 mm x k ahead, twice the approach at 1 m/s over the k 5 ms substeps
-    between two collision passes). At k = 1 its per-triangle heightfield contacts are 64 / 32 / 22 per standing robot
-    at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 / 1028 env-steps/s on the 2-core CPU, same stance. At k = 4 a
-    gap of 0.02 m instead of 0.005 m brings the feet's penetration back to k = 1's (``benchmarks/
-    collision_divergence.py``, the 2140-iteration policy, 64 envs x 500 steps: 99th percentile on smooth ground
-    12.6 mm against 12.1 mm at k = 1 and 24.2 mm at k = 4 with 0.005 m; contacts per world 36.9 / 11.5 / 11.7)."""
+    """m, contact gap of every shape but the feet (robot and terrain): contacts are detected this far beyond touching
+    and stay inactive until the shapes touch. Newton's pipeline detects a pair within the *sum* of its shapes' gaps
+    (a shank-terrain pair within 2 x ``contact_gap``), MuJoCo's own collisions within the larger of the two. None:
+    0.01 with ``collision="mujoco"`` (Newton's default 0.1 floods MuJoCo), 0.005 with ``"newton"``: its per-triangle
+    heightfield contacts are 64 / 32 / 22 per standing robot at 0.01 / 0.005 / 0.003 m, bare physics 634 / 882 /
+    1028 env-steps/s on the 2-core CPU, same stance."""
     foot_contact_gap: float | None = None
-    """m, contact gap of the four foot spheres (the shapes that land at speed); None: ``contact_gap``. Newton's
-    pipeline detects a foot-terrain pair within ``foot_contact_gap + contact_gap``."""
+    """m, contact gap of the four foot spheres, the shapes that land at speed (a foot-terrain pair is detected within
+    ``foot_contact_gap + contact_gap``). None: ``contact_gap + 0.01 x (collision_interval - 1)``, 10 mm more for
+    every substep without a collision pass (a foot landing at up to 2 m/s; 0.005 m at k = 1, 0.035 m at k = 4). Why (``benchmarks/collision_divergence.py``, the
+    2140-iteration policy, 64 envs x 500 steps, CPU): at k = 4 with every gap at 0.005 m the feet on smooth ground
+    sink deeper (99th percentile 24.2 mm against 12.1 mm at k = 1); every gap at 0.02 m restores it (12.6 mm) but
+    3.5x the triangle pairs make a pass 2.7x dearer (13.0 ms of collision per policy step, 15.7 at k = 1, 4.8 at k =
+    4 and 0.005 m); the feet alone at 0.035 m restore it too (12.7 mm) at 6.9 ms."""
     collision_interval: int = 1
     """Substeps per collision pass with ``collision="newton"`` (a divisor of ``decimation``): 1 runs Newton's
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
     its contacts, whose separations the solver re-evaluates at the bodies' current poses (contacts that newly form
-    in between are found at the next pass; the contact gap covers approach within it)."""
+    in between are found at the next pass; the feet's wider contact gap covers their approach within it)."""
     contact_reduction: bool = True
     """``collision="newton"``: reduce each shape pair's heightfield contacts (Newton's ``reduce_contacts``). Off,
     its collision pass is 40 % cheaper on the 2-core CPU (64 standing robots: 31.2 instead of 50.8 ms per policy
@@ -92,11 +93,13 @@ class SimCfg:
                  "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
                  self.collision_interval)
         if self.contact_gap is None:
-            self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005 * self.collision_interval
-        if self.nconmax is None:
-            self.nconmax = 48 if self.collision == "mujoco" else (128 if self.contact_gap <= 0.005 else 256)
+            self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005
         if self.foot_contact_gap is None:
-            self.foot_contact_gap = self.contact_gap
+            self.foot_contact_gap = (self.contact_gap if self.collision == "mujoco" else
+                                     round(self.contact_gap + 0.01 * (self.collision_interval - 1), 9))
+        if self.nconmax is None:
+            self.nconmax = 48 if self.collision == "mujoco" else (
+                128 if max(self.contact_gap, self.foot_contact_gap) <= 0.005 else 256)
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.foot_contact_gap >= 0.0, self, "foot_contact_gap", "must be >= 0", self.foot_contact_gap)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
