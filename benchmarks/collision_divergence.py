@@ -6,7 +6,8 @@
 Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)``, training curriculum tiles) and
 seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``SimCfg.collision_interval = k``
 (one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m),
-``newton:k:gap:foot_gap`` also with ``SimCfg.foot_contact_gap = foot_gap`` (an empty field keeps a default). A diverged
+``newton:k:gap:foot_gap`` also with ``SimCfg.foot_contact_gap = foot_gap``, ``newton:k:gap:foot_gap:s`` also with
+Newton's speculative contacts (``SimCfg.speculative_gap_max = s``); an empty field keeps a default. A diverged
 world (non-finite state, a joint speed > 100 rad/s or a base speed > 20 m/s; the env terminates and resets it) is
 recorded with its terrain type and level, its episode step and its joint / base speeds before and after the step.
 
@@ -38,19 +39,20 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 
-def parse_spec(spec: str) -> tuple[str, int, float | None, float | None]:
-    """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` / ``"newton:k:gap:foot_gap"`` ->
-    (collision, collision_interval, contact_gap, foot_contact_gap); an empty field keeps the default."""
+def parse_spec(spec: str) -> tuple[str, int, float | None, float | None, float | None]:
+    """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` / ``"newton:k:gap:foot_gap"`` /
+    ``"newton:k:gap:foot_gap:speculative_max"`` -> (collision, collision_interval, contact_gap, foot_contact_gap,
+    speculative_gap_max); an empty field keeps the default."""
     collision, _, rest = spec.partition(":")
     fields = rest.split(":") if rest else []
     try:
-        if len(fields) > 3:
+        if len(fields) > 4:
             raise ValueError
-        interval, gap, foot_gap = (fields + ["", "", ""])[:3]
-        return (collision, int(interval or 1), float(gap) if gap else None, float(foot_gap) if foot_gap else None)
+        interval, gap, foot_gap, speculative = (fields + ["", "", "", ""])[:4]
+        return (collision, int(interval or 1), *(float(v) if v else None for v in (gap, foot_gap, speculative)))
     except ValueError:
-        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap' or "
-                         "'newton:k:gap:foot_gap'") from None
+        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap', "
+                         "'newton:k:gap:foot_gap' or 'newton:k:gap:foot_gap:speculative_max'") from None
 
 
 def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
@@ -133,7 +135,7 @@ class CollisionPassTimer:
             passes = env.cfg.sim.decimation // env.cfg.sim.collision_interval
             with wp.ScopedDevice(env.wp_device), wp.ScopedCapture(device=env.wp_device) as capture:
                 for _ in range(passes):
-                    env.collision_pipeline.collide(env.state, env.contacts)
+                    env.collision_pipeline.collide(env.state, env.contacts, **env._collide_kwargs)
             self.graph = capture.graph
 
     def sample(self) -> None:
@@ -162,12 +164,12 @@ def run(spec: str, args) -> dict:
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 
-    collision, interval, gap, foot_gap = parse_spec(spec)
+    collision, interval, gap, foot_gap, speculative = parse_spec(spec)
     terrain = generate_terrain(TerrainCfg(seed=0))
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
                         collision=collision, collision_interval=interval, contact_gap=gap,
-                        foot_contact_gap=foot_gap)
+                        foot_contact_gap=foot_gap, speculative_gap_max=speculative)
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived
@@ -226,7 +228,8 @@ def run(spec: str, args) -> dict:
         checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
-        contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap, contacts_per_world=round(contacts / env_steps, 2),
+        contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap,
+        speculative_gap_max=env.cfg.sim.speculative_gap_max, contacts_per_world=round(contacts / env_steps, 2),
         overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(), foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
         env_steps_per_s=round(env_steps / wall, 1), events=events,
     )
@@ -239,7 +242,8 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--collision", default="mujoco,newton",
                    help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k, "
-                        "'newton:k:gap' also with contact_gap gap (m), 'newton:k:gap:foot_gap' also with foot_contact_gap")
+                        "'newton:k:gap' also with contact_gap gap (m), 'newton:k:gap:foot_gap' also with foot_contact_gap, "
+                        "'newton:k:gap:foot_gap:s' also with speculative_gap_max s")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)

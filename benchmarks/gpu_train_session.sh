@@ -6,8 +6,9 @@
 #    training throughput synchronous / with rsl-rl's per-step NaN check /
 #    overlapped on the default streams / overlapped with a priority stream (bench_train_{sync,nancheck,plain,
 #    priority}.json; TRAIN_MODES picks, a mode@k runs it at --collision-interval k); STEP_RUNS picks the stepping runs
-#    (default k4 k4gap005 k4gap02: one collision pass per policy step with the default gaps (feet 0.035 m, the rest
-#    0.005 m), every gap at 0.005 m, every gap at 0.02 m; other: the other collision pipeline; k4noreduce);
+#    (default k4 k4gap005 k4gap02 k4spec: one collision pass per policy step with the default gaps (feet 0.035 m, the
+#    rest 0.005 m), every gap at 0.005 m, every gap at 0.02 m, speculative contacts; other: the other collision
+#    pipeline; k4noreduce);
 #    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
 #    heaviest CUDA kernels);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
@@ -15,7 +16,7 @@
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
 #    sessions), kivi_tb_new.tgz (this session's TensorBoard files), bench.tgz (estimator_update.jsonl,
 #    bench_profile_train.json, [bench_caps_4_6.json,] bench_collision_<other>.json,
-#    bench_collision_newton_interval4[_gap005|_gap02|_noreduce].json, bench.log; the JSON files are also copied to $OUT as soon as
+#    bench_collision_newton_interval4[_gap005|_gap02|_speculative|_noreduce].json, bench.log; the JSON files are also copied to $OUT as soon as
 #    they exist), train.log.
 # Afterwards, here: copy kivi.pt to checkpoints/kivi.pt, unpack kivi_tb_new.tgz into checkpoints/kivi_tb/, copy the
 # curves to checkpoints/kivi_curves.{csv,png}; commit them (the checkpoint stays < 10 MB).
@@ -101,8 +102,9 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # Stepping only, with physics breakdowns; STEP_RUNS picks among: other (the other collision pipeline: MuJoCo-Warp's
   # unless COLLISION=mujoco was profiled above), k4 (Newton's pipeline, one collision pass per policy step,
   # SimCfg.collision_interval = 4: feet at a 0.035 m contact gap, the rest at 0.005 m), k4gap005 (every gap at 0.005 m,
-  # as session 7 trained), k4gap02 (every gap at 0.02 m), k4noreduce (k4 without Newton's per-pair contact reduction).
-  for run in ${STEP_RUNS:-k4 k4gap005 k4gap02}; do
+  # as session 7 trained), k4gap02 (every gap at 0.02 m), k4spec (every gap at 0.005 m with Newton's speculative
+  # contacts up to 0.03 m), k4noreduce (k4 without Newton's per-pair contact reduction).
+  for run in ${STEP_RUNS:-k4 k4gap005 k4gap02 k4spec}; do
     case $run in
       other) other=mujoco; [ "${COLLISION:-newton}" = mujoco ] && other=newton
              args=(--collision $other); name=collision_$other;;
@@ -111,6 +113,8 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
                 name=collision_newton_interval4_gap005;;
       k4gap02) args=(--collision newton --collision-interval 4 --contact-gap 0.02 --foot-contact-gap 0.02)
                name=collision_newton_interval4_gap02;;
+      k4spec) args=(--collision newton --collision-interval 4 --foot-contact-gap 0.005 --speculative-gap-max 0.03)
+              name=collision_newton_interval4_speculative;;
       k4noreduce) args=(--collision newton --collision-interval 4 --contact-reduction off)
                   name=collision_newton_interval4_noreduce;;
       *) echo "unknown STEP_RUNS entry $run"; continue;;

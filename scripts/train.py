@@ -66,6 +66,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--foot-contact-gap", type=float, default=None,
                    help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: the contact gap + "
                         "0.01 x (collision interval - 1))")
+    p.add_argument("--speculative-gap-max", type=float, default=None,
+                   help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
+                        "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
@@ -123,7 +126,7 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
     if args.collision_interval is not None and args.collision_interval <= 0:
         raise SystemExit(f"train.py: --collision-interval must be > 0, got {args.collision_interval}")
-    for flag in ("contact_gap", "foot_contact_gap"):
+    for flag in ("contact_gap", "foot_contact_gap", "speculative_gap_max"):
         value = getattr(args, flag)
         if value is not None and not value >= 0:
             raise SystemExit(f"train.py: --{flag.replace('_', '-')} must be >= 0 (m), got {value}")
@@ -155,7 +158,8 @@ def make_env(args, sim_seed: int | None = None):
     else:
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
-    overrides = {k: getattr(args, k, None) for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap")}
+    overrides = {k: getattr(args, k, None)
+                 for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap", "speculative_gap_max")}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
                    **{k: v for k, v in overrides.items() if v is not None}),
@@ -263,7 +267,9 @@ def main(argv=None) -> int:
         collision = env.cfg.sim.collision
         if env.cfg.sim.collision_interval > 1:
             collision += f" every {env.cfg.sim.collision_interval} substeps"
-        collision += f" (contact gap {env.cfg.sim.contact_gap:g} m, feet {env.cfg.sim.foot_contact_gap:g} m)"
+        sim_cfg = env.cfg.sim
+        collision += f" (contact gap {sim_cfg.contact_gap:g} m, feet {sim_cfg.foot_contact_gap:g} m" + (
+            f", speculative up to {sim_cfg.speculative_gap_max:g} m)" if sim_cfg.speculative_gap_max is not None else ")")
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
               f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "
               f"logs and checkpoints in {log_dir}"

@@ -23,11 +23,12 @@ class StepTerrain:
 
 
 def test_parse_spec():
-    assert cd.parse_spec("mujoco") == ("mujoco", 1, None, None)
-    assert cd.parse_spec("newton:4") == ("newton", 4, None, None)
-    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02, None)
-    assert cd.parse_spec("newton:4::0.03") == ("newton", 4, None, 0.03)
-    for bad in ("newton:four", "newton:4:0.01:0.02:1"):
+    assert cd.parse_spec("mujoco") == ("mujoco", 1, None, None, None)
+    assert cd.parse_spec("newton:4") == ("newton", 4, None, None, None)
+    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02, None, None)
+    assert cd.parse_spec("newton:4::0.03") == ("newton", 4, None, 0.03, None)
+    assert cd.parse_spec("newton:4:::0.03") == ("newton", 4, None, None, 0.03)
+    for bad in ("newton:four", "newton:4:0.01:0.02:1:2"):
         with pytest.raises(ValueError, match="newton:k:gap"):
             cd.parse_spec(bad)
 
@@ -52,9 +53,11 @@ def test_short_run_writes_penetration_and_gap(tmp_path):
     if not checkpoint.is_file():
         pytest.skip("checkpoints/kivi.pt is not in this checkout")
     out = tmp_path / "collision.json"
-    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02", "--out", str(out)]) == 0
+    # Interval 2 with Newton's speculative contacts (the step's graph passes the 10 ms horizon to every pass).
+    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02:0.03", "--out", str(out)]) == 0
     (result,) = json.loads(out.read_text())
     assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012 and result["foot_contact_gap"] == 0.02
+    assert result["speculative_gap_max"] == 0.03
     assert result["collision_ms_per_step"] > 0  # two passes per policy step, replayed at steps 0 and 10
     pen = result["foot_penetration"]
     assert pen["samples"] > 0 and 0.0 <= pen["share_below_surface"] <= 1.0 and pen["max_mm"] >= pen["p50_mm"] >= 0.0

@@ -105,6 +105,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     assert SimCfg(contact_gap=0.004).foot_contact_gap == 0.004  # None: the feet keep contact_gap
     with pytest.raises(ValueError, match="foot_contact_gap"):
         SimCfg(foot_contact_gap=-0.01)
+    for bad in (dict(speculative_gap_max=-0.01), dict(collision="mujoco", speculative_gap_max=0.03)):
+        with pytest.raises(ValueError, match="speculative_gap_max"):
+            SimCfg(**bad)
     assert SimCfg(collision_interval=2).collision_interval == 2
     with pytest.raises(ValueError, match="collision_interval must be an int >= 1 that divides decimation"):
         SimCfg(collision_interval=3)

@@ -51,6 +51,8 @@ def test_bad_arguments_are_named(tmp_path):
         train.main(_args(tmp_path, "--collision-interval", "0"))
     with pytest.raises(SystemExit, match="--contact-gap must be >= 0"):
         train.main(_args(tmp_path, "--contact-gap", "-0.01"))
+    with pytest.raises(SystemExit, match="--speculative-gap-max must be >= 0"):
+        train.main(_args(tmp_path, "--speculative-gap-max", "nan"))
     with pytest.raises(SystemExit, match="--num-envs must be > 0"):
         train.main(["--device", "cpu", "--num-envs", "0"])
     with pytest.raises(SystemExit, match="--estimator-overlap runs in one process only"):

@@ -111,6 +111,7 @@ def make_eval_env(
     collision_interval: int = 1,
     contact_gap: float | None = None,
     foot_contact_gap: float | None = None,
+    speculative_gap_max: float | None = None,
 ) -> EvalEnv:
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
@@ -119,8 +120,8 @@ def make_eval_env(
     thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
     ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
-    ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap``: ``SimCfg.contact_gap`` / ``SimCfg.foot_contact_gap`` (m; None: its
-    default).
+    ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap`` / ``speculative_gap_max``: the ``SimCfg``
+    fields of those names (m; None: their defaults).
     """
     from sim.newton_env.sensors import SensorsCfg
 
@@ -136,6 +137,7 @@ def make_eval_env(
     cfg = EnvCfg(
         sim=SimCfg(num_envs=num_envs, device=device, seed=seed, collision_interval=collision_interval,
                    contact_gap=contact_gap, foot_contact_gap=foot_contact_gap,
+                   speculative_gap_max=speculative_gap_max,
                    **({"collision": collision} if collision else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),

@@ -61,6 +61,10 @@ class SimCfg:
     sink deeper (99th percentile 24.2 mm against 12.1 mm at k = 1); every gap at 0.02 m restores it (12.6 mm) but
     3.5x the triangle pairs make a pass 2.7x dearer (13.0 ms of collision per policy step, 15.7 at k = 1, 4.8 at k =
     4 and 0.005 m); the feet alone at 0.035 m restore it too (12.7 mm) at 6.9 ms."""
+    speculative_gap_max: float | None = None
+    """m, with ``"newton"``: Newton's speculative contacts, each shape's gap widened by its speed x the
+    ``collision_interval`` substeps until the next pass, at most this much (``CollisionPipeline(
+    speculative_contact_gap_max=...)``); None: off."""
     collision_interval: int = 1
     """Substeps per collision pass with ``collision="newton"`` (a divisor of ``decimation``): 1 runs Newton's
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
@@ -102,6 +106,9 @@ class SimCfg:
                 128 if max(self.contact_gap, self.foot_contact_gap) <= 0.005 else 256)
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.foot_contact_gap >= 0.0, self, "foot_contact_gap", "must be >= 0", self.foot_contact_gap)
+        _require(self.speculative_gap_max is None or (self.collision == "newton" and self.speculative_gap_max >= 0.0),
+                 self, "speculative_gap_max", "must be None or >= 0 (m), with collision='newton'",
+                 self.speculative_gap_max)
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property

@@ -118,9 +118,12 @@ class KiViEnv(VecEnv):
         else:
             self.collision_pipeline = newton.CollisionPipeline(
                 self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
-                reduce_contacts=cfg.sim.contact_reduction,
+                reduce_contacts=cfg.sim.contact_reduction, speculative_contact_gap_max=cfg.sim.speculative_gap_max,
             )
             self.contacts = self.collision_pipeline.contacts()
+        # Speculative contacts look ahead over the substeps until the next collision pass.
+        self._collide_kwargs = ({} if cfg.sim.speculative_gap_max is None
+                                else {"dt": cfg.sim.physics_dt * cfg.sim.collision_interval})
         kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
         # Capacity overflows (constraint rows, heightfield contacts) and iteration caps are counted per world in
@@ -258,7 +261,7 @@ class KiViEnv(VecEnv):
         dec = cfg.sim.decimation
         for k in range(dec):
             if self.collision_pipeline is not None and k % cfg.sim.collision_interval == 0:
-                self.collision_pipeline.collide(self.state, self.contacts)
+                self.collision_pipeline.collide(self.state, self.contacts, **self._collide_kwargs)
             wp.launch(
                 pd_torque_kernel,
                 dim=(self.num_envs, 12),

@@ -80,7 +80,7 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             passes = sim.decimation // sim.collision_interval
             with wp.ScopedCapture(device=env.wp_device) as capture:
                 for _ in range(passes):
-                    env.collision_pipeline.collide(env.state, env.contacts)
+                    env.collision_pipeline.collide(env.state, env.contacts, **env._collide_kwargs)
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(capture.graph)), 4)
         out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
         if device.startswith("cuda"):
