@@ -10,7 +10,7 @@
 #    rest 0.005 m), every gap at 0.005 m, every gap at 0.02 m, speculative contacts; other: the other collision
 #    pipeline; k4noreduce);
 #    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
-#    heaviest CUDA kernels);
+#    heaviest CUDA kernels) and steps with the committed policy's actions (--policy-checkpoint: the walking state);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
@@ -120,7 +120,8 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       *) echo "unknown STEP_RUNS entry $run"; continue;;
     esac
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \
-      --train-iterations 0 --physics-breakdown "${args[@]}" --out $b/bench_$name.json >> $b/bench.log 2>&1
+      --train-iterations 0 --physics-breakdown --policy-checkpoint checkpoints/kivi.pt "${args[@]}" \
+      --out $b/bench_$name.json >> $b/bench.log 2>&1
     echo "stepping ($run) rc=$?"; tail -c 400 $b/bench_$name.json; cp $b/bench_$name.json "$out/" 2>/dev/null
   done
   (cd $b && tar czf "$out/bench.tgz" *)

@@ -9,7 +9,9 @@ Steps the env with random actions after a warm-up and prints, as its last stdout
 captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``terrain_generation_s``,
 ``terrain_triangles``, ``depth_rays_per_s``, ``scan_rays_per_s``, ``depth_resolution``, with
 ``--train-iterations`` ``rollout_env_steps_per_s`` and ``train_env_steps_per_s``, and with ``--physics-breakdown``
-``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels).
+``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels), and with
+``--policy-checkpoint`` ``policy_env_steps_per_s`` and ``policy_physics_breakdown`` (stepping with a trained
+policy's actions, the state training collects from).
 """
 
 from __future__ import annotations
@@ -89,6 +91,39 @@ def time_physics_only(env, steps: int, device: str) -> float:
         env._run_physics()
     sync(device)
     return time.perf_counter() - t0
+
+
+def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
+    """Stepping with a trained policy's actions (``checkpoint``, variant kivi, inference included) after ``steps``
+    warm-up steps in which fallen robots reset and the rest walk: the state training collects from, with fewer
+    bodies on the ground than under random actions. Also the physics graph and its collision passes replayed at
+    that state."""
+    from sim.evaluation.policy_io import EvalInputError, load_policy
+    from sim.newton_env.profiling import physics_breakdown
+
+    try:
+        policy = load_policy(env, "kivi", checkpoint, str(env.device))
+    except EvalInputError as err:
+        raise SystemExit(f"benchmark.py: --policy-checkpoint: {err}") from None
+    policy.reset(torch.ones(env.num_envs, dtype=torch.bool, device=env.device))
+    obs = env.get_observations()
+
+    def run(n: int) -> float:
+        nonlocal obs
+        sync(device)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(n):
+                obs, _, dones, _ = env.step(policy(obs))
+                policy.reset(dones)
+        sync(device)
+        return time.perf_counter() - t0
+
+    run(steps)
+    dt = run(steps)
+    breakdown = physics_breakdown(env, max(5, steps // 4))
+    return dict(policy_iteration=policy.iteration, policy_env_steps_per_s=round(steps * env.num_envs / dt, 1),
+                policy_physics_breakdown=breakdown)
 
 
 def time_training(env, args) -> dict:
@@ -207,10 +242,15 @@ def main(argv=None) -> int:
                         "once per iteration, for comparison")
     p.add_argument("--physics-breakdown", action="store_true",
                    help="also time the collision passes apart from the physics step (and, on CUDA, its kernels)")
+    p.add_argument("--policy-checkpoint", type=Path, default=None,
+                   help="also time stepping with this kivi checkpoint's actions (policy_env_steps_per_s) and split "
+                        "the physics step at that state (policy_physics_breakdown)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
         p.error("--num-envs and --steps must be > 0")
+    if args.policy_checkpoint is not None and not args.policy_checkpoint.is_file():
+        p.error(f"--policy-checkpoint {args.policy_checkpoint} does not exist")
     try:
         args.estimator_train = estimator_train_overrides(args)
     except ValueError as err:
@@ -259,6 +299,8 @@ def main(argv=None) -> int:
         from sim.newton_env.profiling import physics_breakdown
 
         result["physics_breakdown"] = physics_breakdown(env, args.steps)
+    if args.policy_checkpoint is not None:
+        result.update(time_policy_steps(env, args.policy_checkpoint, args.steps, args.device))
     if env.sensors is not None:
         from sim.raycast_depth import measure_sensor_throughput
 

@@ -1,8 +1,13 @@
 """scripts/benchmark.py at a tiny size: the JSON line carries every key the issues ask for."""
 
 import json
+from pathlib import Path
+
+import pytest
 
 from tests.conftest import load_script
+
+CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "kivi.pt"
 
 
 def test_benchmark_json_keys(tmp_path, capsys):
@@ -11,7 +16,8 @@ def test_benchmark_json_keys(tmp_path, capsys):
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
                      "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
-                     "--contact-reduction", "off", "--estimator-overlap", "--per-step-nan-check", "--out", str(out)])
+                     "--contact-reduction", "off", "--estimator-overlap", "--per-step-nan-check",
+                     "--policy-checkpoint", str(CHECKPOINT), "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
@@ -40,6 +46,18 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
+    # Stepping with the committed policy's actions, and the physics split at that state.
+    assert result["policy_iteration"] > 0 and result["policy_env_steps_per_s"] > 0
+    walking = result["policy_physics_breakdown"]
+    assert 0 < walking["collision_ms"] < walking["physics_ms"]
+
+
+def test_missing_policy_checkpoint_is_named(tmp_path, capsys):
+    bench = load_script("benchmark")
+    with pytest.raises(SystemExit):
+        bench.main(["--device", "cpu", "--policy-checkpoint", str(tmp_path / "none.pt")])
+    err = capsys.readouterr().err
+    assert "--policy-checkpoint" in err and "none.pt does not exist" in err
 
 
 def test_solver_iteration_caps_benchmark(tmp_path, capsys):
