@@ -41,6 +41,8 @@ def test_benchmark_json_keys(tmp_path, capsys):
     # Interval 2 at decimation 4: two collision passes per policy step, a part of the physics graph's time.
     breakdown = result["physics_breakdown"]
     assert 0 < breakdown["collision_ms"] < breakdown["physics_ms"] and "kernels" not in breakdown  # kernels: CUDA only
+    assert 0 < breakdown["triangle_pairs_max"] <= breakdown["triangle_pair_capacity"]
+    assert breakdown["triangle_pairs_per_world"] > 0 and breakdown["triangle_pairs_overflow"] is False
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for

@@ -9,6 +9,8 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
+import numpy as np
+
 from sim.runtime import synchronize
 
 
@@ -57,7 +59,10 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
 
     Returns ``physics_ms`` (the env's physics graph: collision passes, PD law, solver substeps, contact sensor;
     ms per policy step), ``collision_ms`` (the collision passes of one policy step, captured alone; 0 with
-    MuJoCo-Warp's own collisions, which run inside the solver), ``collision_share``, and on CUDA ``kernels``:
+    MuJoCo-Warp's own collisions, which run inside the solver), ``collision_share``, with Newton's collisions
+    ``triangle_pairs_per_world`` / ``triangle_pairs_max`` (heightfield triangle-shape pairs of a step's last pass,
+    mean per world / most in all worlds, over up to 20 more steps), ``triangle_pair_capacity`` and
+    ``triangle_pairs_overflow`` (pairs beyond the capacity are dropped), and on CUDA ``kernels``:
     ``[{"name", "ms_per_step", "launches_per_step"}]`` of the ``top`` kernels by GPU time of an uncaptured
     ``_simulate`` (Warp's CUDA activity timer; uncaptured launches run the same kernels as the graph).
     """
@@ -83,6 +88,18 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
                     env.collision_pipeline.collide(env.state, env.contacts, **env._collide_kwargs)
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(capture.graph)), 4)
         out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
+        narrow = getattr(env.collision_pipeline, "narrow_phase", None)
+        if getattr(narrow, "triangle_pairs_count", None) is not None:
+            # Heightfield triangle-shape pairs of a policy step's last pass (what the contact kernel works through)
+            # against the buffer Newton allocated: pairs beyond it are dropped, with their contacts.
+            counts = []
+            for _ in range(min(steps, 20)):
+                wp.capture_launch(env.graph)
+                counts.append(int(narrow.triangle_pairs_count.numpy()[0]))
+            capacity = int(narrow.triangle_pairs.shape[0])
+            out.update(triangle_pairs_per_world=round(float(np.mean(counts)) / env.num_envs, 1),
+                       triangle_pairs_max=max(counts), triangle_pair_capacity=capacity,
+                       triangle_pairs_overflow=max(counts) > capacity)
         if device.startswith("cuda"):
             wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
             for _ in range(steps):
