@@ -3,14 +3,13 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. (unless SKIP_BENCH=1) the estimator update alone (unless EST_BENCH=0), a profile of one env step (4096 envs,
 #    default terrain, sensors) with training throughput (3 iterations), (CAPS=1:) stepping with solver caps 4 / 6,
-#    training throughput synchronous / with rsl-rl's per-step NaN check /
-#    overlapped on the default streams / overlapped with a priority stream (bench_train_{sync,nancheck,plain,
-#    priority}.json; TRAIN_MODES picks, a mode@k runs it at --collision-interval k); STEP_RUNS picks the stepping runs
-#    (default k4 k4gap005 k4gap02 k4spec: one collision pass per policy step with the default gaps (feet 0.035 m, the
-#    rest 0.005 m), every gap at 0.005 m, every gap at 0.02 m, speculative contacts; other: the other collision
-#    pipeline; k4noreduce);
-#    every stepping run also splits its physics step (--physics-breakdown: collision passes vs the rest, the
-#    heaviest CUDA kernels) and steps with the committed policy's actions (--policy-checkpoint: the walking state);
+#    stepping runs (STEP_RUNS, default k4 k4gap005 k4gap02 k4spec: one collision pass per policy step with the
+#    default gaps (feet 0.035 m, the rest 0.005 m), every gap at 0.005 m, every gap at 0.02 m, speculative contacts;
+#    also other: the other collision pipeline, k4noreduce), each with its physics split (--physics-breakdown:
+#    collision passes vs the rest, triangle pairs, the heaviest CUDA kernels) and stepping with the committed
+#    policy's actions (--policy-checkpoint: the walking state); then training throughput (TRAIN_MODES, default
+#    priority priority@4; also sync, nancheck: rsl-rl's per-step NaN check, plain: overlapped on the default
+#    streams; mode@k at --collision-interval k; bench_train_<mode>[_k<k>].json);
 # 2. trains kivi for MINUTES (0: none), resuming from /tmp/gl/kivi (earlier call, same machine) or checkpoints/kivi.pt;
 #    DISTRIBUTED=1 runs it through `torchrun --nproc-per-node 1 ... --distributed` (issue 8), plain if that fails;
 # 3. leaves in $OUT: warp_cuda_cache.tgz (see below), kivi.pt (the new checkpoint), kivi_curves.{csv,png} (all
@@ -84,24 +83,9 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --train-iterations 0 --solver-iterations 4 --ls-iterations 6 --out $b/bench_caps_4_6.json >> $b/bench.log 2>&1
     echo "caps 4/6 rc=$?"; tail -c 400 $b/bench_caps_4_6.json
   fi
-  # Training throughput, 5 timed iterations each, kernels cached by now: the synchronous update (sync), the same
-  # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
-  # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
-  # stream (priority). TRAIN_MODES overrides the list.
-  # A mode may end in @k: the same with one Newton collision pass every k substeps (--collision-interval k),
-  # e.g. plain@4 (bench_train_plain_k4.json).
-  for spec in ${TRAIN_MODES:-sync nancheck plain priority}; do
-    mode=${spec%@*}; name=$mode; ki=()
-    [ "$spec" != "$mode" ] && ki=(--collision-interval "${spec#*@}") && name=${mode}_k${spec#*@}
-    case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
-    timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
-      --out $b/bench_train_$name.json >> $b/bench.log 2>&1
-    echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$name.json; cp $b/bench_train_$name.json "$out/" 2>/dev/null
-  done
-  # Stepping only, with physics breakdowns; STEP_RUNS picks among: other (the other collision pipeline: MuJoCo-Warp's
-  # unless COLLISION=mujoco was profiled above), k4 (Newton's pipeline, one collision pass per policy step,
-  # SimCfg.collision_interval = 4: feet at a 0.035 m contact gap, the rest at 0.005 m), k4gap005 (every gap at 0.005 m,
+  # Stepping only, before the training runs, with physics breakdowns; STEP_RUNS picks among: other (the other
+  # collision pipeline: MuJoCo-Warp's unless COLLISION=mujoco was profiled above), k4 (Newton's pipeline, one
+  # collision pass per policy step, SimCfg.collision_interval = 4: feet at a 0.035 m contact gap, the rest at 0.005 m), k4gap005 (every gap at 0.005 m,
   # as session 7 trained), k4gap02 (every gap at 0.02 m), k4spec (every gap at 0.005 m with Newton's speculative
   # contacts up to 0.03 m), k4noreduce (k4 without Newton's per-pair contact reduction).
   for run in ${STEP_RUNS:-k4 k4gap005 k4gap02 k4spec}; do
@@ -123,6 +107,22 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --train-iterations 0 --physics-breakdown --policy-checkpoint checkpoints/kivi.pt "${args[@]}" \
       --out $b/bench_$name.json >> $b/bench.log 2>&1
     echo "stepping ($run) rc=$?"; tail -c 400 $b/bench_$name.json; cp $b/bench_$name.json "$out/" 2>/dev/null
+  done
+  # Training throughput, 5 timed iterations each, kernels cached by now: the synchronous update (sync), the same
+  # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
+  # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
+  # stream (priority). TRAIN_MODES overrides the list; the default runs the training configurations in use (all four
+  # ran in session 7).
+  # A mode may end in @k: the same with one Newton collision pass every k substeps (--collision-interval k),
+  # e.g. plain@4 (bench_train_plain_k4.json).
+  for spec in ${TRAIN_MODES:-priority priority@4}; do
+    mode=${spec%@*}; name=$mode; ki=()
+    [ "$spec" != "$mode" ] && ki=(--collision-interval "${spec#*@}") && name=${mode}_k${spec#*@}
+    case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
+    timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
+      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
+      --out $b/bench_train_$name.json >> $b/bench.log 2>&1
+    echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$name.json; cp $b/bench_train_$name.json "$out/" 2>/dev/null
   done
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
