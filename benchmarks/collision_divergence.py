@@ -92,10 +92,9 @@ class TrianglePairCounter:
 
     def __init__(self, env) -> None:
         from sim import lite3
+        from sim.newton_env.profiling import triangle_pair_buffer
 
-        pipeline = env.collision_pipeline
-        narrow = getattr(pipeline, "narrow_phase", None)
-        self.narrow = narrow if getattr(narrow, "triangle_pairs_count", None) is not None else None
+        self.buffer = triangle_pair_buffer(env)
         names = env.layout.body_names
         shape_body = env.model.shape_body.numpy()[: env.layout.robot_shapes]
         # Link kind of each shape of one robot: "base", "hip", "thigh", "shank" or "foot".
@@ -106,37 +105,31 @@ class TrianglePairCounter:
         self.by_kind: collections.Counter = collections.Counter()
 
     def add(self) -> None:
-        if self.narrow is None:
+        if self.buffer is None:
             return
-        count = int(self.narrow.triangle_pairs_count.numpy()[0])
-        pairs = self.narrow.triangle_pairs.numpy()[: min(count, self.narrow.triangle_pairs.shape[0])]
+        pair_count, pair_buffer = self.buffer
+        count = int(pair_count.numpy()[0])
+        pairs = pair_buffer.numpy()[: min(count, pair_buffer.shape[0])]
         self.total += count
         self.samples += self.num_envs
         self.by_kind.update(self.kind[pairs[:, 1] % self.robot_shapes].tolist())
 
     def summary(self) -> dict:
-        if self.narrow is None or not self.samples:
+        if self.buffer is None or not self.samples:
             return {}
         return dict(triangle_pairs_per_world=round(self.total / self.samples, 1),
                     triangle_pairs_share={k: round(v / max(self.total, 1), 3) for k, v in sorted(self.by_kind.items())})
 
 
 class CollisionPassTimer:
-    """Time of one policy step's Newton collision passes (``decimation / collision_interval`` of them) at the env's
-    current state, replayed alone from a captured graph; nothing for MuJoCo's collisions. The replay rewrites the
-    contacts of the last pass, which the next step's first substep replaces."""
+    """Time of one policy step's Newton collision passes at the env's current state, replayed alone from a captured
+    graph (``sim.newton_env.profiling.capture_collision_passes``); nothing for MuJoCo's collisions."""
 
     def __init__(self, env, repeats: int = 3) -> None:
-        import warp as wp
+        from sim.newton_env.profiling import capture_collision_passes
 
         self.env, self.repeats, self.samples = env, repeats, []
-        self.graph = None
-        if env.collision_pipeline is not None:
-            passes = env.cfg.sim.decimation // env.cfg.sim.collision_interval
-            with wp.ScopedDevice(env.wp_device), wp.ScopedCapture(device=env.wp_device) as capture:
-                for _ in range(passes):
-                    env.collision_pipeline.collide(env.state, env.contacts, **env._collide_kwargs)
-            self.graph = capture.graph
+        self.graph = capture_collision_passes(env)
 
     def sample(self) -> None:
         import warp as wp
@@ -230,7 +223,8 @@ def run(spec: str, args) -> dict:
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
         contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap,
         speculative_gap_max=env.cfg.sim.speculative_gap_max, contacts_per_world=round(contacts / env_steps, 2),
-        overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(), foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
+        overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(),
+        foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
         env_steps_per_s=round(env_steps / wall, 1), events=events,
     )
 

@@ -121,9 +121,6 @@ class KiViEnv(VecEnv):
                 reduce_contacts=cfg.sim.contact_reduction, speculative_contact_gap_max=cfg.sim.speculative_gap_max,
             )
             self.contacts = self.collision_pipeline.contacts()
-        # Speculative contacts look ahead over the substeps until the next collision pass.
-        self._collide_kwargs = ({} if cfg.sim.speculative_gap_max is None
-                                else {"dt": cfg.sim.physics_dt * cfg.sim.collision_interval})
         kinds = set(self.contact_sensor.solver_observable_kinds) | {self.solver.ObservableKind.OVERFLOW}
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
         # Capacity overflows (constraint rows, heightfield contacts) and iteration caps are counted per world in
@@ -254,6 +251,13 @@ class KiViEnv(VecEnv):
         return SensorSuite(sensors_cfg, self.cfg.terrain, self.terrain, self.num_envs, self.wp_device, self.device)
 
     # ------------------------------------------------------------------ physics
+    def collide(self) -> None:
+        """One pass of Newton's collision pipeline into ``self.contacts`` at the current state (``collision="newton"``
+        only); with speculative contacts it looks ahead over the ``collision_interval`` substeps to the next pass."""
+        sim = self.cfg.sim
+        horizon = {} if sim.speculative_gap_max is None else {"dt": sim.physics_dt * sim.collision_interval}
+        self.collision_pipeline.collide(self.state, self.contacts, **horizon)
+
     def _simulate(self) -> None:
         """One policy step of physics: ``decimation`` x ([Newton collision pass every ``collision_interval``
         substeps,] PD law, MuJoCo-Warp step), then contact forces."""
@@ -261,7 +265,7 @@ class KiViEnv(VecEnv):
         dec = cfg.sim.decimation
         for k in range(dec):
             if self.collision_pipeline is not None and k % cfg.sim.collision_interval == 0:
-                self.collision_pipeline.collide(self.state, self.contacts, **self._collide_kwargs)
+                self.collide()
             wp.launch(
                 pd_torque_kernel,
                 dim=(self.num_envs, 12),

@@ -53,6 +53,29 @@ class StepProfiler:
         return "\n".join(lines)
 
 
+def capture_collision_passes(env):
+    """A Warp graph of one policy step's Newton collision passes (``decimation / collision_interval`` of them) at
+    whatever state it is launched on; None with MuJoCo-Warp's own collisions. Launching it rewrites the contacts of
+    the last pass, which the next step's first substep replaces."""
+    import warp as wp
+
+    if env.collision_pipeline is None:
+        return None
+    with wp.ScopedDevice(env.wp_device), wp.ScopedCapture(device=env.wp_device) as capture:
+        for _ in range(env.cfg.sim.decimation // env.cfg.sim.collision_interval):
+            env.collide()
+    return capture.graph
+
+
+def triangle_pair_buffer(env):
+    """Newton's heightfield triangle-shape pair buffer of the last collision pass, ``(count (1,) int, pairs (capacity,)
+    vec3i: heightfield shape, robot shape, triangle)``; None with MuJoCo-Warp's own collisions or no heightfield."""
+    narrow = getattr(env.collision_pipeline, "narrow_phase", None)
+    if getattr(narrow, "triangle_pairs_count", None) is None:
+        return None
+    return narrow.triangle_pairs_count, narrow.triangle_pairs
+
+
 def physics_breakdown(env, steps: int, top: int = 25) -> dict:
     """Where the captured physics step's time goes: Newton's collision passes apart from the rest, and on CUDA the
     heaviest kernels. ``env`` is a ``KiViEnv``; its state advances by ``2 * steps`` policy steps (no actions applied).
@@ -68,7 +91,7 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
     """
     import warp as wp
 
-    device, sim = str(env.device), env.cfg.sim
+    device = str(env.device)
     if env.graph is None:
         raise ValueError("physics_breakdown needs the captured physics graph (SimCfg.use_graph = True)")
     with wp.ScopedDevice(env.wp_device):
@@ -81,22 +104,20 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             return 1e3 * (time.perf_counter() - t0) / steps
 
         out = {"physics_ms": round(timed(lambda: wp.capture_launch(env.graph)), 4), "collision_ms": 0.0}
-        if env.collision_pipeline is not None:
-            passes = sim.decimation // sim.collision_interval
-            with wp.ScopedCapture(device=env.wp_device) as capture:
-                for _ in range(passes):
-                    env.collision_pipeline.collide(env.state, env.contacts, **env._collide_kwargs)
-            out["collision_ms"] = round(timed(lambda: wp.capture_launch(capture.graph)), 4)
+        collision_graph = capture_collision_passes(env)
+        if collision_graph is not None:
+            out["collision_ms"] = round(timed(lambda: wp.capture_launch(collision_graph)), 4)
         out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
-        narrow = getattr(env.collision_pipeline, "narrow_phase", None)
-        if getattr(narrow, "triangle_pairs_count", None) is not None:
+        pair_buffer = triangle_pair_buffer(env)
+        if pair_buffer is not None:
             # Heightfield triangle-shape pairs of a policy step's last pass (what the contact kernel works through)
             # against the buffer Newton allocated: pairs beyond it are dropped, with their contacts.
+            pair_count, pairs = pair_buffer
             counts = []
             for _ in range(min(steps, 20)):
                 wp.capture_launch(env.graph)
-                counts.append(int(narrow.triangle_pairs_count.numpy()[0]))
-            capacity = int(narrow.triangle_pairs.shape[0])
+                counts.append(int(pair_count.numpy()[0]))
+            capacity = int(pairs.shape[0])
             out.update(triangle_pairs_per_world=round(float(np.mean(counts)) / env.num_envs, 1),
                        triangle_pairs_max=max(counts), triangle_pair_capacity=capacity,
                        triangle_pairs_overflow=max(counts) > capacity)
