@@ -69,6 +69,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--speculative-gap-max", type=float, default=None,
                    help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
                         "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)")
+    p.add_argument("--foot-collider", choices=["sphere_heightfield", "pipeline"], default=None,
+                   help="who collides the feet with the heightfield (SimCfg.foot_collider; default sphere_heightfield: "
+                        "a closed-form kernel; pipeline: Newton's per-triangle GJK)")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
@@ -159,7 +162,8 @@ def make_env(args, sim_seed: int | None = None):
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
     overrides = {k: getattr(args, k, None)
-                 for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap", "speculative_gap_max")}
+                 for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap", "speculative_gap_max",
+                           "foot_collider")}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
                    **{k: v for k, v in overrides.items() if v is not None}),
@@ -268,7 +272,8 @@ def main(argv=None) -> int:
         if env.cfg.sim.collision_interval > 1:
             collision += f" every {env.cfg.sim.collision_interval} substeps"
         sim_cfg = env.cfg.sim
-        collision += f" (contact gap {sim_cfg.contact_gap:g} m, feet {sim_cfg.foot_contact_gap:g} m" + (
+        feet = f", {sim_cfg.foot_collider}" if sim_cfg.collision == "newton" else ""
+        collision += f" (contact gap {sim_cfg.contact_gap:g} m, feet {sim_cfg.foot_contact_gap:g} m{feet}" + (
             f", speculative up to {sim_cfg.speculative_gap_max:g} m)" if sim_cfg.speculative_gap_max is not None else ")")
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
               f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "

@@ -23,11 +23,12 @@ class StepTerrain:
 
 
 def test_parse_spec():
-    assert cd.parse_spec("mujoco") == ("mujoco", 1, None, None, None)
-    assert cd.parse_spec("newton:4") == ("newton", 4, None, None, None)
-    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02, None, None)
-    assert cd.parse_spec("newton:4::0.03") == ("newton", 4, None, 0.03, None)
-    assert cd.parse_spec("newton:4:::0.03") == ("newton", 4, None, None, 0.03)
+    assert cd.parse_spec("mujoco") == ("mujoco", 1, None, None, None, None)
+    assert cd.parse_spec("newton:4") == ("newton", 4, None, None, None, None)
+    assert cd.parse_spec("newton:4:0.02") == ("newton", 4, 0.02, None, None, None)
+    assert cd.parse_spec("newton:4::0.03") == ("newton", 4, None, 0.03, None, None)
+    assert cd.parse_spec("newton:4:::0.03") == ("newton", 4, None, None, 0.03, None)
+    assert cd.parse_spec("newton:1::::pipeline") == ("newton", 1, None, None, None, "pipeline")
     for bad in ("newton:four", "newton:4:0.01:0.02:1:2"):
         with pytest.raises(ValueError, match="newton:k:gap"):
             cd.parse_spec(bad)

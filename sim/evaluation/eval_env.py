@@ -112,6 +112,7 @@ def make_eval_env(
     contact_gap: float | None = None,
     foot_contact_gap: float | None = None,
     speculative_gap_max: float | None = None,
+    foot_collider: str | None = None,
 ) -> EvalEnv:
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
@@ -120,8 +121,8 @@ def make_eval_env(
     thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
     ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
-    ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap`` / ``speculative_gap_max``: the ``SimCfg``
-    fields of those names (m; None: their defaults).
+    ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap`` / ``speculative_gap_max`` /
+    ``foot_collider``: the ``SimCfg`` fields of those names (m; None: their defaults).
     """
     from sim.newton_env.sensors import SensorsCfg
 
@@ -138,7 +139,8 @@ def make_eval_env(
         sim=SimCfg(num_envs=num_envs, device=device, seed=seed, collision_interval=collision_interval,
                    contact_gap=contact_gap, foot_contact_gap=foot_contact_gap,
                    speculative_gap_max=speculative_gap_max,
-                   **({"collision": collision} if collision else {})),
+                   **({"collision": collision} if collision else {}),
+                   **({"foot_collider": foot_collider} if foot_collider else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
