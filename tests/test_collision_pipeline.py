@@ -1,8 +1,9 @@
 """``SimCfg.collision``: on the generated heightfield the env with Newton's CollisionPipeline ("newton") stands like
 the one with MuJoCo-Warp's own collisions ("mujoco"): same base height, the same bodies carry the same load, no
 termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode; also with one
-collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts, and
-without Newton's per-pair contact reduction (``SimCfg.contact_reduction = False``)."""
+collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts,
+without Newton's per-pair contact reduction (``SimCfg.contact_reduction = False``), and with the feet through Newton's
+pipeline instead of the closed-form foot kernel (``SimCfg.foot_collider = "pipeline"``)."""
 
 import pytest
 import torch
@@ -13,14 +14,15 @@ from terrains import TerrainCfg
 STEPS_PER_S = 50
 
 
-def _standing(collision: str, interval: int = 1, reduction: bool = True
+def _standing(collision: str, interval: int = 1, reduction: bool = True, feet: str = "sphere_heightfield"
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
     terrain = TerrainSceneCfg(kind="generated", curriculum=False,
                               generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
     env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval,
-                                    contact_reduction=reduction), terrain=terrain,
+                                    contact_reduction=reduction, foot_collider=feet), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
+    assert (env.foot_contacts is not None) == (collision == "newton" and feet == "sphere_heightfield")
     gaps, sim = env.model.shape_gap.numpy(), env.cfg.sim  # per shape: the feet's, and everything else's
     assert sorted(set(gaps.round(6).tolist())) == pytest.approx(sorted({sim.contact_gap, sim.foot_contact_gap}))
     env.reset_all()
@@ -52,10 +54,11 @@ def mujoco_standing():
     return _standing("mujoco")
 
 
-@pytest.mark.parametrize("interval,reduction", [(1, True), (4, True), (1, False)])
-def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, mujoco_standing):
+@pytest.mark.parametrize("interval,reduction,feet", [(1, True, "sphere_heightfield"), (4, True, "sphere_heightfield"),
+                                                     (1, False, "sphere_heightfield"), (1, True, "pipeline")])
+def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, feet, mujoco_standing):
     z_mj, weight_mj, force_mj, names = mujoco_standing
-    z_nt, weight_nt, force_nt, _ = _standing("newton", interval, reduction)
+    z_nt, weight_nt, force_nt, _ = _standing("newton", interval, reduction, feet)
     assert torch.allclose(z_nt, z_mj, atol=0.01), f"base height newton {z_nt.tolist()} vs mujoco {z_mj.tolist()} m"
     assert torch.allclose(weight_nt, torch.ones(4), atol=0.1), f"foot f_z / (m g) with newton: {weight_nt.tolist()}"
     assert torch.allclose(weight_mj, torch.ones(4), atol=0.1)
@@ -100,6 +103,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     assert (SimCfg(nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")
+    assert SimCfg().foot_collider == "sphere_heightfield"
+    with pytest.raises(ValueError, match="foot_collider must be 'sphere_heightfield' or 'pipeline'"):
+        SimCfg(foot_collider="gjk")
     with pytest.raises(ValueError, match="contact_gap"):
         SimCfg(contact_gap=-0.001)
     assert SimCfg(contact_gap=0.004).foot_contact_gap == 0.004  # None: the feet keep contact_gap
