@@ -8,7 +8,7 @@ seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``
 (one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m),
 ``newton:k:gap:foot_gap`` also with ``SimCfg.foot_contact_gap = foot_gap``, ``newton:k:gap:foot_gap:s`` also with
 Newton's speculative contacts (``SimCfg.speculative_gap_max = s``), ``newton:k:gap:foot_gap:s:feet`` also with
-``SimCfg.foot_collider = feet`` ("sphere_heightfield" or "pipeline"); an empty field keeps a default. A diverged
+``SimCfg.leg_collider = feet`` ("analytic" or "pipeline"); an empty field keeps a default. A diverged
 world (non-finite state, a joint speed > 100 rad/s or a base speed > 20 m/s; the env terminates and resets it) is
 recorded with its terrain type and level, its episode step and its joint / base speeds before and after the step.
 
@@ -42,8 +42,8 @@ import torch  # noqa: E402
 
 def parse_spec(spec: str) -> tuple[str, int, float | None, float | None, float | None, str | None]:
     """``"mujoco"`` / ``"newton"`` / ``"newton:k"`` / ``"newton:k:gap"`` / ``"newton:k:gap:foot_gap"`` /
-    ``"newton:k:gap:foot_gap:speculative_max"`` / ``"newton:k:gap:foot_gap:speculative_max:foot_collider"`` ->
-    (collision, collision_interval, contact_gap, foot_contact_gap, speculative_gap_max, foot_collider); an empty
+    ``"newton:k:gap:foot_gap:speculative_max"`` / ``"newton:k:gap:foot_gap:speculative_max:leg_collider"`` ->
+    (collision, collision_interval, contact_gap, foot_contact_gap, speculative_gap_max, leg_collider); an empty
     field keeps the default."""
     collision, _, rest = spec.partition(":")
     fields = rest.split(":") if rest else []
@@ -51,14 +51,14 @@ def parse_spec(spec: str) -> tuple[str, int, float | None, float | None, float |
         if len(fields) > 5:
             raise ValueError
         interval, gap, foot_gap, speculative, feet = (fields + [""] * 5)[:5]
-        if feet not in ("", "sphere_heightfield", "pipeline"):
+        if feet not in ("", "analytic", "pipeline"):
             raise ValueError
         return (collision, int(interval or 1), *(float(v) if v else None for v in (gap, foot_gap, speculative)),
                 feet or None)
     except ValueError:
         raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap', "
                          "'newton:k:gap:foot_gap', 'newton:k:gap:foot_gap:speculative_max' or "
-                         "'newton:k:gap:foot_gap:speculative_max:sphere_heightfield|pipeline'") from None
+                         "'newton:k:gap:foot_gap:speculative_max:analytic|pipeline'") from None
 
 
 def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
@@ -168,7 +168,7 @@ def run(spec: str, args) -> dict:
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
                         collision=collision, collision_interval=interval, contact_gap=gap,
-                        foot_contact_gap=foot_gap, speculative_gap_max=speculative, foot_collider=feet)
+                        foot_contact_gap=foot_gap, speculative_gap_max=speculative, leg_collider=feet)
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived
@@ -228,7 +228,7 @@ def run(spec: str, args) -> dict:
         diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
         terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
         contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap,
-        speculative_gap_max=env.cfg.sim.speculative_gap_max, foot_collider=env.cfg.sim.foot_collider,
+        speculative_gap_max=env.cfg.sim.speculative_gap_max, leg_collider=env.cfg.sim.leg_collider,
         contacts_per_world=round(contacts / env_steps, 2),
         overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(),
         foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),

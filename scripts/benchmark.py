@@ -63,7 +63,7 @@ def build_env(args):
                                ("collision", args.collision), ("collision_interval", args.collision_interval),
                                ("contact_gap", args.contact_gap), ("foot_contact_gap", args.foot_contact_gap),
                                ("speculative_gap_max", args.speculative_gap_max),
-                               ("foot_collider", args.foot_collider),
+                               ("leg_collider", args.leg_collider),
                                ("contact_reduction", None if args.contact_reduction is None
                                 else args.contact_reduction == "on")) if v is not None}
     cfg = EnvCfg(
@@ -233,8 +233,8 @@ def main(argv=None) -> int:
     p.add_argument("--foot-contact-gap", type=float, default=None, help="override SimCfg.foot_contact_gap (m)")
     p.add_argument("--speculative-gap-max", type=float, default=None,
                    help="Newton's speculative contacts, capped at this gap (m; SimCfg.speculative_gap_max)")
-    p.add_argument("--foot-collider", choices=["sphere_heightfield", "pipeline"], default=None,
-                   help="override SimCfg.foot_collider (the feet on the heightfield: closed-form kernel or Newton's GJK)")
+    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
+                   help="override SimCfg.leg_collider (the feet on the heightfield: closed-form kernel or Newton's GJK)")
     p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
                    help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
     add_estimator_train_args(p)
@@ -283,7 +283,7 @@ def main(argv=None) -> int:
         contact_gap=env.cfg.sim.contact_gap,
         foot_contact_gap=env.cfg.sim.foot_contact_gap,
         speculative_gap_max=env.cfg.sim.speculative_gap_max,
-        foot_collider=env.cfg.sim.foot_collider,
+        leg_collider=env.cfg.sim.leg_collider,
         nconmax=env.cfg.sim.nconmax,
         contact_reduction=env.cfg.sim.contact_reduction,
         build_s=round(build_s, 2),

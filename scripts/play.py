@@ -2,7 +2,7 @@
 
     python scripts/play.py --checkpoint logs/kivi/model_100.pt [--num-envs 4 --seconds 5 --device cpu]
         [--command 0.6,0,0] [--terrain small|default|flat|high_platform|obstacle|tall_grass|blocked_camera]
-        [--collision mujoco|newton] [--collision-interval 4] [--contact-gap 0.005] [--foot-contact-gap 0.035] [--foot-collider pipeline] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
+        [--collision mujoco|newton] [--collision-interval 4] [--contact-gap 0.005] [--foot-contact-gap 0.035] [--leg-collider pipeline] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
 
 ``--video``: left, a chase camera rendered by our own Warp ray caster (shaded heightfield + the robot's
 collision primitives, 320x240); right, the robot's own depth view (newest delivered frame, colormapped; near =
@@ -46,8 +46,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default: SimCfg's)")
     p.add_argument("--foot-contact-gap", type=float, default=None,
                    help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: SimCfg's)")
-    p.add_argument("--foot-collider", choices=["sphere_heightfield", "pipeline"], default=None,
-                   help="who collides the feet with a heightfield terrain (SimCfg.foot_collider; default: SimCfg's)")
+    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
+                   help="who collides the feet with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)")
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")
     p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
                             depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
                             collision=args.collision, collision_interval=args.collision_interval,
                             contact_gap=args.contact_gap, foot_contact_gap=args.foot_contact_gap,
-                            foot_collider=args.foot_collider)
+                            leg_collider=args.leg_collider)
     except ValueError as exc:  # a config value out of range (e.g. --collision-interval 3 at decimation 4)
         return _fail(str(exc))
     try:
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         return _fail(str(exc))
     print(f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
           f"terrain {args.terrain}, collision {env.cfg.sim.collision} (pass every {env.cfg.sim.collision_interval} "
-          f"substeps, gap {env.cfg.sim.contact_gap:g} m, feet {env.cfg.sim.foot_contact_gap:g} m, {env.cfg.sim.foot_collider}), command {command}; ready in {time.perf_counter() - t0:.1f} s")
+          f"substeps, gap {env.cfg.sim.contact_gap:g} m, feet {env.cfg.sim.foot_contact_gap:g} m, {env.cfg.sim.leg_collider}), command {command}; ready in {time.perf_counter() - t0:.1f} s")
     return run(env, policy, args)
 
 

@@ -69,8 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--speculative-gap-max", type=float, default=None,
                    help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
                         "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)")
-    p.add_argument("--foot-collider", choices=["sphere_heightfield", "pipeline"], default=None,
-                   help="who collides the feet with the heightfield (SimCfg.foot_collider; default sphere_heightfield: "
+    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
+                   help="who collides the feet with the heightfield (SimCfg.leg_collider; default analytic: "
                         "a closed-form kernel; pipeline: Newton's per-triangle GJK)")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
@@ -163,7 +163,7 @@ def make_env(args, sim_seed: int | None = None):
     # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
     overrides = {k: getattr(args, k, None)
                  for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap", "speculative_gap_max",
-                           "foot_collider")}
+                           "leg_collider")}
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
                    **{k: v for k, v in overrides.items() if v is not None}),
@@ -272,7 +272,7 @@ def main(argv=None) -> int:
         if env.cfg.sim.collision_interval > 1:
             collision += f" every {env.cfg.sim.collision_interval} substeps"
         sim_cfg = env.cfg.sim
-        feet = f", {sim_cfg.foot_collider}" if sim_cfg.collision == "newton" else ""
+        feet = f", {sim_cfg.leg_collider}" if sim_cfg.collision == "newton" else ""
         collision += f" (contact gap {sim_cfg.contact_gap:g} m, feet {sim_cfg.foot_contact_gap:g} m{feet}" + (
             f", speculative up to {sim_cfg.speculative_gap_max:g} m)" if sim_cfg.speculative_gap_max is not None else ")")
         print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "

@@ -54,9 +54,15 @@ def test_short_run_writes_penetration_and_gap(tmp_path):
     if not checkpoint.is_file():
         pytest.skip("checkpoints/kivi.pt is not in this checkout")
     out = tmp_path / "collision.json"
-    # Interval 2 with Newton's speculative contacts (the step's graph passes the 10 ms horizon to every pass).
-    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02:0.03", "--out", str(out)]) == 0
-    (result,) = json.loads(out.read_text())
+    # Interval 2 with Newton's speculative contacts (the step's graph passes the 10 ms horizon to every pass), the
+    # legs through Newton's pipeline; then the default closed-form leg contacts.
+    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02:0.03:pipeline,newton",
+                    "--out", str(out)]) == 0
+    result, analytic = json.loads(out.read_text())
+    assert (result["leg_collider"], analytic["leg_collider"]) == ("pipeline", "analytic")
+    # No foot or shank triangle pairs left in Newton's pass; their contacts still reach the solver.
+    assert not {"foot", "shank"} & set(analytic.get("triangle_pairs_share", {}))
+    assert analytic["contacts_per_world"] > 0 and analytic["diverged"] == 0
     assert result["collision_interval"] == 2 and result["contact_gap"] == 0.012 and result["foot_contact_gap"] == 0.02
     assert result["speculative_gap_max"] == 0.03
     assert result["collision_ms_per_step"] > 0  # two passes per policy step, replayed at steps 0 and 10

@@ -3,7 +3,7 @@ the one with MuJoCo-Warp's own collisions ("mujoco"): same base height, the same
 termination, and Newton's per-triangle contacts fit the MuJoCo contact capacity of that mode; also with one
 collision pass per policy step (``SimCfg.collision_interval = 4``), whose substeps in between reuse the contacts,
 without Newton's per-pair contact reduction (``SimCfg.contact_reduction = False``), and with the feet through Newton's
-pipeline instead of the closed-form foot kernel (``SimCfg.foot_collider = "pipeline"``)."""
+pipeline instead of the closed-form foot kernel (``SimCfg.leg_collider = "pipeline"``)."""
 
 import pytest
 import torch
@@ -14,15 +14,15 @@ from terrains import TerrainCfg
 STEPS_PER_S = 50
 
 
-def _standing(collision: str, interval: int = 1, reduction: bool = True, feet: str = "sphere_heightfield"
+def _standing(collision: str, interval: int = 1, reduction: bool = True, feet: str = "analytic"
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
     terrain = TerrainSceneCfg(kind="generated", curriculum=False,
                               generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
     env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval,
-                                    contact_reduction=reduction, foot_collider=feet), terrain=terrain,
+                                    contact_reduction=reduction, leg_collider=feet), terrain=terrain,
                          randomization=RandomizationCfg.nominal()))
     assert (env.collision_pipeline is None) == (collision == "mujoco")
-    assert (env.foot_contacts is not None) == (collision == "newton" and feet == "sphere_heightfield")
+    assert (env.leg_contacts is not None) == (collision == "newton" and feet == "analytic")
     gaps, sim = env.model.shape_gap.numpy(), env.cfg.sim  # per shape: the feet's, and everything else's
     assert sorted(set(gaps.round(6).tolist())) == pytest.approx(sorted({sim.contact_gap, sim.foot_contact_gap}))
     env.reset_all()
@@ -54,8 +54,8 @@ def mujoco_standing():
     return _standing("mujoco")
 
 
-@pytest.mark.parametrize("interval,reduction,feet", [(1, True, "sphere_heightfield"), (4, True, "sphere_heightfield"),
-                                                     (1, False, "sphere_heightfield"), (1, True, "pipeline")])
+@pytest.mark.parametrize("interval,reduction,feet", [(1, True, "analytic"), (4, True, "analytic"),
+                                                     (1, False, "analytic"), (1, True, "pipeline")])
 def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, feet, mujoco_standing):
     z_mj, weight_mj, force_mj, names = mujoco_standing
     z_nt, weight_nt, force_nt, _ = _standing("newton", interval, reduction, feet)
@@ -103,9 +103,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     assert (SimCfg(nconmax=64, contact_gap=0.01).nconmax, SimCfg(contact_gap=0.0).contact_gap) == (64, 0.0)
     with pytest.raises(ValueError, match="collision"):
         SimCfg(collision="bullet")
-    assert SimCfg().foot_collider == "sphere_heightfield"
-    with pytest.raises(ValueError, match="foot_collider must be 'sphere_heightfield' or 'pipeline'"):
-        SimCfg(foot_collider="gjk")
+    assert SimCfg().leg_collider == "analytic"
+    with pytest.raises(ValueError, match="leg_collider must be 'analytic' or 'pipeline'"):
+        SimCfg(leg_collider="gjk")
     with pytest.raises(ValueError, match="contact_gap"):
         SimCfg(contact_gap=-0.001)
     assert SimCfg(contact_gap=0.004).foot_contact_gap == 0.004  # None: the feet keep contact_gap

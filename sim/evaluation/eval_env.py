@@ -112,7 +112,7 @@ def make_eval_env(
     contact_gap: float | None = None,
     foot_contact_gap: float | None = None,
     speculative_gap_max: float | None = None,
-    foot_collider: str | None = None,
+    leg_collider: str | None = None,
 ) -> EvalEnv:
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
@@ -122,7 +122,7 @@ def make_eval_env(
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
     ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
     ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap`` / ``speculative_gap_max`` /
-    ``foot_collider``: the ``SimCfg`` fields of those names (m; None: their defaults).
+    ``leg_collider``: the ``SimCfg`` fields of those names (m; None: their defaults).
     """
     from sim.newton_env.sensors import SensorsCfg
 
@@ -140,7 +140,7 @@ def make_eval_env(
                    contact_gap=contact_gap, foot_contact_gap=foot_contact_gap,
                    speculative_gap_max=speculative_gap_max,
                    **({"collision": collision} if collision else {}),
-                   **({"foot_collider": foot_collider} if foot_collider else {})),
+                   **({"leg_collider": leg_collider} if leg_collider else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
                              small_command_threshold=0.0),
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),

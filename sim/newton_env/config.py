@@ -70,8 +70,8 @@ class SimCfg:
     ``CollisionPipeline`` before every 5 ms substep; k runs it before every k-th, and the substeps in between reuse
     its contacts, whose separations the solver re-evaluates at the bodies' current poses (contacts that newly form
     in between are found at the next pass; the feet's wider contact gap covers their approach within it)."""
-    foot_collider: str = "sphere_heightfield"
-    """``collision="newton"`` on a heightfield terrain: who collides the foot spheres with it. "sphere_heightfield"
+    leg_collider: str = "analytic"
+    """``collision="newton"`` on a heightfield terrain: who collides the foot spheres with it. "analytic"
     (``sim/newton_env/foot_contacts.py``): a closed-form sphere-triangle kernel, one thread per foot, writing into
     the pipeline's contact buffer after its pass; the foot-terrain pairs leave the pipeline's pair list. "pipeline":
     Newton's per-triangle GJK / MPR, as for the other shapes (the feet are 69-85 % of its triangle pairs). Flat
@@ -97,8 +97,8 @@ class SimCfg:
         _require(isinstance(self.collision_interval, int) and self.collision_interval >= 1
                  and self.decimation % self.collision_interval == 0, self, "collision_interval",
                  f"must be an int >= 1 that divides decimation ({self.decimation})", self.collision_interval)
-        _require(self.foot_collider in ("sphere_heightfield", "pipeline"), self, "foot_collider",
-                 "must be 'sphere_heightfield' or 'pipeline'", self.foot_collider)
+        _require(self.leg_collider in ("analytic", "pipeline"), self, "leg_collider",
+                 "must be 'analytic' or 'pipeline'", self.leg_collider)
         _require(self.contact_reduction or self.collision == "newton", self, "contact_reduction",
                  "can be turned off for collision='newton' only", self.contact_reduction)
         _require(self.collision_interval == 1 or self.collision == "newton", self, "collision_interval",

@@ -21,7 +21,7 @@ from newton.sensors import SensorContact
 from sim import lite3
 from sim.newton_env.config import EnvCfg
 from sim.newton_env.derived_state import DerivedState
-from sim.newton_env.foot_contacts import FootHeightfieldContacts
+from sim.newton_env.leg_contacts import LegHeightfieldContacts
 from sim.newton_env.observations import ObservationBuilder
 from sim.newton_env.pd_control import pd_torque_kernel
 from sim.newton_env.quaternion import quat_from_yaw
@@ -112,19 +112,19 @@ class KiViEnv(VecEnv):
         self.contact_sensor = SensorContact(
             self.model, sensing_bodies=list(range(self.model.body_count)), request_contact_attributes=False
         )
-        self.foot_contacts = None  # sim.newton_env.foot_contacts.FootHeightfieldContacts
+        self.leg_contacts = None  # sim.newton_env.leg_contacts.LegHeightfieldContacts: feet and shanks
         if cfg.sim.collision == "mujoco":
             # MuJoCo-Warp runs its own collision detection; this buffer only receives its contacts for the sensor.
             self.collision_pipeline = None
             self.contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.model.device)
         else:
             pairs = {}
-            if cfg.sim.foot_collider == "sphere_heightfield" and self.terrain is not None:
+            if cfg.sim.leg_collider == "analytic" and self.terrain is not None:
                 # replicate() lays the worlds' shapes out one robot after the other (the terrain comes last)
-                foot_shapes = (np.arange(cfg.sim.num_envs)[:, None] * self.layout.shapes_per_world
-                               + np.asarray(self.layout.foot_shapes)[None, :]).ravel()
-                self.foot_contacts = FootHeightfieldContacts(self.model, foot_shapes)
-                pairs = {"shape_pairs_filtered": self.foot_contacts.pipeline_shape_pairs()}
+                local = np.asarray(self.layout.foot_shapes + self.layout.shank_shapes)
+                leg_shapes = (np.arange(cfg.sim.num_envs)[:, None] * self.layout.shapes_per_world + local).ravel()
+                self.leg_contacts = LegHeightfieldContacts(self.model, leg_shapes)
+                pairs = {"shape_pairs_filtered": self.leg_contacts.pipeline_shape_pairs()}
             self.collision_pipeline = newton.CollisionPipeline(
                 self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
                 reduce_contacts=cfg.sim.contact_reduction, speculative_contact_gap_max=cfg.sim.speculative_gap_max,
@@ -267,8 +267,8 @@ class KiViEnv(VecEnv):
         sim = self.cfg.sim
         horizon = {} if sim.speculative_gap_max is None else {"dt": sim.physics_dt * sim.collision_interval}
         self.collision_pipeline.collide(self.state, self.contacts, **horizon)
-        if self.foot_contacts is not None:
-            self.foot_contacts.launch(self.state, self.contacts)
+        if self.leg_contacts is not None:
+            self.leg_contacts.launch(self.state, self.contacts)
 
     def _simulate(self) -> None:
         """One policy step of physics: ``decimation`` x ([Newton collision pass every ``collision_interval``

@@ -25,6 +25,7 @@ class SceneLayout:
     thigh_bodies: tuple[int, ...]
     non_foot_bodies: tuple[int, ...]  # base, hips, thighs, shanks
     foot_shapes: tuple[int, ...]  # local shape indices of the foot spheres
+    shank_shapes: tuple[int, ...]  # local shape indices of the shanks' capsules
     robot_shapes: int  # shapes of one robot
     body_names: tuple[str, ...]
     joint_names: tuple[str, ...]
@@ -71,6 +72,8 @@ def build_model(cfg: EnvCfg, terrain=None) -> tuple[newton.Model, SceneLayout]:
     thighs = tuple(idx(f"{leg}_thigh") for leg in lite3.LEGS)
     non_feet = tuple(i for i in range(len(body_names)) if i not in feet)
     foot_shapes = tuple(s for s, b in enumerate(rb.shape_body) if b in feet)
+    shanks = tuple(idx(f"{leg}_shank") for leg in lite3.LEGS)
+    shank_shapes = tuple(s for s, b in enumerate(rb.shape_body) if b in shanks)
     layout = SceneLayout(
         bodies_per_world=rb.body_count,
         shapes_per_world=rb.shape_count,
@@ -81,6 +84,7 @@ def build_model(cfg: EnvCfg, terrain=None) -> tuple[newton.Model, SceneLayout]:
         thigh_bodies=thighs,
         non_foot_bodies=non_feet,
         foot_shapes=foot_shapes,
+        shank_shapes=shank_shapes,
         robot_shapes=rb.shape_count,
         body_names=body_names,
         joint_names=joint_names,
