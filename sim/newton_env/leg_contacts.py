@@ -305,14 +305,6 @@ def leg_heightfield_contacts_kernel(
     dx = 2.0 * hf.hx / float(hf.ncol - 1)
     dy = 2.0 * hf.hy / float(hf.nrow - 1)
     z_range = hf.max_z - hf.min_z
-    lo = wp.min(end_a, end_b)
-    hi = wp.max(end_a, end_b)
-    col0 = wp.max(int(wp.floor((lo[0] - reach + hf.hx) / dx)), 0)
-    col1 = wp.min(int(wp.floor((hi[0] + reach + hf.hx) / dx)), hf.ncol - 2)
-    row0 = wp.max(int(wp.floor((lo[1] - reach + hf.hy) / dy)), 0)
-    row1 = wp.min(int(wp.floor((hi[1] + reach + hf.hy) / dy)), hf.nrow - 2)
-    if col0 > col1 or row0 > row1 or lo[2] - reach > hf.max_z:
-        return
 
     X_bw = wp.transform_inverse(X_wb)
     kinds = 1
@@ -323,12 +315,36 @@ def leg_heightfield_contacts_kernel(
     end_sep_a = float(_NO_CONTACT)
     end_sep_b = float(_NO_CONTACT)
     for kind in range(kinds):
+        # the cells within reach of this kind's core points; nothing to do where they are all lower than the core
+        lo = end_a
+        hi = end_a
+        if kind == _END_B:
+            lo = end_b
+            hi = end_b
+        elif kind == _MIDDLE:
+            lo = wp.min(end_a, end_b)
+            hi = wp.max(end_a, end_b)
+        col0 = wp.max(int(wp.floor((lo[0] - reach + hf.hx) / dx)), 0)
+        col1 = wp.min(int(wp.floor((hi[0] + reach + hf.hx) / dx)), hf.ncol - 2)
+        row0 = wp.max(int(wp.floor((lo[1] - reach + hf.hy) / dy)), 0)
+        row1 = wp.min(int(wp.floor((hi[1] + reach + hf.hy) / dy)), hf.nrow - 2)
+        if col0 > col1 or row0 > row1:
+            continue
+        top = float(-1.0e9)
+        for row in range(row0, row1 + 2):
+            for col in range(col0, col1 + 2):
+                top = wp.max(top, hf.elevation[hf.offset + row * hf.ncol + col])
+        if lo[2] - reach > hf.min_z + top * z_range:
+            continue
         passes = 1 + MAX_FACE_CONTACTS
         if kind == _MIDDLE:
             passes = 1
+        faces = int(0)  # face candidates within the gap, counted in the first pass
         kept0 = wp.vec3(0.0)
         kept1 = wp.vec3(0.0)
         for k in range(passes):
+            if k > faces:  # each pass after the first finds one more of the first pass's face candidates at most
+                break
             best = float(_NO_CONTACT)
             best_n = wp.vec3(0.0, 0.0, 1.0)
             best_q = wp.vec3(0.0)
@@ -373,6 +389,8 @@ def leg_heightfield_contacts_kernel(
                                 ok = False
                             if wp.dot(nrm, end_normal_b) > NORMAL_MERGE_COS and sep > end_sep_b - MIDDLE_DEEPER:
                                 ok = False
+                        if k == 0 and face == 1 and sep < gap:
+                            faces += 1
                         if ok:
                             best = sep
                             best_n = nrm
@@ -380,6 +398,7 @@ def leg_heightfield_contacts_kernel(
                             best_c = core
             if best >= _NO_CONTACT:
                 break
+
             if k == 0:
                 kept0 = best_n
                 if kind == _END_A:
