@@ -16,7 +16,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
                      "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
-                     "--contact-reduction", "off", "--estimator-overlap", "--per-step-nan-check",
+                     "--contact-reduction", "off", "--leg-collider", "pipeline", "--estimator-overlap", "--per-step-nan-check",
                      "--policy-checkpoint", str(CHECKPOINT), "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
@@ -30,6 +30,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
     assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10) and result["collision"] == "newton"
     assert result["collision_interval"] == 2 and result["contact_reduction"] is False
+    assert result["leg_collider"] == "pipeline"  # the feet and shanks through Newton's GJK: triangle pairs below
     # The feet's contact gap follows the interval (10 mm per substep between passes, with the terrain's), the
     # capacity the gaps.
     assert result["contact_gap"] == 0.005 and abs(result["foot_contact_gap"] - 0.015) < 1e-12

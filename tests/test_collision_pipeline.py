@@ -96,7 +96,9 @@ def test_capacity_and_gap_defaults_follow_the_pipeline_and_bad_values_are_refuse
     # One pass every k substeps: the feet's gap grows by 10 mm per substep without a pass, the other shapes keep
     # contact_gap; explicit gaps are kept.
     k4 = SimCfg(collision_interval=4)
-    assert (k4.contact_gap, k4.foot_contact_gap, k4.nconmax) == (0.005, pytest.approx(0.035), 256)
+    # The capacity follows the widest gap of a shape with per-triangle contacts: the feet's only through the pipeline.
+    assert (k4.contact_gap, k4.foot_contact_gap, k4.nconmax) == (0.005, pytest.approx(0.035), 128)
+    assert SimCfg(collision_interval=4, leg_collider="pipeline").nconmax == 256
     assert SimCfg(collision_interval=2, contact_gap=0.004).contact_gap == 0.004
     assert SimCfg(collision_interval=2, contact_gap=0.004).foot_contact_gap == pytest.approx(0.014)
     assert SimCfg(collision_interval=4, foot_contact_gap=0.01).foot_contact_gap == 0.01

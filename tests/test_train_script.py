@@ -31,7 +31,7 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
                             "--collision-interval", "4", "--estimator-overlap", "priority")) == 0
     out = capsys.readouterr().out
     assert "resumed" in out and "1 iterations" not in out
-    assert "collision=newton every 4 substeps (contact gap 0.005 m, feet 0.035 m)" in out  # feet: by the interval
+    assert "collision=newton every 4 substeps (contact gap 0.005 m, feet 0.035 m, analytic)" in out  # feet: by the interval
     resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]
     newest = max(resumed, key=lambda s: s["iter"])
     assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True

@@ -38,9 +38,9 @@ class SimCfg:
     nconmax: int | None = None
     """MuJoCo contacts per world; None: 48 with ``collision="mujoco"`` (heightfield contacts come several per geom),
     128 with ``"newton"`` (its heightfield contacts are per triangle: up to ~60 per world with the hind shanks on
-    the ground in the soft stance, 24 at most while walking), 256 with ``"newton"`` and a contact gap (feet
-    included) above 5 mm (76 per world in that stance with every gap at 20 mm). Contacts within the gap but not
-    touching take a slot here, no constraint rows (``njmax``)."""
+    the ground in the soft stance, 24 at most while walking), 256 with ``"newton"`` and a contact gap above 5 mm
+    (the feet's too with ``leg_collider="pipeline"``; 76 per world in that stance with every gap at 20 mm).
+    Contacts within the gap but not touching take a slot here, no constraint rows (``njmax``)."""
     # Newton-solver / line-search iteration caps of MuJoCo-Warp. 10/10 converges (bitwise equal to 50/50 over 1 s
     # of random actions); 4/6 is 0.05-0.5 mm off after 1 s but no faster on CPU (benchmarks/solver_iterations.py).
     solver_iterations: int = 10
@@ -110,8 +110,10 @@ class SimCfg:
             self.foot_contact_gap = (self.contact_gap if self.collision == "mujoco" else
                                      round(self.contact_gap + 0.01 * (self.collision_interval - 1), 9))
         if self.nconmax is None:
-            self.nconmax = 48 if self.collision == "mujoco" else (
-                128 if max(self.contact_gap, self.foot_contact_gap) <= 0.005 else 256)
+            # the closed-form leg contacts give a foot 3 at most, whatever its gap
+            widest = self.contact_gap if self.leg_collider == "analytic" else max(self.contact_gap,
+                                                                                   self.foot_contact_gap)
+            self.nconmax = 48 if self.collision == "mujoco" else (128 if widest <= 0.005 else 256)
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.foot_contact_gap >= 0.0, self, "foot_contact_gap", "must be >= 0", self.foot_contact_gap)
         _require(self.speculative_gap_max is None or (self.collision == "newton" and self.speculative_gap_max >= 0.0),
