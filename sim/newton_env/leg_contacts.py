@@ -145,6 +145,18 @@ def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.
 
 
 @wp.func
+def distance_to_segment_xy(x: wp.vec3, p: wp.vec3, q: wp.vec3) -> float:
+    """Horizontal (x, y) distance of ``x`` to segment ``p q`` projected on the xy plane."""
+    d = wp.vec2(q[0] - p[0], q[1] - p[1])
+    r = wp.vec2(x[0] - p[0], x[1] - p[1])
+    dd = wp.dot(d, d)
+    t = float(0.0)
+    if dd > 1.0e-12:
+        t = wp.clamp(wp.dot(r, d) / dd, 0.0, 1.0)
+    return wp.length(r - t * d)
+
+
+@wp.func
 def barycentric(x: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
     """Barycentric coordinates (of a, b, c) of ``x`` projected on the plane of triangle ``abc`` (affine in x)."""
     v0 = b - a
@@ -359,6 +371,14 @@ def leg_heightfield_contacts_kernel(
                                              hf.min_z, z_range)
                     p11 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col + 1, hf.hx, hf.hy, dx,
                                              dy, hf.min_z, z_range)
+                    # cells wholly lower than reach below the core, or (a capsule's middle) farther than reach from
+                    # its segment across: no contact
+                    if lo[2] - reach > wp.max(wp.max(p00[2], p10[2]), wp.max(p01[2], p11[2])):
+                        continue
+                    if kind == _MIDDLE:
+                        centre = 0.5 * (p00 + p11)
+                        if distance_to_segment_xy(centre, end_a, end_b) > reach + 0.5 * wp.sqrt(dx * dx + dy * dy):
+                            continue
                     for t in range(2):  # Newton's split: (p00, p10, p11) and (p00, p11, p01)
                         v1 = p11
                         v2 = p01
