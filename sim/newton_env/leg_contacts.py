@@ -7,7 +7,7 @@ pair; with 5 cm cells the foot spheres and shank capsules are 98 % of those tria
 of the GPU's physics step (docs/PERFORMANCE.md). A sphere or a capsule against a triangulated heightfield has an
 exact answer: the closest points of the triangles of the cells within reach. ``LegHeightfieldContacts`` removes
 those shapes' terrain pairs from the pipeline's explicit pair list and writes their contacts itself, one thread per
-shape, straight into the same ``newton.Contacts`` buffer (Newton's writer format, so MuJoCo-Warp's solver and the
+core point kind (below) of each shape, straight into the same ``newton.Contacts`` buffer (Newton's writer format, so MuJoCo-Warp's solver and the
 contact sensor read them like the pipeline's), after the pipeline's pass.
 
 A contact is that of a sphere of the shape's radius centred at a point ``c`` of its core (a sphere's centre, a
@@ -284,6 +284,92 @@ def write_contact(out: ContactOut, terrain_shape: int, shape: int, X_bw: wp.tran
         out.tids[idx] = 0
 
 
+@wp.func
+def contact_pass(hf: Heightfield, kind: int, end_a: wp.vec3, end_b: wp.vec3, radius: float, margin_t: float,
+                 gap: float, k: int, kept0: wp.vec3, kept1: wp.vec3, end_normal_a: wp.vec3, end_sep_a: float,
+                 end_normal_b: wp.vec3, end_sep_b: float):
+    """One selection pass of core point kind ``kind`` over the cells within reach: (separation, normal, terrain
+    point, core point, face candidates within the gap) of the closest candidate allowed at pass ``k`` (0: any
+    feature; later: face contacts whose normals differ from ``kept0`` / ``kept1``; a capsule's middle: unlike its
+    ends' closest contacts ``end_normal_*`` unless ``MIDDLE_DEEPER`` deeper); separation ``_NO_CONTACT`` if none."""
+    best = float(_NO_CONTACT)
+    best_n = wp.vec3(0.0, 0.0, 1.0)
+    best_q = wp.vec3(0.0)
+    best_c = end_a
+    faces = int(0)
+    reach = radius + margin_t + gap
+    dx = 2.0 * hf.hx / float(hf.ncol - 1)
+    dy = 2.0 * hf.hy / float(hf.nrow - 1)
+    z_range = hf.max_z - hf.min_z
+    lo = end_a
+    hi = end_a
+    if kind == _END_B:
+        lo = end_b
+        hi = end_b
+    elif kind == _MIDDLE:
+        lo = wp.min(end_a, end_b)
+        hi = wp.max(end_a, end_b)
+    col0 = wp.max(int(wp.floor((lo[0] - reach + hf.hx) / dx)), 0)
+    col1 = wp.min(int(wp.floor((hi[0] + reach + hf.hx) / dx)), hf.ncol - 2)
+    row0 = wp.max(int(wp.floor((lo[1] - reach + hf.hy) / dy)), 0)
+    row1 = wp.min(int(wp.floor((hi[1] + reach + hf.hy) / dy)), hf.nrow - 2)
+    for row in range(row0, row1 + 1):
+        for col in range(col0, col1 + 1):
+            p00 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col, hf.hx, hf.hy, dx, dy, hf.min_z,
+                                     z_range)
+            p10 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col + 1, hf.hx, hf.hy, dx, dy, hf.min_z,
+                                     z_range)
+            p01 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col, hf.hx, hf.hy, dx, dy, hf.min_z,
+                                     z_range)
+            p11 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col + 1, hf.hx, hf.hy, dx, dy,
+                                     hf.min_z, z_range)
+            # cells wholly lower than reach below the core, or (a capsule's middle) farther than reach from its
+            # segment across: no contact
+            if lo[2] - reach > wp.max(wp.max(p00[2], p10[2]), wp.max(p01[2], p11[2])):
+                continue
+            if kind == _MIDDLE:
+                if distance_to_segment_xy(0.5 * (p00 + p11), end_a, end_b) > reach + 0.5 * wp.sqrt(dx * dx + dy * dy):
+                    continue
+            for t in range(2):  # Newton's split: (p00, p10, p11) and (p00, p11, p01)
+                v1 = p11
+                v2 = p01
+                if t == 0:
+                    v1 = p10
+                    v2 = p11
+                core = end_a
+                if kind == _END_B:
+                    core = end_b
+                elif kind == _MIDDLE:
+                    # inside the triangle's prism below its plane: the deepest such point (a penetration depth
+                    # along n), else the segment's point closest to the triangle
+                    n_t = wp.normalize(wp.cross(v1 - p00, v2 - p00))
+                    core, inside = deepest_segment_point_in_prism(end_a, end_b, p00, v1, v2, n_t)
+                    if inside == 0 or wp.dot(core - p00, n_t) >= 0.0:
+                        core = segment_point_closest_to_triangle(end_a, end_b, p00, v1, v2, n_t)
+                sep, nrm, q, face = sphere_triangle_contact(core, radius, p00, v1, v2)
+                sep = sep - margin_t
+                ok = sep < gap and sep < best
+                if k > 0 and face == 0:  # beyond the closest: face contacts only
+                    ok = False
+                if k > 0 and wp.dot(nrm, kept0) > NORMAL_MERGE_COS:
+                    ok = False
+                if k > 1 and wp.dot(nrm, kept1) > NORMAL_MERGE_COS:
+                    ok = False
+                if kind == _MIDDLE:  # the face an end lies on: no contact of its own unless deeper
+                    if wp.dot(nrm, end_normal_a) > NORMAL_MERGE_COS and sep > end_sep_a - MIDDLE_DEEPER:
+                        ok = False
+                    if wp.dot(nrm, end_normal_b) > NORMAL_MERGE_COS and sep > end_sep_b - MIDDLE_DEEPER:
+                        ok = False
+                if face == 1 and sep < gap:
+                    faces += 1
+                if ok:
+                    best = sep
+                    best_n = nrm
+                    best_q = q
+                    best_c = core
+    return best, best_n, best_q, best_c, faces
+
+
 @wp.kernel(enable_backward=False)
 def leg_heightfield_contacts_kernel(
     body_q: wp.array[wp.transform],
@@ -298,138 +384,52 @@ def leg_heightfield_contacts_kernel(
     hf: Heightfield,
     out: ContactOut,
 ):
-    """One thread per sphere / capsule (``shapes``, global shape ids): its contacts with the heightfield."""
-    i = wp.tid()
+    """One thread per core point kind (0: a sphere's centre / a capsule's -z end, 1: its +z end, 2: its middle) of
+    each sphere / capsule (``shapes``, global shape ids): their contacts with the heightfield."""
+    i, kind = wp.tid()
     shape = shapes[i]
-    X_wb = body_q[shape_body[shape]]
-    X_ts = wp.transform_multiply(wp.transform_inverse(hf.xform), wp.transform_multiply(X_wb, shape_transform[shape]))
-    scale = shape_scale[shape]
     half = float(0.0)
     if shape_type[shape] == _CAPSULE:
-        half = scale[1]
+        half = shape_scale[shape][1]
+    elif kind > _END_A:
+        return
+    X_wb = body_q[shape_body[shape]]
+    X_ts = wp.transform_multiply(wp.transform_inverse(hf.xform), wp.transform_multiply(X_wb, shape_transform[shape]))
     end_a = wp.transform_point(X_ts, wp.vec3(0.0, 0.0, -half))  # core ends in the heightfield's frame
     end_b = wp.transform_point(X_ts, wp.vec3(0.0, 0.0, half))
     margin_t = shape_margin[terrain_shape]
-    radius = scale[0] + shape_margin[shape]  # the core's offset to the contact surface
+    radius = shape_scale[shape][0] + shape_margin[shape]  # the core's offset to the contact surface
     gap = shape_gap[terrain_shape] + shape_gap[shape]
-    reach = radius + margin_t + gap
-
-    dx = 2.0 * hf.hx / float(hf.ncol - 1)
-    dy = 2.0 * hf.hy / float(hf.nrow - 1)
-    z_range = hf.max_z - hf.min_z
-
+    zero = wp.vec3(0.0)
+    no = float(_NO_CONTACT)
+    passes = 1 + MAX_FACE_CONTACTS
+    end_normal_a = zero  # the closest contact of each end, which a capsule's middle contact must differ from
+    end_normal_b = zero
+    end_sep_a = no
+    end_sep_b = no
+    if kind == _MIDDLE:
+        passes = 1
+        end_sep_a, end_normal_a, _qa, _ca, _fa = contact_pass(hf, _END_A, end_a, end_b, radius, margin_t, gap, 0, zero,
+                                                             zero, zero, no, zero, no)
+        end_sep_b, end_normal_b, _qb, _cb, _fb = contact_pass(hf, _END_B, end_a, end_b, radius, margin_t, gap, 0, zero,
+                                                             zero, zero, no, zero, no)
     X_bw = wp.transform_inverse(X_wb)
-    kinds = 1
-    if half > 0.0:
-        kinds = 3
-    end_normal_a = wp.vec3(0.0)  # the closest contact of each end (the middle must differ from both)
-    end_normal_b = wp.vec3(0.0)
-    end_sep_a = float(_NO_CONTACT)
-    end_sep_b = float(_NO_CONTACT)
-    for kind in range(kinds):
-        # the cells within reach of this kind's core points; nothing to do where they are all lower than the core
-        lo = end_a
-        hi = end_a
-        if kind == _END_B:
-            lo = end_b
-            hi = end_b
-        elif kind == _MIDDLE:
-            lo = wp.min(end_a, end_b)
-            hi = wp.max(end_a, end_b)
-        col0 = wp.max(int(wp.floor((lo[0] - reach + hf.hx) / dx)), 0)
-        col1 = wp.min(int(wp.floor((hi[0] + reach + hf.hx) / dx)), hf.ncol - 2)
-        row0 = wp.max(int(wp.floor((lo[1] - reach + hf.hy) / dy)), 0)
-        row1 = wp.min(int(wp.floor((hi[1] + reach + hf.hy) / dy)), hf.nrow - 2)
-        if col0 > col1 or row0 > row1:
-            continue
-        top = float(-1.0e9)
-        for row in range(row0, row1 + 2):
-            for col in range(col0, col1 + 2):
-                top = wp.max(top, hf.elevation[hf.offset + row * hf.ncol + col])
-        if lo[2] - reach > hf.min_z + top * z_range:
-            continue
-        passes = 1 + MAX_FACE_CONTACTS
-        if kind == _MIDDLE:
-            passes = 1
-        faces = int(0)  # face candidates within the gap, counted in the first pass
-        kept0 = wp.vec3(0.0)
-        kept1 = wp.vec3(0.0)
-        for k in range(passes):
-            if k > faces:  # each pass after the first finds one more of the first pass's face candidates at most
-                break
-            best = float(_NO_CONTACT)
-            best_n = wp.vec3(0.0, 0.0, 1.0)
-            best_q = wp.vec3(0.0)
-            best_c = end_a
-            for row in range(row0, row1 + 1):
-                for col in range(col0, col1 + 1):
-                    p00 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col, hf.hx, hf.hy, dx, dy,
-                                             hf.min_z, z_range)
-                    p10 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col + 1, hf.hx, hf.hy, dx, dy,
-                                             hf.min_z, z_range)
-                    p01 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col, hf.hx, hf.hy, dx, dy,
-                                             hf.min_z, z_range)
-                    p11 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col + 1, hf.hx, hf.hy, dx,
-                                             dy, hf.min_z, z_range)
-                    # cells wholly lower than reach below the core, or (a capsule's middle) farther than reach from
-                    # its segment across: no contact
-                    if lo[2] - reach > wp.max(wp.max(p00[2], p10[2]), wp.max(p01[2], p11[2])):
-                        continue
-                    if kind == _MIDDLE:
-                        centre = 0.5 * (p00 + p11)
-                        if distance_to_segment_xy(centre, end_a, end_b) > reach + 0.5 * wp.sqrt(dx * dx + dy * dy):
-                            continue
-                    for t in range(2):  # Newton's split: (p00, p10, p11) and (p00, p11, p01)
-                        v1 = p11
-                        v2 = p01
-                        if t == 0:
-                            v1 = p10
-                            v2 = p11
-                        core = end_a
-                        if kind == _END_B:
-                            core = end_b
-                        elif kind == _MIDDLE:
-                            # inside the triangle's prism below its plane: the deepest such point (a penetration
-                            # depth along n), else the segment's point closest to the triangle
-                            n_t = wp.normalize(wp.cross(v1 - p00, v2 - p00))
-                            core, inside = deepest_segment_point_in_prism(end_a, end_b, p00, v1, v2, n_t)
-                            if inside == 0 or wp.dot(core - p00, n_t) >= 0.0:
-                                core = segment_point_closest_to_triangle(end_a, end_b, p00, v1, v2, n_t)
-                        sep, nrm, q, face = sphere_triangle_contact(core, radius, p00, v1, v2)
-                        sep = sep - margin_t
-                        ok = sep < gap and sep < best
-                        if k > 0 and face == 0:  # beyond the closest: face contacts only
-                            ok = False
-                        if k > 0 and wp.dot(nrm, kept0) > NORMAL_MERGE_COS:
-                            ok = False
-                        if k > 1 and wp.dot(nrm, kept1) > NORMAL_MERGE_COS:
-                            ok = False
-                        if kind == _MIDDLE:  # the face an end lies on: no contact of its own unless deeper
-                            if wp.dot(nrm, end_normal_a) > NORMAL_MERGE_COS and sep > end_sep_a - MIDDLE_DEEPER:
-                                ok = False
-                            if wp.dot(nrm, end_normal_b) > NORMAL_MERGE_COS and sep > end_sep_b - MIDDLE_DEEPER:
-                                ok = False
-                        if k == 0 and face == 1 and sep < gap:
-                            faces += 1
-                        if ok:
-                            best = sep
-                            best_n = nrm
-                            best_q = q
-                            best_c = core
-            if best >= _NO_CONTACT:
-                break
-
-            if k == 0:
-                kept0 = best_n
-                if kind == _END_A:
-                    end_normal_a = best_n
-                    end_sep_a = best
-                elif kind == _END_B:
-                    end_normal_b = best_n
-                    end_sep_b = best
-            else:
-                kept1 = best_n
-            write_contact(out, terrain_shape, shape, X_bw, hf, margin_t, radius, best_c, best_q, best_n)
+    kept0 = zero
+    kept1 = zero
+    faces = int(0)  # face candidates within the gap, counted in the first pass
+    for k in range(passes):
+        if k > faces:  # each pass after the first finds one more of the first pass's face candidates at most
+            break
+        best, best_n, best_q, best_c, found = contact_pass(hf, kind, end_a, end_b, radius, margin_t, gap, k, kept0,
+                                                           kept1, end_normal_a, end_sep_a, end_normal_b, end_sep_b)
+        if best >= _NO_CONTACT:
+            break
+        if k == 0:
+            kept0 = best_n
+            faces = found
+        else:
+            kept1 = best_n
+        write_contact(out, terrain_shape, shape, X_bw, hf, margin_t, radius, best_c, best_q, best_n)
 
 
 class LegHeightfieldContacts:
@@ -484,7 +484,7 @@ class LegHeightfieldContacts:
             self._out, self._out_of = self._contact_out(contacts), contacts
         wp.launch(
             leg_heightfield_contacts_kernel,
-            dim=self.shapes.size,
+            dim=(self.shapes.size, 3),
             inputs=[state.body_q, m.shape_body, m.shape_type, m.shape_transform, m.shape_scale, m.shape_gap,
                     m.shape_margin, self._shapes, self.terrain_shape, self._hf, self._out],
             device=m.device,
