@@ -95,10 +95,10 @@ def time_physics_only(env, steps: int, device: str) -> float:
 
 
 def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
-    """Stepping with a trained policy's actions (``checkpoint``, variant kivi, inference included) after ``steps``
-    warm-up steps in which fallen robots reset and the rest walk: the state training collects from, with fewer
-    bodies on the ground than under random actions. Also the physics graph and its collision passes replayed at
-    that state."""
+    """Stepping with a trained policy's actions (``checkpoint``, variant kivi, inference included) after resetting
+    every env (the random-action runs before leave robots lying on the terrain) and ``steps`` warm-up steps: the
+    state training collects from, with fewer bodies on the ground than under random actions. Also the physics graph
+    and its collision passes replayed at that state."""
     from sim.evaluation.policy_io import EvalInputError, load_policy
     from sim.newton_env.profiling import physics_breakdown
 
@@ -106,8 +106,8 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
         policy = load_policy(env, "kivi", checkpoint, str(env.device))
     except EvalInputError as err:
         raise SystemExit(f"benchmark.py: --policy-checkpoint: {err}") from None
+    obs, _ = env.reset()
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool, device=env.device))
-    obs = env.get_observations()
 
     def run(n: int) -> float:
         nonlocal obs

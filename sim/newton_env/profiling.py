@@ -77,23 +77,32 @@ def triangle_pair_buffer(env):
 
 
 def physics_breakdown(env, steps: int, top: int = 25) -> dict:
-    """Where the captured physics step's time goes: Newton's collision passes apart from the rest, and on CUDA the
-    heaviest kernels. ``env`` is a ``KiViEnv``; its state advances by ``2 * steps`` policy steps (no actions applied).
+    """Where the captured physics step's time goes at the env's current state: Newton's collision passes apart from
+    the rest, and on CUDA the heaviest kernels. ``env`` is a ``KiViEnv``; the timed replays hold the last actions, so
+    its state is saved first and restored before each part and at the end (the collision passes alone do not move
+    it: their time and triangle pairs are the state's).
 
     Returns ``physics_ms`` (the env's physics graph: collision passes, PD law, solver substeps, contact sensor;
     ms per policy step), ``collision_ms`` (the collision passes of one policy step, captured alone; 0 with
     MuJoCo-Warp's own collisions, which run inside the solver), ``collision_share``, with Newton's collisions
-    ``triangle_pairs_per_world`` / ``triangle_pairs_max`` (heightfield triangle-shape pairs of a step's last pass,
-    mean per world / most in all worlds, over up to 20 more steps), ``triangle_pair_capacity`` and
-    ``triangle_pairs_overflow`` (pairs beyond the capacity are dropped), and on CUDA ``kernels``:
-    ``[{"name", "ms_per_step", "launches_per_step"}]`` of the ``top`` kernels by GPU time of an uncaptured
-    ``_simulate`` (Warp's CUDA activity timer; uncaptured launches run the same kernels as the graph).
+    ``triangle_pairs_per_world`` / ``triangle_pairs_max`` (heightfield triangle-shape pairs of a collision pass at
+    the state, mean per world / in all worlds), ``triangle_pair_capacity`` and ``triangle_pairs_overflow`` (pairs
+    beyond the capacity are dropped), and on CUDA ``kernels``: ``[{"name", "ms_per_step", "launches_per_step"}]`` of
+    the ``top`` kernels by GPU time of an uncaptured ``_simulate`` (Warp's CUDA activity timer; uncaptured launches
+    run the same kernels as the graph).
     """
     import warp as wp
 
     device = str(env.device)
     if env.graph is None:
         raise ValueError("physics_breakdown needs the captured physics graph (SimCfg.use_graph = True)")
+    state = env.state
+    saved = [(a, wp.clone(a)) for a in (state.joint_q, state.joint_qd, state.body_q, state.body_qd)]
+
+    def restore() -> None:
+        for live, copy in saved:
+            wp.copy(live, copy)
+
     with wp.ScopedDevice(env.wp_device):
         def timed(launch) -> float:
             synchronize(device)
@@ -103,24 +112,24 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             synchronize(device)
             return 1e3 * (time.perf_counter() - t0) / steps
 
-        out = {"physics_ms": round(timed(lambda: wp.capture_launch(env.graph)), 4), "collision_ms": 0.0}
+        out = {"physics_ms": 0.0, "collision_ms": 0.0}
         collision_graph = capture_collision_passes(env)
         if collision_graph is not None:
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(collision_graph)), 4)
-        out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
         pair_buffer = triangle_pair_buffer(env)
         if pair_buffer is not None:
-            # Heightfield triangle-shape pairs of a policy step's last pass (what the contact kernel works through)
+            # Heightfield triangle-shape pairs of a pass at this state (what the contact kernel works through)
             # against the buffer Newton allocated: pairs beyond it are dropped, with their contacts.
             pair_count, pairs = pair_buffer
-            counts = []
-            for _ in range(min(steps, 20)):
-                wp.capture_launch(env.graph)
-                counts.append(int(pair_count.numpy()[0]))
+            env.collide()
+            count = int(pair_count.numpy()[0])
             capacity = int(pairs.shape[0])
-            out.update(triangle_pairs_per_world=round(float(np.mean(counts)) / env.num_envs, 1),
-                       triangle_pairs_max=max(counts), triangle_pair_capacity=capacity,
-                       triangle_pairs_overflow=max(counts) > capacity)
+            out.update(triangle_pairs_per_world=round(count / env.num_envs, 1), triangle_pairs_max=count,
+                       triangle_pair_capacity=capacity, triangle_pairs_overflow=count > capacity)
+        restore()
+        out["physics_ms"] = round(timed(lambda: wp.capture_launch(env.graph)), 4)
+        out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
+        restore()
         if device.startswith("cuda"):
             wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
             for _ in range(steps):
@@ -135,4 +144,5 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             out["kernels_total_ms"] = round(sum(v[0] for v in per_kernel.values()) / steps, 4)
             out["kernels"] = [{"name": name, "ms_per_step": round(ms / steps, 4), "launches_per_step": n / steps}
                               for name, (ms, n) in ranked[:top]]
+            restore()
     return out
