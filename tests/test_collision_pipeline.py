@@ -144,3 +144,27 @@ def test_newton_detects_a_pair_within_the_sum_of_its_shapes_gaps(separation, con
     found = pipeline.contacts()
     pipeline.collide(model.state(), found)
     assert int(found.rigid_contact_count.numpy()[0]) == contacts
+
+
+def test_physics_breakdown_measures_the_state_it_is_given():
+    """``profiling.physics_breakdown`` replays the physics with the last actions held; it restores the state after,
+    and its triangle pairs are those of one pass at the state (the legs through Newton's pipeline here, so standing
+    feet give some)."""
+    import numpy as np
+
+    from sim.newton_env.profiling import physics_breakdown
+
+    terrain = TerrainSceneCfg(kind="generated", curriculum=False,
+                              generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
+    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, leg_collider="pipeline"), terrain=terrain,
+                         randomization=RandomizationCfg.nominal()))
+    env.reset_all()
+    actions = 0.5 * torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(0))  # the replays move them
+    for _ in range(5):
+        env.step(actions)
+    before = [a.numpy().copy() for a in (env.state.joint_q, env.state.joint_qd, env.state.body_q)]
+    out = physics_breakdown(env, steps=10)
+    after = [a.numpy() for a in (env.state.joint_q, env.state.joint_qd, env.state.body_q)]
+    assert all(np.array_equal(b, a) for b, a in zip(before, after))
+    assert out["physics_ms"] > 0 and 0 < out["collision_ms"] < out["physics_ms"]
+    assert out["triangle_pairs_per_world"] > 0 and out["triangle_pairs_max"] <= out["triangle_pair_capacity"]
