@@ -3,12 +3,12 @@ per-triangle GJK / MPR.
 
 Newton's ``CollisionPipeline`` collides every robot shape with every heightfield triangle prism its bounding box
 overlaps by GJK / MPR (spheres included: heightfields keep the generic path), then reduces the contacts per shape
-pair; with 5 cm cells the foot spheres and shank capsules are 98 % of those triangle pairs and that kernel is 80 %
-of the GPU's physics step (docs/PERFORMANCE.md). A sphere or a capsule against a triangulated heightfield has an
-exact answer: the closest points of the triangles of the cells within reach. ``LegHeightfieldContacts`` removes
-those shapes' terrain pairs from the pipeline's explicit pair list and writes their contacts itself, one thread per
-core point kind (below) of each shape, straight into the same ``newton.Contacts`` buffer (Newton's writer format, so MuJoCo-Warp's solver and the
-contact sensor read them like the pipeline's), after the pipeline's pass.
+pair; with 5 cm cells the foot spheres and shank capsules were 98 % of those triangle pairs and that kernel 80 % of
+the GPU's physics step (docs/PERFORMANCE.md). A sphere or a capsule against a triangulated heightfield has an exact
+answer: the closest points of the triangles of the cells within reach. ``LegHeightfieldContacts`` removes those
+shapes' terrain pairs from the pipeline's explicit pair list and writes their contacts itself, one thread per core
+point kind (below) of each shape, straight into the same ``newton.Contacts`` buffer (Newton's writer format, so
+MuJoCo-Warp's solver and the contact sensor read them like the pipeline's), after the pipeline's pass.
 
 A contact is that of a sphere of the shape's radius centred at a point ``c`` of its core (a sphere's centre, a
 point of a capsule's segment) with one triangle; with ``n`` the triangle's upward normal and ``s = n . (c - v0)``:
@@ -46,7 +46,6 @@ _NO_CONTACT = wp.constant(1.0e9)
 _END_A = wp.constant(0)  # core point kinds: a sphere's centre or a capsule's -z end
 _END_B = wp.constant(1)  # a capsule's +z end
 _MIDDLE = wp.constant(2)  # a capsule's point closest to each triangle
-_SPHERE = wp.constant(int(newton.GeoType.SPHERE))
 _CAPSULE = wp.constant(int(newton.GeoType.CAPSULE))
 
 
