@@ -168,3 +168,9 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     assert all(np.array_equal(b, a) for b, a in zip(before, after))
     assert out["physics_ms"] > 0 and 0 < out["collision_ms"] < out["physics_ms"]
     assert out["triangle_pairs_per_world"] > 0 and out["triangle_pairs_max"] <= out["triangle_pair_capacity"]
+    assert "leg_contacts_ms" not in out  # the legs went through the pipeline
+    analytic = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0), terrain=terrain, randomization=RandomizationCfg.nominal()))
+    analytic.reset_all()
+    analytic.step(actions)
+    split = physics_breakdown(analytic, steps=5)
+    assert 0 < split["leg_contacts_ms"] <= split["collision_ms"] < split["physics_ms"]

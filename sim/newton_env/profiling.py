@@ -84,7 +84,8 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
 
     Returns ``physics_ms`` (the env's physics graph: collision passes, PD law, solver substeps, contact sensor;
     ms per policy step), ``collision_ms`` (the collision passes of one policy step, captured alone; 0 with
-    MuJoCo-Warp's own collisions, which run inside the solver), ``collision_share``, with Newton's collisions
+    MuJoCo-Warp's own collisions, which run inside the solver), ``leg_contacts_ms`` (of those, the closed-form leg
+    contacts' launches alone, with ``SimCfg.leg_collider = "analytic"``), ``collision_share``, with Newton's collisions
     ``triangle_pairs_per_world`` / ``triangle_pairs_max`` (heightfield triangle-shape pairs of a collision pass at
     the state, mean per world / in all worlds), ``triangle_pair_capacity`` and ``triangle_pairs_overflow`` (pairs
     beyond the capacity are dropped), and on CUDA ``kernels``: ``[{"name", "ms_per_step", "launches_per_step"}]`` of
@@ -116,6 +117,12 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
         collision_graph = capture_collision_passes(env)
         if collision_graph is not None:
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(collision_graph)), 4)
+        if env.leg_contacts is not None:  # the closed-form leg contacts' share of those passes
+            with wp.ScopedCapture(device=env.wp_device) as capture:
+                for _ in range(env.cfg.sim.decimation // env.cfg.sim.collision_interval):
+                    env.leg_contacts.launch(env.state, env.contacts)
+            leg_graph = capture.graph
+            out["leg_contacts_ms"] = round(timed(lambda: wp.capture_launch(leg_graph)), 4)
         pair_buffer = triangle_pair_buffer(env)
         if pair_buffer is not None:
             # Heightfield triangle-shape pairs of a pass at this state (what the contact kernel works through)
