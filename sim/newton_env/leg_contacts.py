@@ -83,8 +83,25 @@ def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) ->
 
 
 @wp.func
-def closest_point_on_segment_to_segment(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> wp.vec3:
-    """The point of segment ``p1 q1`` closest to segment ``p2 q2`` (Ericson 5.1.9)."""
+def barycentric(x: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
+    """Barycentric coordinates (of a, b, c) of ``x`` projected on the plane of triangle ``abc`` (affine in x)."""
+    v0 = b - a
+    v1 = c - a
+    v2 = x - a
+    d00 = wp.dot(v0, v0)
+    d01 = wp.dot(v0, v1)
+    d11 = wp.dot(v1, v1)
+    d20 = wp.dot(v2, v0)
+    d21 = wp.dot(v2, v1)
+    inv = 1.0 / (d00 * d11 - d01 * d01)
+    v = (d11 * d20 - d01 * d21) * inv
+    w = (d00 * d21 - d01 * d20) * inv
+    return wp.vec3(1.0 - v - w, v, w)
+
+
+@wp.func
+def closest_points_segment_segment(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    """The closest points (on ``p1 q1``, on ``p2 q2``) of two segments (Ericson 5.1.9)."""
     d1 = q1 - p1
     d2 = q2 - p2
     r = p1 - p2
@@ -92,7 +109,11 @@ def closest_point_on_segment_to_segment(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q
     e = wp.dot(d2, d2)
     f = wp.dot(d2, r)
     s = float(0.0)
-    if a > 1.0e-12:
+    t = float(0.0)
+    if a <= 1.0e-12:
+        if e > 1.0e-12:
+            t = wp.clamp(f / e, 0.0, 1.0)
+    else:
         c = wp.dot(d1, r)
         if e <= 1.0e-12:
             s = wp.clamp(-c / a, 0.0, 1.0)
@@ -103,29 +124,41 @@ def closest_point_on_segment_to_segment(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q
                 s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
             t = (b * s + f) / e
             if t < 0.0:
+                t = 0.0
                 s = wp.clamp(-c / a, 0.0, 1.0)
             elif t > 1.0:
+                t = 1.0
                 s = wp.clamp((b - c) / a, 0.0, 1.0)
-    return p1 + d1 * s
+    return p1 + d1 * s, p2 + d2 * t
+
+
+@wp.func
+def inside_triangle(x: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> int:
+    """1 where ``x`` projected on the plane of triangle ``abc`` lies inside it."""
+    w = barycentric(x, a, b, c)
+    if w[0] >= 0.0 and w[1] >= 0.0 and w[2] >= 0.0:
+        return 1
+    return 0
 
 
 @wp.func
 def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3,
                                       n: wp.vec3) -> wp.vec3:
     """The point of segment ``p q`` closest to triangle ``abc`` (unit normal ``n``): where it pierces the triangle,
-    else the closest of its ends and of its closest points to the three edges."""
+    else the closest of its ends over the face (projection inside) and of its closest points to the three edges."""
     sp = wp.dot(p - a, n)
     sq = wp.dot(q - a, n)
     if sp * sq < 0.0:
         x = p + (q - p) * (sp / (sp - sq))
-        if wp.length(closest_point_on_triangle(x, a, b, c) - x) < 1.0e-7:
+        if inside_triangle(x, a, b, c) == 1:
             return x
     best = p
-    best_d = wp.length(closest_point_on_triangle(p, a, b, c) - p)
-    d = wp.length(closest_point_on_triangle(q, a, b, c) - q)
-    if d < best_d:
+    best_d = float(1.0e30)
+    if inside_triangle(p, a, b, c) == 1:
+        best_d = wp.abs(sp)
+    if inside_triangle(q, a, b, c) == 1 and wp.abs(sq) < best_d:
         best = q
-        best_d = d
+        best_d = wp.abs(sq)
     for e in range(3):
         e0 = a
         e1 = b
@@ -135,8 +168,8 @@ def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.
         elif e == 2:
             e0 = c
             e1 = a
-        x = closest_point_on_segment_to_segment(p, q, e0, e1)
-        d = wp.length(closest_point_on_triangle(x, a, b, c) - x)
+        x, y = closest_points_segment_segment(p, q, e0, e1)
+        d = wp.length(x - y)
         if d < best_d:
             best = x
             best_d = d
@@ -153,23 +186,6 @@ def distance_to_segment_xy(x: wp.vec3, p: wp.vec3, q: wp.vec3) -> float:
     if dd > 1.0e-12:
         t = wp.clamp(wp.dot(r, d) / dd, 0.0, 1.0)
     return wp.length(r - t * d)
-
-
-@wp.func
-def barycentric(x: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
-    """Barycentric coordinates (of a, b, c) of ``x`` projected on the plane of triangle ``abc`` (affine in x)."""
-    v0 = b - a
-    v1 = c - a
-    v2 = x - a
-    d00 = wp.dot(v0, v0)
-    d01 = wp.dot(v0, v1)
-    d11 = wp.dot(v1, v1)
-    d20 = wp.dot(v2, v0)
-    d21 = wp.dot(v2, v1)
-    inv = 1.0 / (d00 * d11 - d01 * d01)
-    v = (d11 * d20 - d01 * d21) * inv
-    w = (d00 * d21 - d01 * d20) * inv
-    return wp.vec3(1.0 - v - w, v, w)
 
 
 @wp.func
