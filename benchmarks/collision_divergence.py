@@ -7,8 +7,8 @@ Each pipeline runs the same policy (mean actions), terrain (``TerrainCfg(seed=0)
 seed at a constant command of 0.8 m/s; ``newton:k`` is Newton's pipeline with ``SimCfg.collision_interval = k``
 (one collision pass every k substeps), ``newton:k:gap`` the same with ``SimCfg.contact_gap = gap`` (m),
 ``newton:k:gap:foot_gap`` also with ``SimCfg.foot_contact_gap = foot_gap``, ``newton:k:gap:foot_gap:s`` also with
-Newton's speculative contacts (``SimCfg.speculative_gap_max = s``), ``newton:k:gap:foot_gap:s:feet`` also with
-``SimCfg.leg_collider = feet`` ("analytic" or "pipeline"); an empty field keeps a default. A diverged
+Newton's speculative contacts (``SimCfg.speculative_gap_max = s``), ``newton:k:gap:foot_gap:s:legs`` also with
+``SimCfg.leg_collider = legs`` ("analytic" or "pipeline"); an empty field keeps a default. A diverged
 world (non-finite state, a joint speed > 100 rad/s or a base speed > 20 m/s; the env terminates and resets it) is
 recorded with its terrain type and level, its episode step and its joint / base speeds before and after the step.
 
@@ -50,11 +50,11 @@ def parse_spec(spec: str) -> tuple[str, int, float | None, float | None, float |
     try:
         if len(fields) > 5:
             raise ValueError
-        interval, gap, foot_gap, speculative, feet = (fields + [""] * 5)[:5]
-        if feet not in ("", "analytic", "pipeline"):
+        interval, gap, foot_gap, speculative, legs = (fields + [""] * 5)[:5]
+        if legs not in ("", "analytic", "pipeline"):
             raise ValueError
         return (collision, int(interval or 1), *(float(v) if v else None for v in (gap, foot_gap, speculative)),
-                feet or None)
+                legs or None)
     except ValueError:
         raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap', "
                          "'newton:k:gap:foot_gap', 'newton:k:gap:foot_gap:speculative_max' or "
@@ -163,12 +163,12 @@ def run(spec: str, args) -> dict:
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 
-    collision, interval, gap, foot_gap, speculative, feet = parse_spec(spec)
+    collision, interval, gap, foot_gap, speculative, legs = parse_spec(spec)
     terrain = generate_terrain(TerrainCfg(seed=0))
     env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
                         command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
                         collision=collision, collision_interval=interval, contact_gap=gap,
-                        foot_contact_gap=foot_gap, speculative_gap_max=speculative, leg_collider=feet)
+                        foot_contact_gap=foot_gap, speculative_gap_max=speculative, leg_collider=legs)
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived

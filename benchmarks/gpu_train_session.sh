@@ -3,9 +3,9 @@
 #   export PYTHONPATH=/tmp/site:$PWD; MINUTES=8 bash benchmarks/gpu_train_session.sh
 # 1. (unless SKIP_BENCH=1) the estimator update alone (unless EST_BENCH=0), a profile of one env step (4096 envs,
 #    default terrain, sensors) with training throughput (3 iterations), (CAPS=1:) stepping with solver caps 4 / 6,
-#    stepping runs (STEP_RUNS, default k1pipe k4 k4pipe: every substep with the feet through Newton's pipeline
-#    instead of the closed-form foot kernel (SimCfg.leg_collider), one collision pass per policy step with the
-#    default gaps (feet 0.035 m, the rest 0.005 m), the same with the feet through the pipeline; also k4gap005 (every
+#    stepping runs (STEP_RUNS, default k1pipe k4 k4pipe: every substep with the legs through Newton's pipeline
+#    instead of the closed-form leg kernel (SimCfg.leg_collider), one collision pass per policy step with the
+#    default gaps (feet 0.035 m, the rest 0.005 m), the same with the legs through the pipeline; also k4gap005 (every
 #    gap at 0.005 m), k4gap02 (every gap at 0.02 m), k4spec (speculative contacts), other (the other collision
 #    pipeline), k4noreduce), each with its physics split (--physics-breakdown:
 #    collision passes vs the rest, triangle pairs, the heaviest CUDA kernels) and stepping with the committed
@@ -90,7 +90,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # collision pass per policy step, SimCfg.collision_interval = 4: feet at a 0.035 m contact gap, the rest at 0.005 m), k4gap005 (every gap at 0.005 m,
   # as session 7 trained), k4gap02 (every gap at 0.02 m), k4spec (every gap at 0.005 m with Newton's speculative
   # contacts up to 0.03 m), k4noreduce (k4 without Newton's per-pair contact reduction); k1pipe / k4pipe: the feet
-  # through Newton's pipeline (SimCfg.leg_collider = "pipeline") at k = 1 / 4.
+  # and shanks through Newton's pipeline (SimCfg.leg_collider = "pipeline") at k = 1 / 4.
   for run in ${STEP_RUNS:-k1pipe k4 k4pipe}; do
     case $run in
       k1pipe) args=(--collision newton --leg-collider pipeline); name=collision_newton_pipeline_feet;;

@@ -234,7 +234,7 @@ def main(argv=None) -> int:
     p.add_argument("--speculative-gap-max", type=float, default=None,
                    help="Newton's speculative contacts, capped at this gap (m; SimCfg.speculative_gap_max)")
     p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="override SimCfg.leg_collider (the feet on the heightfield: closed-form kernel or Newton's GJK)")
+                   help="override SimCfg.leg_collider (feet and shanks on the heightfield: closed-form kernel or Newton's GJK)")
     p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
                    help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
     add_estimator_train_args(p)

@@ -47,7 +47,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--foot-contact-gap", type=float, default=None,
                    help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: SimCfg's)")
     p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="who collides the feet with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)")
+                   help="who collides the feet and shanks with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)")
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")
     p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")

@@ -70,8 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
                         "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)")
     p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="who collides the feet with the heightfield (SimCfg.leg_collider; default analytic: "
-                        "a closed-form kernel; pipeline: Newton's per-triangle GJK)")
+                   help="who collides the feet and shanks with the heightfield (SimCfg.leg_collider; default "
+                        "analytic: a closed-form kernel; pipeline: Newton's per-triangle GJK)")
     p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "

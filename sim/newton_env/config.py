@@ -71,11 +71,11 @@ class SimCfg:
     its contacts, whose separations the solver re-evaluates at the bodies' current poses (contacts that newly form
     in between are found at the next pass; the feet's wider contact gap covers their approach within it)."""
     leg_collider: str = "analytic"
-    """``collision="newton"`` on a heightfield terrain: who collides the foot spheres with it. "analytic"
-    (``sim/newton_env/foot_contacts.py``): a closed-form sphere-triangle kernel, one thread per foot, writing into
-    the pipeline's contact buffer after its pass; the foot-terrain pairs leave the pipeline's pair list. "pipeline":
-    Newton's per-triangle GJK / MPR, as for the other shapes (the feet are 69-85 % of its triangle pairs). Flat
-    ground (a plane) always uses the pipeline."""
+    """``collision="newton"`` on a heightfield terrain: who collides the legs (foot spheres, shank capsules) with it.
+    "analytic" (``sim/newton_env/leg_contacts.py``): a closed-form kernel writing into the pipeline's contact buffer
+    after its pass; the legs' terrain pairs leave the pipeline's pair list (H100, 4096 envs: stepping 136.9 k ->
+    404.4 k env-steps/s at ``collision_interval`` 1). "pipeline": Newton's per-triangle GJK / MPR, as for the other
+    shapes (the legs are 98 % of its triangle pairs). Flat ground (a plane) always uses the pipeline."""
     contact_reduction: bool = True
     """``collision="newton"``: reduce each shape pair's heightfield contacts (Newton's ``reduce_contacts``). Off,
     its collision pass is 40 % cheaper on the 2-core CPU (64 standing robots: 31.2 instead of 50.8 ms per policy
