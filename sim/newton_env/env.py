@@ -27,7 +27,7 @@ from sim.newton_env.pd_control import pd_torque_kernel
 from sim.newton_env.quaternion import quat_from_yaw
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
-from sim.newton_env.scene import build_model
+from sim.newton_env.scene import build_model, world_shape_index
 
 #: Bits of MuJoCo-Warp's per-world overflow mask that are iteration caps, not capacities (nothing is dropped).
 ITERATION_LIMIT_BITS = int(mujoco_warp.OverflowType.ITERATIONS) | int(mujoco_warp.OverflowType.LS_ITERATIONS)
@@ -120,10 +120,9 @@ class KiViEnv(VecEnv):
         else:
             pairs = {}
             if cfg.sim.leg_collider == "analytic" and self.terrain is not None:
-                # replicate() lays the worlds' shapes out one robot after the other (the terrain comes last)
-                local = np.asarray(self.layout.foot_shapes + self.layout.shank_shapes)
-                leg_shapes = (np.arange(cfg.sim.num_envs)[:, None] * self.layout.shapes_per_world + local).ravel()
-                self.leg_contacts = LegHeightfieldContacts(self.model, leg_shapes)
+                legs = self.layout.foot_shapes + self.layout.shank_shapes
+                self.leg_contacts = LegHeightfieldContacts(
+                    self.model, world_shape_index(self.layout, cfg.sim.num_envs, legs).ravel())
                 pairs = {"shape_pairs_filtered": self.leg_contacts.pipeline_shape_pairs()}
             self.collision_pipeline = newton.CollisionPipeline(
                 self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
@@ -262,8 +261,9 @@ class KiViEnv(VecEnv):
 
     # ------------------------------------------------------------------ physics
     def collide(self) -> None:
-        """One pass of Newton's collision pipeline into ``self.contacts`` at the current state (``collision="newton"``
-        only); with speculative contacts it looks ahead over the ``collision_interval`` substeps to the next pass."""
+        """One collision pass into ``self.contacts`` at the current state (``collision="newton"`` only): Newton's
+        pipeline, then the closed-form leg contacts (``SimCfg.leg_collider = "analytic"``); with speculative contacts
+        the pipeline looks ahead over the ``collision_interval`` substeps to the next pass."""
         sim = self.cfg.sim
         horizon = {} if sim.speculative_gap_max is None else {"dt": sim.physics_dt * sim.collision_interval}
         self.collision_pipeline.collide(self.state, self.contacts, **horizon)

@@ -133,30 +133,30 @@ def closest_points_segment_segment(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp
 
 
 @wp.func
-def inside_triangle(x: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> int:
-    """1 where ``x`` projected on the plane of triangle ``abc`` lies inside it."""
-    w = barycentric(x, a, b, c)
+def inside(w: wp.vec3) -> int:
+    """1 where barycentric coordinates ``w`` lie inside their triangle."""
     if w[0] >= 0.0 and w[1] >= 0.0 and w[2] >= 0.0:
         return 1
     return 0
 
 
 @wp.func
-def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3,
-                                      n: wp.vec3) -> wp.vec3:
-    """The point of segment ``p q`` closest to triangle ``abc`` (unit normal ``n``): where it pierces the triangle,
-    else the closest of its ends over the face (projection inside) and of its closest points to the three edges."""
+def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, bp: wp.vec3, bq: wp.vec3, a: wp.vec3, b: wp.vec3,
+                                      c: wp.vec3, n: wp.vec3) -> wp.vec3:
+    """The point of segment ``p q`` (barycentric coordinates ``bp``, ``bq`` of its ends, affine along it) closest to
+    triangle ``abc`` (unit normal ``n``): where it pierces the triangle, else the closest of its ends over the face
+    (projection inside) and of its closest points to the three edges."""
     sp = wp.dot(p - a, n)
     sq = wp.dot(q - a, n)
     if sp * sq < 0.0:
-        x = p + (q - p) * (sp / (sp - sq))
-        if inside_triangle(x, a, b, c) == 1:
-            return x
+        t = sp / (sp - sq)
+        if inside(bp + (bq - bp) * t) == 1:
+            return p + (q - p) * t
     best = p
     best_d = float(1.0e30)
-    if inside_triangle(p, a, b, c) == 1:
+    if inside(bp) == 1:
         best_d = wp.abs(sp)
-    if inside_triangle(q, a, b, c) == 1 and wp.abs(sq) < best_d:
+    if inside(bq) == 1 and wp.abs(sq) < best_d:
         best = q
         best_d = wp.abs(sq)
     for e in range(3):
@@ -189,11 +189,10 @@ def distance_to_segment_xy(x: wp.vec3, p: wp.vec3, q: wp.vec3) -> float:
 
 
 @wp.func
-def deepest_segment_point_in_prism(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3):
-    """(point, found) of segment ``p q`` inside triangle ``abc``'s prism (its projection on the plane inside the
-    triangle) that lies deepest along ``-n``; ``found`` 0 where no part of the segment projects into the triangle."""
-    bp = barycentric(p, a, b, c)
-    bq = barycentric(q, a, b, c)
+def deepest_segment_point_in_prism(p: wp.vec3, q: wp.vec3, bp: wp.vec3, bq: wp.vec3, n: wp.vec3):
+    """(point, found) of segment ``p q`` (barycentric coordinates ``bp``, ``bq`` of its ends in a triangle of unit
+    normal ``n``) inside the triangle's prism (its projection on the plane inside the triangle) that lies deepest
+    along ``-n``; ``found`` 0 where no part of the segment projects into the triangle."""
     t0 = float(0.0)
     t1 = float(1.0)
     for k in range(3):  # clip t in [0, 1] to bary_k(t) = bp_k + t (bq_k - bp_k) >= 0
@@ -215,11 +214,11 @@ def deepest_segment_point_in_prism(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec
 
 
 @wp.func
-def sphere_triangle_contact(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, d: wp.vec3):
+def sphere_triangle_contact(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, d: wp.vec3, n: wp.vec3):
     """(separation m, unit normal terrain -> sphere, terrain point, face) of a sphere and one heightfield triangle
-    prism; ``face`` 1 where the terrain point lies inside the triangle (normal = the triangle's), 0 on an edge or a
-    vertex; separation ``_NO_CONTACT`` where the triangle gives none (see the module docstring)."""
-    n = wp.normalize(wp.cross(b - a, d - a))
+    prism (unit upward normal ``n``); ``face`` 1 where the terrain point lies inside the triangle (normal = the
+    triangle's), 0 on an edge or a vertex; separation ``_NO_CONTACT`` where the triangle gives none (see the module
+    docstring)."""
     s = wp.dot(c - a, n)
     q = closest_point_on_triangle(c, a, b, d)
     proj = c - s * n  # projection of the centre on the triangle's plane
@@ -237,14 +236,6 @@ def sphere_triangle_contact(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, d
     return _NO_CONTACT, n, q, 0
 
 
-@wp.func
-def heightfield_vertex(elevation: wp.array[wp.float32], offset: int, ncol: int, row: int, col: int,
-                       hx: float, hy: float, dx: float, dy: float, min_z: float, z_range: float) -> wp.vec3:
-    """Grid vertex (row along y, col along x) in the heightfield's frame, Newton's layout and elevation scaling."""
-    z = min_z + elevation[offset + row * ncol + col] * z_range
-    return wp.vec3(-hx + float(col) * dx, -hy + float(row) * dy, z)
-
-
 @wp.struct
 class Heightfield:
     """The terrain heightfield shape, Newton's layout (``newton/_src/utils/heightfield.py``)."""
@@ -258,6 +249,14 @@ class Heightfield:
     min_z: float
     max_z: float
     xform: wp.transform  # heightfield frame -> world
+
+
+@wp.func
+def heightfield_vertex(hf: Heightfield, row: int, col: int, dx: float, dy: float) -> wp.vec3:
+    """Grid vertex (row along y, col along x, spacing ``dx``, ``dy``) in the heightfield's frame, Newton's layout
+    and elevation scaling."""
+    z = hf.min_z + hf.elevation[hf.offset + row * hf.ncol + col] * (hf.max_z - hf.min_z)
+    return wp.vec3(-hf.hx + float(col) * dx, -hf.hy + float(row) * dy, z)
 
 
 @wp.struct
@@ -315,7 +314,6 @@ def contact_pass(hf: Heightfield, kind: int, end_a: wp.vec3, end_b: wp.vec3, rad
     reach = radius + margin_t + gap
     dx = 2.0 * hf.hx / float(hf.ncol - 1)
     dy = 2.0 * hf.hy / float(hf.nrow - 1)
-    z_range = hf.max_z - hf.min_z
     lo = end_a
     hi = end_a
     if kind == _END_B:
@@ -330,14 +328,10 @@ def contact_pass(hf: Heightfield, kind: int, end_a: wp.vec3, end_b: wp.vec3, rad
     row1 = wp.min(int(wp.floor((hi[1] + reach + hf.hy) / dy)), hf.nrow - 2)
     for row in range(row0, row1 + 1):
         for col in range(col0, col1 + 1):
-            p00 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col, hf.hx, hf.hy, dx, dy, hf.min_z,
-                                     z_range)
-            p10 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row, col + 1, hf.hx, hf.hy, dx, dy, hf.min_z,
-                                     z_range)
-            p01 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col, hf.hx, hf.hy, dx, dy, hf.min_z,
-                                     z_range)
-            p11 = heightfield_vertex(hf.elevation, hf.offset, hf.ncol, row + 1, col + 1, hf.hx, hf.hy, dx, dy,
-                                     hf.min_z, z_range)
+            p00 = heightfield_vertex(hf, row, col, dx, dy)
+            p10 = heightfield_vertex(hf, row, col + 1, dx, dy)
+            p01 = heightfield_vertex(hf, row + 1, col, dx, dy)
+            p11 = heightfield_vertex(hf, row + 1, col + 1, dx, dy)
             # cells wholly lower than reach below the core, or (a capsule's middle) farther than reach from its
             # segment across: no contact
             if lo[2] - reach > wp.max(wp.max(p00[2], p10[2]), wp.max(p01[2], p11[2])):
@@ -351,17 +345,19 @@ def contact_pass(hf: Heightfield, kind: int, end_a: wp.vec3, end_b: wp.vec3, rad
                 if t == 0:
                     v1 = p10
                     v2 = p11
+                n_t = wp.normalize(wp.cross(v1 - p00, v2 - p00))
                 core = end_a
                 if kind == _END_B:
                     core = end_b
                 elif kind == _MIDDLE:
                     # inside the triangle's prism below its plane: the deepest such point (a penetration depth
                     # along n), else the segment's point closest to the triangle
-                    n_t = wp.normalize(wp.cross(v1 - p00, v2 - p00))
-                    core, inside = deepest_segment_point_in_prism(end_a, end_b, p00, v1, v2, n_t)
-                    if inside == 0 or wp.dot(core - p00, n_t) >= 0.0:
-                        core = segment_point_closest_to_triangle(end_a, end_b, p00, v1, v2, n_t)
-                sep, nrm, q, face = sphere_triangle_contact(core, radius, p00, v1, v2)
+                    ba = barycentric(end_a, p00, v1, v2)
+                    bb = barycentric(end_b, p00, v1, v2)
+                    core, found = deepest_segment_point_in_prism(end_a, end_b, ba, bb, n_t)
+                    if found == 0 or wp.dot(core - p00, n_t) >= 0.0:
+                        core = segment_point_closest_to_triangle(end_a, end_b, ba, bb, p00, v1, v2, n_t)
+                sep, nrm, q, face = sphere_triangle_contact(core, radius, p00, v1, v2, n_t)
                 sep = sep - margin_t
                 ok = sep < gap and sep < best
                 if k > 0 and face == 0:  # beyond the closest: face contacts only

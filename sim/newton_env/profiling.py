@@ -9,8 +9,6 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-import numpy as np
-
 from sim.runtime import synchronize
 
 
@@ -53,17 +51,18 @@ class StepProfiler:
         return "\n".join(lines)
 
 
-def capture_collision_passes(env):
+def capture_collision_passes(env, collide=None):
     """A Warp graph of one policy step's Newton collision passes (``decimation / collision_interval`` of them) at
-    whatever state it is launched on; None with MuJoCo-Warp's own collisions. Launching it rewrites the contacts of
-    the last pass, which the next step's first substep replaces."""
+    whatever state it is launched on; None with MuJoCo-Warp's own collisions. ``collide``: what one pass runs
+    (default ``env.collide``). Launching it rewrites the contacts of the last pass, which the next step's first
+    substep replaces."""
     import warp as wp
 
     if env.collision_pipeline is None:
         return None
     with wp.ScopedDevice(env.wp_device), wp.ScopedCapture(device=env.wp_device) as capture:
         for _ in range(env.cfg.sim.decimation // env.cfg.sim.collision_interval):
-            env.collide()
+            (collide or env.collide)()
     return capture.graph
 
 
@@ -118,10 +117,11 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
         if collision_graph is not None:
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(collision_graph)), 4)
         if env.leg_contacts is not None:  # the closed-form leg contacts' share of those passes
-            with wp.ScopedCapture(device=env.wp_device) as capture:
-                for _ in range(env.cfg.sim.decimation // env.cfg.sim.collision_interval):
-                    env.leg_contacts.launch(env.state, env.contacts)
-            leg_graph = capture.graph
+            def leg_pass() -> None:  # from an empty buffer, as after the pipeline's pass (no append past capacity)
+                env.contacts.rigid_contact_count.zero_()
+                env.leg_contacts.launch(env.state, env.contacts)
+
+            leg_graph = capture_collision_passes(env, leg_pass)
             out["leg_contacts_ms"] = round(timed(lambda: wp.capture_launch(leg_graph)), 4)
         pair_buffer = triangle_pair_buffer(env)
         if pair_buffer is not None:

@@ -112,5 +112,11 @@ def world_body_index(layout: SceneLayout, num_envs: int, local: tuple[int, ...])
     return np.arange(num_envs)[:, None] * layout.bodies_per_world + np.asarray(local)[None, :]
 
 
+def world_shape_index(layout: SceneLayout, num_envs: int, local: tuple[int, ...]) -> np.ndarray:
+    """Global shape indices ``(num_envs, len(local))`` of local shape indices in every world (``replicate()`` lays
+    the robots' shapes out world after world; the terrain comes after them)."""
+    return np.arange(num_envs)[:, None] * layout.shapes_per_world + np.asarray(local)[None, :]
+
+
 def wp_device(cfg: EnvCfg) -> wp.context.Device:
     return wp.get_device(cfg.sim.device)
