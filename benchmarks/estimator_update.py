@@ -1,19 +1,21 @@
 """Cost of one estimator update (truncated BPTT over the rollout segments) on synthetic rollout data.
 
     python benchmarks/estimator_update.py [--device cuda] [--num-envs 4096] [--epochs 5] [--mini-batches 2]
-        [--compile-step] [--compile-sequence] [--bf16]
+        [--compile-step] [--compile-sequence] [--bf16] [--cuda-graph]
 
 The kivi estimator at the env's dimensions (45-d o_t, 10-step history, 2 x 48 x 64 depth, 187-point height scan,
 4 x 9 foot scan), a 24-step rollout whose depth changes every 5 steps (10 Hz depth, 50 Hz policy), timed
 ``EstimatorTrainer.update`` (after one warm-up update) with the distinct-frame CNN encoding and, for comparison,
 with the CNN over every step's frames, (``--compile-step``) with the ``torch.compile``-d transformer step,
-(``--compile-sequence``) with the whole segment after the CNN compiled as one graph and (``--bf16``) under bfloat16
-autocast. One JSON object to stdout and ``--out``.
+(``--compile-sequence``) with the whole segment after the CNN compiled as one graph, (``--bf16``) under bfloat16
+autocast and (``--cuda-graph``) with every gradient step one captured CUDA graph (``EstimatorTrainCfg.cuda_graph``; with
+``--bf16`` also under bfloat16). One JSON object to stdout and ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import os
 import sys
@@ -90,6 +92,8 @@ def main(argv=None) -> int:
     p.add_argument("--bf16", action="store_true",
                    help="also time the update with EstimatorTrainCfg.precision='bfloat16' (with --compile-step: "
                         "also compiled + bfloat16)")
+    p.add_argument("--cuda-graph", action="store_true",
+                   help="also time the update with EstimatorTrainCfg.cuda_graph (the capture is in the warm-up)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     n = args.num_envs or (4096 if args.device.startswith("cuda") else 64)
@@ -123,6 +127,20 @@ def main(argv=None) -> int:
             variant("compiled_bf16", compile_scope="step", precision="bfloat16")
     if args.compile_sequence:
         variant("compiled_sequence", compile_scope="sequence")
+    if args.cuda_graph:
+        # Same training from the same start and seeds: the captured step against the eager one (total loss of
+        # 3 updates: the first holds the eager warm-up steps and the capture, the others only replays).
+        for key, changes in (("eager", {}), ("cuda_graph", {"cuda_graph": True})):
+            trainer = EstimatorTrainer(copy.deepcopy(est), dataclasses.replace(cfg, **changes))
+            totals = []
+            for u in range(3):
+                torch.manual_seed(u)
+                torch.cuda.manual_seed_all(u)
+                totals.append(trainer.update(ro)["total"])
+            result[f"total_loss_3_updates_{key}"] = totals
+        variant("cuda_graph", cuda_graph=True)
+        if args.bf16:
+            variant("cuda_graph_bf16", cuda_graph=True, precision="bfloat16")
     grad_steps = args.epochs * args.mini_batches
     result["grad_step_s"] = result["update_s"] / grad_steps
     result["speedup_vs_every_frame"] = result["update_every_frame_s"] / result["update_s"]

@@ -33,6 +33,8 @@ est=(--estimator-epochs "${EST_EPOCHS:-5}" --estimator-mini-batches "${EST_MINI_
 case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) est+=(--estimator-compile sequence);; esac
 # EST_BF16=1: the estimator update's forward pass under bfloat16 autocast (EstimatorTrainCfg.precision).
 [ "${EST_BF16:-0}" = 1 ] && est+=(--estimator-bf16)
+# EST_GRAPH=1: every estimator gradient step one captured CUDA graph (EstimatorTrainCfg.cuda_graph; not with EST_COMPILE).
+[ "${EST_GRAPH:-0}" = 1 ] && est+=(--estimator-cuda-graph)
 # EST_OVERLAP=1 (or =plain): the estimator update in the background during the next rollout
 # (EstimatorTrainCfg.overlap; session 6: +7 % in training); EST_OVERLAP=priority: with the rollout on a
 # highest-priority CUDA stream (EstimatorTrainCfg.overlap_priority).
@@ -66,13 +68,17 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # The estimator update alone (no env, about a minute): distinct-frame CNN vs every frame vs compiled step
   # (EST_BENCH_SEQUENCE=1: also the compiled segment, +2.5 min of compilation; EST_BENCH_BF16=1: also bf16).
   # Copied to $OUT at once, so a call cut short later keeps it.
+  # EST_BENCH_GRAPH=1: also the captured CUDA-graph step (and its losses against eager); EST_BENCH_COMPILE=0: without
+  # the compiled step (24 s of compilation).
   extra=(); [ "${EST_BENCH_BF16:-0}" = 1 ] && extra=(--bf16)
   [ "${EST_BENCH_SEQUENCE:-0}" = 1 ] && extra+=(--compile-sequence)
+  [ "${EST_BENCH_GRAPH:-0}" = 1 ] && extra+=(--cuda-graph)
+  [ "${EST_BENCH_COMPILE:-1}" = 1 ] && extra+=(--compile-step)
   # EST_BENCH=0 skips it (measured in sessions 3-5; the training iterations below time the update too).
   [ "${EST_BENCH:-1}" = 0 ] && EST_BENCH_MINI_BATCHES=""
   for mb in ${EST_BENCH_MINI_BATCHES-1}; do
     timeout 240 python3 benchmarks/estimator_update.py --device cuda --num-envs 4096 --epochs "${EST_EPOCHS:-5}" \
-      --mini-batches $mb --compile-step ${extra[@]+"${extra[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
+      --mini-batches $mb ${extra[@]+"${extra[@]}"} >> $b/estimator_update.jsonl 2>> $b/bench.log
   done
   [ -s $b/estimator_update.jsonl ] && cat $b/estimator_update.jsonl && cp $b/estimator_update.jsonl "$out/"
   timeout 300 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 100 --terrain default --sensors on \

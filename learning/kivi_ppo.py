@@ -162,7 +162,7 @@ class KiViPPO(PPO):
         if self.overlap is not None:
             self.overlap.load_from_acting()
         if load_cfg is None or load_cfg.get("optimizer"):
-            self.est_trainer.optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
+            self.est_trainer.load_optimizer_state(loaded_dict["estimator_optimizer_state_dict"])
         if load_iteration:
             self.completed_iterations = int(loaded_dict.get("completed_iterations", loaded_dict["iter"]))
         return load_iteration

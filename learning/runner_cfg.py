@@ -123,7 +123,8 @@ ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_m
 def add_estimator_train_args(parser) -> None:
     """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values),
     ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``), ``--estimator-bf16``
-    (``EstimatorTrainCfg.precision = "bfloat16"``) and ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``)."""
+    (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``) and
+    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``)."""
     parser.add_argument("--estimator-epochs", type=int, default=None,
                         help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
     parser.add_argument("--estimator-mini-batches", type=int, default=None,
@@ -134,6 +135,9 @@ def add_estimator_train_args(parser) -> None:
     parser.add_argument("--estimator-bf16", action="store_true",
                         help="run the estimator update's forward pass under bfloat16 autocast "
                              "(EstimatorTrainCfg.precision; parameters and loss stay float32)")
+    parser.add_argument("--estimator-cuda-graph", action="store_true",
+                        help="run each estimator gradient step through static buffers as one captured CUDA graph "
+                             "(EstimatorTrainCfg.cuda_graph; one process, not with --estimator-compile)")
     parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
                              "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
@@ -158,6 +162,8 @@ def estimator_train_overrides(args) -> dict:
         out["compile_scope"] = args.estimator_compile
     if getattr(args, "estimator_bf16", False):
         out["precision"] = "bfloat16"
+    if getattr(args, "estimator_cuda_graph", False):
+        out["cuda_graph"] = True
     if getattr(args, "estimator_overlap", None):
         out["overlap"] = True
         out["overlap_priority"] = args.estimator_overlap == "priority"

@@ -177,6 +177,7 @@ def time_training(env, args) -> dict:
             "estimator_overlap": overlap is not None,
             "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
             "per_step_nan_check": args.per_step_nan_check,
+            "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 

@@ -81,6 +81,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.distributed and args.estimator_overlap:
         raise SystemExit("train.py: --estimator-overlap runs in one process only; drop it or --distributed")
+    if args.distributed and args.estimator_cuda_graph:
+        raise SystemExit("train.py: --estimator-cuda-graph runs in one process only; drop it or --distributed")
     return args
 
 

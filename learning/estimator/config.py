@@ -142,6 +142,11 @@ class EstimatorTrainCfg:
     """Compute dtype of the update's forward pass: "float32" or "bfloat16" (``torch.autocast``: matmuls,
     convolutions and attention in bfloat16; parameters, gradients, Adam state and the loss stay float32, so no loss
     scaling is needed). The rollout's inference path stays float32."""
+    cuda_graph: bool = False
+    """Run each gradient step (forward over the segments, loss, backward, clipping, Adam) through static buffers
+    and, on CUDA, as one captured CUDA graph (:class:`learning.estimator.graphed_step.GraphedGradStep`): the
+    eager step is bound by thousands of small kernel launches. Single process; not with ``compile_scope``. On a
+    CPU device the same static-buffer step runs eagerly."""
     overlap: bool = False
     """Run the update in the background while the env collects the next rollout
     (:class:`learning.estimator.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
@@ -162,9 +167,12 @@ class EstimatorTrainCfg:
                              f"got '{self.compile_scope}'")
         if self.precision not in PRECISIONS:
             raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
-        for name in ("overlap", "overlap_priority"):
+        for name in ("cuda_graph", "overlap", "overlap_priority"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EstimatorTrainCfg.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.cuda_graph and self.compile_scope != "none":
+            raise ValueError("EstimatorTrainCfg.cuda_graph and compile_scope are exclusive (got compile_scope="
+                             f"'{self.compile_scope}')")
         for name in ("num_learning_epochs", "num_mini_batches"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -11,23 +11,38 @@ from learning.estimator.kinesthetic import KinestheticModule
 from learning.estimator.visuospatial import VisuospatialModule
 
 
-def distinct_frame_sources(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where a segment's depth input repeats the previous step's.
-
-    Args:
-        depth: ``(T, B, C, H, W)``.
-
-    Returns:
-        ``(distinct (K,), source (T * B,))`` flat ``t * B + b`` indices: the K steps whose frames differ from the
-        step before (every env's step 0 counts as new), and for every step the distinct step it repeats.
-    """
+def new_frame_mask(depth: torch.Tensor) -> torch.Tensor:
+    """``(T, B)`` bool: where a segment's depth input ``(T, B, C, H, W)`` differs from the step before (every env's
+    step 0 counts as new)."""
     T, B = depth.shape[:2]
     new = torch.ones(T, B, dtype=torch.bool, device=depth.device)
     new[1:] = (depth[1:] != depth[:-1]).flatten(2).any(dim=2)
-    steps = torch.arange(T, device=depth.device).view(T, 1).expand(T, B)
+    return new
+
+
+def frame_sources(new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``new (T, B)`` (:func:`new_frame_mask`) -> ``(distinct (K,), source (T * B,))`` flat ``t * B + b`` indices:
+    the K steps whose frames are new, and for every step the distinct step it repeats."""
+    T, B = new.shape
+    steps = torch.arange(T, device=new.device).view(T, 1).expand(T, B)
     last_new = torch.where(new, steps, 0).cummax(dim=0).values  # latest t' <= t whose frame was new
-    source = (last_new * B + torch.arange(B, device=depth.device)).flatten()
+    source = (last_new * B + torch.arange(B, device=new.device)).flatten()
     return new.flatten().nonzero().squeeze(1), source
+
+
+def distinct_frame_sources(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where a segment's depth input ``(T, B, C, H, W)`` repeats the previous step's: :func:`frame_sources` of
+    :func:`new_frame_mask`."""
+    return frame_sources(new_frame_mask(depth))
+
+
+def distinct_frame_index(new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``new (T, B)`` -> ``(distinct (K,), index (T * B,))``: the flat steps whose frames are new, and for every step
+    the row of its frame among those K (``encoded[index]`` spreads K encoded frames over the T * B steps)."""
+    distinct, source = frame_sources(new)
+    position = torch.empty(new.numel(), dtype=torch.long, device=new.device)
+    position[distinct] = torch.arange(distinct.numel(), device=new.device)
+    return distinct, position[source]
 
 
 def encode_distinct_frames(encoder: nn.Module, depth: torch.Tensor) -> torch.Tensor:
@@ -37,11 +52,8 @@ def encode_distinct_frames(encoder: nn.Module, depth: torch.Tensor) -> torch.Ten
     at 10 Hz depth and a 50 Hz policy it runs the CNN on about a fifth of the frames.
     """
     T, B = depth.shape[:2]
-    distinct, source = distinct_frame_sources(depth)
-    encoded = encoder(depth.reshape(T * B, *depth.shape[2:])[distinct])
-    position = torch.empty(T * B, dtype=torch.long, device=depth.device)
-    position[distinct] = torch.arange(distinct.numel(), device=depth.device)
-    return encoded[position[source]]
+    distinct, index = distinct_frame_index(new_frame_mask(depth))
+    return encoder(depth.reshape(T * B, *depth.shape[2:])[distinct])[index]
 
 
 class Estimator(nn.Module):

@@ -7,6 +7,7 @@ import torch.nn as nn
 
 from learning.estimator.config import PRECISIONS, EstimatorTrainCfg
 from learning.estimator.estimator import Estimator
+from learning.estimator.graphed_step import GraphedGradStep
 from learning.estimator.losses import estimator_loss
 from learning.estimator.rollout import EstimatorRollout
 
@@ -16,7 +17,8 @@ class EstimatorTrainer:
 
     Each mini-batch is a set of envs; the estimator is re-run over their full ``T``-step segments from the stored
     segment-start state, resetting the state where an episode ended, so a loss at step t+1 back-propagates into the
-    memory written at step t (truncated at the segment start).
+    memory written at step t (truncated at the segment start). With ``cfg.cuda_graph`` every gradient step runs
+    through :class:`learning.estimator.graphed_step.GraphedGradStep` (static buffers, one captured CUDA graph).
     """
 
     def __init__(self, estimator: Estimator, cfg: EstimatorTrainCfg, world_size: int = 1,
@@ -25,7 +27,12 @@ class EstimatorTrainer:
         self.cfg = cfg
         self.world_size = world_size
         self.grad_reduce_bucket_mb = grad_reduce_bucket_mb
-        self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate)
+        if cfg.cuda_graph and world_size > 1:
+            raise ValueError("EstimatorTrainCfg.cuda_graph needs a single process (the gradient all-reduce of "
+                             "several processes is not captured)")
+        self.capturable = cfg.cuda_graph and next(estimator.parameters()).device.type == "cuda"
+        self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate, capturable=self.capturable)
+        self.graphed: GraphedGradStep | None = None
         vs = estimator.visuospatial
         recurrent = vs is not None and vs.state_shape is not None
         self.step_fn = torch.compile(vs.step) if cfg.compile_scope == "step" and recurrent else None
@@ -52,25 +59,50 @@ class EstimatorTrainer:
         num_mb = max(1, min(self.cfg.num_mini_batches, n))
         mb = n // num_mb
         device = rollout.history.device
+        if self.cfg.cuda_graph:
+            g = self.graphed
+            if g is None or (g.T, g.N, g.B) != (rollout.num_steps, n, mb):
+                self.graphed = g = GraphedGradStep(self, rollout, mb)
+            g.begin_update(rollout)
         sums: dict[str, torch.Tensor] = {}
         count = 0
         for _ in range(self.cfg.num_learning_epochs):
             perm = torch.randperm(n, device=device)
             for i in range(num_mb):
-                total, terms = self.loss_on(rollout.mini_batch(perm[i * mb : (i + 1) * mb]))
-                self.optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                if self.world_size > 1:
-                    from rsl_rl.utils import reduce_gradients_in_buckets
-
-                    reduce_gradients_in_buckets(self.estimator.parameters(), self.world_size,
-                                                self.grad_reduce_bucket_mb)
-                nn.utils.clip_grad_norm_(self.estimator.parameters(), self.cfg.max_grad_norm)
-                self.optimizer.step()
-                # Leave no stale gradients behind (PPO's grad-norm clipping iterates over the actor's parameters).
-                self.optimizer.zero_grad(set_to_none=True)
-                terms["total"] = total.detach()
+                terms = self.grad_step(rollout, perm[i * mb : (i + 1) * mb])
                 for k, v in terms.items():
-                    sums[k] = sums.get(k, 0.0) + v.detach()
+                    sums[k] = sums.get(k, 0.0) + v
                 count += 1
         return {k: float(v) / count for k, v in sums.items()}
+
+    def grad_step(self, rollout: EstimatorRollout, env_ids: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One gradient step on the segments of ``env_ids (B,)``; returns the loss terms (detached, ``total`` too)."""
+        if self.graphed is not None:
+            return self.graphed.run(rollout, env_ids)
+        total, terms = self.loss_on(rollout.mini_batch(env_ids))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.world_size > 1:
+            from rsl_rl.utils import reduce_gradients_in_buckets
+
+            reduce_gradients_in_buckets(self.estimator.parameters(), self.world_size, self.grad_reduce_bucket_mb)
+        nn.utils.clip_grad_norm_(self.estimator.parameters(), self.cfg.max_grad_norm)
+        self.optimizer.step()
+        # Leave no stale gradients behind (PPO's grad-norm clipping iterates over the actor's parameters).
+        self.optimizer.zero_grad(set_to_none=True)
+        terms["total"] = total
+        return {k: v.detach() for k, v in terms.items()}
+
+    def load_optimizer_state(self, state_dict: dict) -> None:
+        """Load a saved estimator optimizer state (from either kind of trainer: eager or ``cuda_graph``).
+
+        Adam's ``capturable`` flag follows this trainer, not the checkpoint, and a captured gradient step is
+        dropped (it refers to the replaced state tensors; the next update captures it again)."""
+        self.optimizer.load_state_dict(state_dict)
+        for group in self.optimizer.param_groups:
+            group["capturable"] = self.capturable
+            for p in group["params"]:
+                st = self.optimizer.state.get(p)
+                if st and "step" in st:  # capturable: a float32 tensor on the parameter's device; else on the CPU
+                    st["step"] = st["step"].to(device=p.device if self.capturable else "cpu", dtype=torch.float32)
+        self.graphed = None
