@@ -127,12 +127,16 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   # ran in session 7).
   # A mode may end in @k: the same with one Newton collision pass every k substeps (--collision-interval k),
   # e.g. plain@4 (bench_train_plain_k4.json).
+  # A mode may also end in +graph (before any @k): the same with the estimator's CUDA-graph step
+  # (--estimator-cuda-graph), e.g. priority+graph (bench_train_priority_graph.json).
   for spec in ${TRAIN_MODES:-priority priority@4}; do
-    mode=${spec%@*}; name=$mode; ki=()
-    [ "$spec" != "$mode" ] && ki=(--collision-interval "${spec#*@}") && name=${mode}_k${spec#*@}
+    mode=${spec%@*}; ki=(); gr=(); graph_name=""
+    case $mode in *+graph) mode=${mode%+graph}; gr=(--estimator-cuda-graph); graph_name=_graph;; esac
+    name=$mode$graph_name
+    [ "$spec" != "${spec%@*}" ] && ki=(--collision-interval "${spec#*@}") && name=${name}_k${spec#*@}
     case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
+      --train-iterations 5 "${sync_est[@]}" ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
       --out $b/bench_train_$name.json >> $b/bench.log 2>&1
     echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$name.json; cp $b/bench_train_$name.json "$out/" 2>/dev/null
   done
