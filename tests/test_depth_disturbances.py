@@ -142,3 +142,45 @@ def test_presets_and_validation():
         DepthDisturbanceCfg(noise=0.1)
     with pytest.raises(ValueError, match="depth"):
         apply_disturbances(torch.ones(4, 4), tr)
+
+
+def test_draws_follow_the_generator_and_per_env_probabilities():
+    cfg = DepthDisturbanceCfg.train()
+    a, b, c = base_depth(), base_depth(), base_depth()
+    apply_disturbances(a, cfg, gen(5))
+    apply_disturbances(b, cfg, gen(5))
+    apply_disturbances(c, cfg, gen(6))
+    assert torch.equal(a, b), "same generator state, same disturbances"
+    assert not torch.equal(a, c)
+    # per-env flags: occlusion at prob 0.3 over 4000 envs (a patch of fill 0 marks an occluded env)
+    d = torch.ones(4000, 8, 8)
+    apply_disturbances(d, DepthDisturbanceCfg(occlusion=OcclusionCfg(prob=0.3, num_patches=1, max_size=0.5)), gen())
+    assert abs((d == 0.0).any(dim=(1, 2)).float().mean().item() - 0.3) < 0.03
+    # successive calls on one generator draw anew
+    g = gen()
+    e1, e2 = torch.ones(64, 8, 8), torch.ones(64, 8, 8)
+    apply_disturbances(e1, DepthDisturbanceCfg(noise=NoiseCfg(prob=1.0, std=0.1)), g)
+    apply_disturbances(e2, DepthDisturbanceCfg(noise=NoiseCfg(prob=1.0, std=0.1)), g)
+    assert not torch.equal(e1, e2)
+
+
+def test_order_noise_after_patches_and_block_last():
+    # A zero-fill patch then noise: the patch is noisy (noise comes after occlusion); dropout sets far, block wins.
+    d = torch.ones(200, 16, 16)
+    cfg = DepthDisturbanceCfg(occlusion=OcclusionCfg(prob=1.0, num_patches=1, max_size=0.5),
+                              noise=NoiseCfg(prob=1.0, std=0.01))
+    apply_disturbances(d, cfg, gen())
+    assert (d.abs() < 0.05).any() and not (d == 0.0).any()
+    d = torch.ones(10, 16, 16)
+    apply_disturbances(d, DepthDisturbanceCfg(dropout=DropoutCfg(prob=1.0, rate=0.5),
+                                              full_block=FullBlockCfg(prob=1.0, value="near")), gen(), 0.1, 2.0)
+    assert torch.all(d == 0.1)
+
+
+def test_bad_depth_input_is_named():
+    with pytest.raises(ValueError, match="contiguous float32"):
+        apply_disturbances(torch.ones(4, 8, 8, dtype=torch.float64), DepthDisturbanceCfg.train(), gen())
+    with pytest.raises(ValueError, match="not contiguous"):
+        apply_disturbances(torch.ones(4, 8, 8).transpose(1, 2), DepthDisturbanceCfg.train(), gen())
+    with pytest.raises(ValueError, match=r"\(N, H, W\)"):
+        apply_disturbances(torch.ones(8, 8), DepthDisturbanceCfg.train(), gen())

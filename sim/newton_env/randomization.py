@@ -99,26 +99,33 @@ class DomainRandomizer:
             dynamic_friction=torch.ones(n, device=device),
             delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
         )
+        # Per column of one (N, 31) uniform draw: payload, com shift (3), kp (12), kd (12), static and dynamic
+        # friction, delay (in substeps); low and span of each.
+        c = cfg
+        delay = (c.system_delay_s[0] / physics_dt, c.system_delay_s[1] / physics_dt)
+        ranges = [(c.payload_kg, 1), (c.com_shift_m, 3), (c.kp_factor, 12), (c.kd_factor, 12),
+                  (c.static_friction, 1), (c.dynamic_friction, 1), (delay, 1)]
+        self._widths = [w for _, w in ranges]
+        self._low = torch.tensor([lo for (lo, _), w in ranges for _ in range(w)], device=device)
+        self._span = torch.tensor([hi - lo for (lo, hi), w in ranges for _ in range(w)], device=device)
 
     def sample(self, mask: torch.Tensor) -> None:
-        """Resample every parameter of the envs where ``mask`` (bool (N,)) is set."""
+        """Resample every parameter of the envs where ``mask`` (bool (N,)) is set (one uniform draw for all)."""
         if not self.cfg.enabled:
             return
-        c, n, g, d = self.cfg, self.num_envs, self.generator, self.device
         p = self.params
         m1 = mask
         m2 = mask[:, None]
-        torch.where(m1, uniform(*c.payload_kg, (n,), g, d), p.payload, out=p.payload)
-        torch.where(m2, uniform(*c.com_shift_m, (n, 3), g, d), p.com_shift, out=p.com_shift)
-        torch.where(m2, uniform(*c.kp_factor, (n, 12), g, d), p.kp_factor, out=p.kp_factor)
-        torch.where(m2, uniform(*c.kd_factor, (n, 12), g, d), p.kd_factor, out=p.kd_factor)
-        sf = uniform(*c.static_friction, (n,), g, d)
-        df = uniform(*c.dynamic_friction, (n,), g, d)
-        torch.where(m1, sf, p.static_friction, out=p.static_friction)
-        torch.where(m1, df, p.dynamic_friction, out=p.dynamic_friction)
-        lo = c.system_delay_s[0] / self.physics_dt
-        hi = c.system_delay_s[1] / self.physics_dt
-        delay = torch.round(uniform(lo, hi, (n,), g, d)).clamp(0, self.max_delay).to(torch.int32)
+        u = torch.addcmul(self._low, self._span, torch.rand(self.num_envs, self._low.shape[0], generator=self.generator,
+                                                            device=self.device))
+        payload, com, kp, kd, sf, df, delay = u.split(self._widths, dim=1)
+        torch.where(m1, payload[:, 0], p.payload, out=p.payload)
+        torch.where(m2, com, p.com_shift, out=p.com_shift)
+        torch.where(m2, kp, p.kp_factor, out=p.kp_factor)
+        torch.where(m2, kd, p.kd_factor, out=p.kd_factor)
+        torch.where(m1, sf[:, 0], p.static_friction, out=p.static_friction)
+        torch.where(m1, df[:, 0], p.dynamic_friction, out=p.dynamic_friction)
+        delay = torch.round(delay[:, 0]).clamp(0, self.max_delay).to(torch.int32)
         torch.where(m1, delay, p.delay_substeps, out=p.delay_substeps)
 
     def applied_friction(self) -> torch.Tensor:

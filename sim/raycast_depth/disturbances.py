@@ -1,7 +1,7 @@
-"""Depth-image disturbances for training randomisation and evaluation (torch, on device, no host sync).
+"""Depth-image disturbances for training randomisation and evaluation (on device, no host sync).
 
 Every disturbance has a per-env probability ``prob`` (drawn per render) and a strength; strength 0 (or prob 0)
-is the identity. Image-space ones are applied by ``apply_disturbances``; camera shake (a pose perturbation, used
+is the identity. Image-space ones are applied by ``apply_disturbances`` (two Warp kernels); camera shake (a pose perturbation, used
 in the ray kernel) and latency (a delivery delay) are sampled by ``sample_shake_quat`` / ``sample_latency`` and
 used by ``DepthSensor``.
 """
@@ -12,6 +12,9 @@ import math
 from dataclasses import dataclass, field
 
 import torch
+import warp as wp
+
+from .depth_camera import warp_stream
 
 BLOCK_VALUES = ("near", "far")
 PATCH_FILLS = ("zero", "far")
@@ -199,6 +202,119 @@ def _env_mask(prob: float, n: int, device, generator) -> torch.Tensor:
     return torch.rand(n, device=device, generator=generator) < prob
 
 
+# Per-env draws of one render, a row of ``(N, 5 + 4 * (blades + patches))`` floats: the grass, occlusion, noise,
+# dropout and full-block flags (1 = active), then per blade (x0, width, top row, depth), then per patch (r0, c0,
+# height, width) in pixels.
+_GRASS = wp.constant(0)
+_OCCLUSION = wp.constant(1)
+_NOISE = wp.constant(2)
+_DROPOUT = wp.constant(3)
+_BLOCK = wp.constant(4)
+_FIRST_ITEM = wp.constant(5)
+
+
+@wp.func
+def _active(prob: float, state: wp.uint32) -> float:
+    """1.0 with probability ``prob`` (always at prob >= 1), else 0.0."""
+    u = wp.randf(state)
+    if prob >= 1.0 or u < prob:
+        return 1.0
+    return 0.0
+
+
+@wp.kernel
+def disturbance_draws_kernel(
+    seed: wp.array(dtype=wp.int32),
+    h: int,
+    w: int,
+    grass_prob: float,
+    num_blades: int,
+    max_width_px: int,
+    height_lo: float,
+    height_hi: float,
+    blade_depth_lo: float,
+    blade_depth_hi: float,
+    occlusion_prob: float,
+    num_patches: int,
+    max_size: float,
+    noise_prob: float,
+    dropout_prob: float,
+    block_prob: float,
+    draws: wp.array2d(dtype=float),
+):
+    """One thread per env: its flags, blades and patches for this render (``draws`` row layout above)."""
+    e = wp.tid()
+    state = wp.rand_init(seed[0], e)
+    draws[e, _GRASS] = _active(grass_prob, state)
+    draws[e, _OCCLUSION] = _active(occlusion_prob, state)
+    draws[e, _NOISE] = _active(noise_prob, state)
+    draws[e, _DROPOUT] = _active(dropout_prob, state)
+    draws[e, _BLOCK] = _active(block_prob, state)
+    k = int(_FIRST_ITEM)
+    for _b in range(num_blades):
+        draws[e, k + 0] = float(wp.min(int(wp.randf(state) * float(w)), w - 1))  # x0 in [0, w)
+        draws[e, k + 1] = float(1 + wp.min(int(wp.randf(state) * float(max_width_px)), max_width_px - 1))
+        frac = height_lo + (height_hi - height_lo) * wp.randf(state)
+        draws[e, k + 2] = wp.floor(float(h) * (1.0 - frac))  # top row
+        draws[e, k + 3] = blade_depth_lo + (blade_depth_hi - blade_depth_lo) * wp.randf(state)
+        k += 4
+    for _p in range(num_patches):
+        draws[e, k + 2] = float(int(1.0 + wp.randf(state) * max_size * float(h)))  # patch height, px
+        draws[e, k + 3] = float(int(1.0 + wp.randf(state) * max_size * float(w)))  # patch width, px
+        draws[e, k + 0] = float(int(wp.randf(state) * float(h)))  # r0
+        draws[e, k + 1] = float(int(wp.randf(state) * float(w)))  # c0
+        k += 4
+
+
+@wp.kernel
+def apply_disturbances_kernel(
+    seed: wp.array(dtype=wp.int32),
+    draws: wp.array2d(dtype=float),
+    num_blades: int,
+    num_patches: int,
+    patch_fill: float,
+    noise_std: float,
+    dropout_rate: float,
+    far: float,
+    block_value: float,
+    depth: wp.array3d(dtype=float),
+):
+    """One thread per pixel ``(env, row, col)``: tall grass, occlusion patches, noise, dropout, full block."""
+    e, r, c = wp.tid()
+    n = depth.shape[0]
+    h = depth.shape[1]
+    w = depth.shape[2]
+    d = float(depth[e, r, c])
+    k = int(_FIRST_ITEM)
+    if draws[e, _GRASS] > 0.0:  # per column: the nearest covering blade, from the highest top among them down
+        col_depth = float(1.0e30)
+        col_top = float(h)
+        for _b in range(num_blades):
+            x0 = draws[e, k + 0]
+            if float(c) >= x0 and float(c) < x0 + draws[e, k + 1]:
+                col_top = wp.min(col_top, draws[e, k + 2])
+                col_depth = wp.min(col_depth, draws[e, k + 3])
+            k += 4
+        if float(r) >= col_top:
+            d = wp.min(d, col_depth)
+    k = _FIRST_ITEM + 4 * num_blades
+    if draws[e, _OCCLUSION] > 0.0:
+        for _p in range(num_patches):
+            r0 = draws[e, k + 0]
+            c0 = draws[e, k + 1]
+            if float(r) >= r0 and float(r) < r0 + draws[e, k + 2] and float(c) >= c0 and float(c) < c0 + draws[e, k + 3]:
+                d = patch_fill
+            k += 4
+    state = wp.rand_init(seed[0], n + (e * h + r) * w + c)
+    if draws[e, _NOISE] > 0.0:
+        d += noise_std * wp.randn(state)
+    if draws[e, _DROPOUT] > 0.0 and wp.randf(state) < dropout_rate:
+        d = far
+    if draws[e, _BLOCK] > 0.0:
+        d = block_value
+    depth[e, r, c] = d
+
+
 def apply_disturbances(
     depth: torch.Tensor,
     cfg: DepthDisturbanceCfg,
@@ -211,62 +327,56 @@ def apply_disturbances(
 
     Order: tall grass, occlusion patches, Gaussian noise, dropout (-> far), full block. Values are not clipped
     (``preprocess_depth_torch`` clips). ``near_value`` (default ``near``) is the "blocked / too close" value.
+    Two Warp launches (per-env draws, then per pixel) whatever is enabled, seeded by one draw from ``generator``;
+    nothing runs when every disturbance is off.
     """
     if not isinstance(depth, torch.Tensor) or depth.dim() != 3:
         raise ValueError(f"depth must be a (N, H, W) tensor, got {getattr(depth, 'shape', type(depth))}")
     if not isinstance(cfg, DepthDisturbanceCfg):
         raise ValueError(f"cfg must be a DepthDisturbanceCfg, got {type(cfg).__name__}")
+    if depth.dtype != torch.float32 or not depth.is_contiguous():
+        raise ValueError(f"depth must be a contiguous float32 tensor, got {depth.dtype}"
+                         f"{'' if depth.is_contiguous() else ' (not contiguous)'}")
     n, h, w = depth.shape
-    dev = depth.device
-    g = generator
     near_value = near if near_value is None else near_value
-
-    tg = cfg.tall_grass
-    if tg.prob > 0.0 and tg.num_blades > 0:
-        s = tg.num_blades
-        cols = torch.arange(w, device=dev).view(1, 1, w)
-        x0 = torch.randint(0, w, (n, s, 1), device=dev, generator=g)
-        bw = torch.randint(1, tg.max_width_px + 1, (n, s, 1), device=dev, generator=g)
-        frac = tg.height_frac[0] + (tg.height_frac[1] - tg.height_frac[0]) * torch.rand(n, s, 1, device=dev, generator=g)
-        top = (h * (1.0 - frac)).floor()
-        bd = tg.depth_range[0] + (tg.depth_range[1] - tg.depth_range[0]) * torch.rand(n, s, 1, device=dev, generator=g)
-        cover = (cols >= x0) & (cols < x0 + bw) & _env_mask(tg.prob, n, dev, g).view(n, 1, 1)  # (n, s, w)
-        # per column: the nearest covering blade and the highest top among covering blades
-        col_depth = torch.where(cover, bd, float("inf")).amin(dim=1)  # (n, w)
-        col_top = torch.where(cover, top, float(h)).amin(dim=1)  # (n, w)
-        rows = torch.arange(h, device=dev, dtype=col_top.dtype).view(1, h, 1)
-        grass = rows >= col_top.view(n, 1, w)
-        torch.where(grass, torch.minimum(depth, col_depth.view(n, 1, w)), depth, out=depth)
-
-    oc = cfg.occlusion
-    if oc.prob > 0.0 and oc.num_patches > 0 and oc.max_size > 0.0:
-        fill = 0.0 if oc.fill == "zero" else far
-        active = _env_mask(oc.prob, n, dev, g).view(n, 1, 1)
-        rows = torch.arange(h, device=dev).view(1, h, 1)
-        cols = torch.arange(w, device=dev).view(1, 1, w)
-        for _ in range(oc.num_patches):
-            ph = (1.0 + torch.rand(n, 1, 1, device=dev, generator=g) * oc.max_size * h).long()
-            pw = (1.0 + torch.rand(n, 1, 1, device=dev, generator=g) * oc.max_size * w).long()
-            r0 = (torch.rand(n, 1, 1, device=dev, generator=g) * h).long()
-            c0 = (torch.rand(n, 1, 1, device=dev, generator=g) * w).long()
-            m = (rows >= r0) & (rows < r0 + ph) & (cols >= c0) & (cols < c0 + pw) & active
-            depth.masked_fill_(m, fill)
-
-    nz = cfg.noise
-    if nz.prob > 0.0 and nz.std > 0.0:
-        scale = nz.std * _env_mask(nz.prob, n, dev, g).to(depth.dtype).view(n, 1, 1)
-        depth.add_(torch.randn(depth.shape, device=dev, generator=g, dtype=depth.dtype) * scale)
-
-    do = cfg.dropout
-    if do.prob > 0.0 and do.rate > 0.0:
-        m = (torch.rand(depth.shape, device=dev, generator=g) < do.rate) & _env_mask(do.prob, n, dev, g).view(n, 1, 1)
-        depth.masked_fill_(m, far)
-
-    fb = cfg.full_block
-    if fb.prob > 0.0:
-        value = near_value if fb.value == "near" else far
-        depth.masked_fill_(_env_mask(fb.prob, n, dev, g).view(n, 1, 1), value)
+    tg, oc, nz, do, fb = cfg.tall_grass, cfg.occlusion, cfg.noise, cfg.dropout, cfg.full_block
+    blades = tg.num_blades if tg.prob > 0.0 else 0
+    patches = oc.num_patches if oc.prob > 0.0 and oc.max_size > 0.0 else 0
+    noise_prob = nz.prob if nz.std > 0.0 else 0.0
+    dropout_prob = do.prob if do.rate > 0.0 else 0.0
+    if n == 0 or not (blades or patches or noise_prob > 0.0 or dropout_prob > 0.0 or fb.prob > 0.0):
+        return depth
+    dev = depth.device
+    wp.init()  # (a no-op once Warp runs)
+    seed = torch.randint(0, 2**31 - 1, (1,), device=dev, generator=generator, dtype=torch.int32)
+    draws = torch.empty(n, _FIRST_ITEM + 4 * (blades + patches), device=dev)
+    wp_seed, wp_draws = wp.from_torch(seed), wp.from_torch(draws)
+    wp_dev, stream = wp.device_from_torch(dev), warp_stream(dev)
+    wp.launch(disturbance_draws_kernel, dim=n, device=wp_dev, stream=stream, inputs=[
+        wp_seed, h, w, tg.prob if blades else 0.0, blades, tg.max_width_px, tg.height_frac[0], tg.height_frac[1],
+        tg.depth_range[0], tg.depth_range[1], oc.prob if patches else 0.0, patches, oc.max_size, noise_prob,
+        dropout_prob, fb.prob, wp_draws])
+    wp.launch(apply_disturbances_kernel, dim=(n, h, w), device=wp_dev, stream=stream, inputs=[
+        wp_seed, wp_draws, blades, patches, 0.0 if oc.fill == "zero" else far, nz.std, do.rate, far,
+        near_value if fb.value == "near" else far, wp.from_torch(depth)])
     return depth
+
+
+@wp.kernel
+def shake_quat_kernel(seed: wp.array(dtype=wp.int32), prob: float, max_rad: float, out: wp.array2d(dtype=float)):
+    """One thread per env: a rotation vector uniform in ``+-max_rad`` per axis (identity where inactive) as xyzw."""
+    e = wp.tid()
+    state = wp.rand_init(seed[0], e)
+    v = wp.vec3(2.0 * wp.randf(state) - 1.0, 2.0 * wp.randf(state) - 1.0, 2.0 * wp.randf(state) - 1.0) * max_rad
+    v = v * _active(prob, state)
+    angle = wp.length(v)
+    k = 0.5  # sin(a/2)/a, with its limit 1/2 at a -> 0
+    if angle > 1.0e-8:
+        k = wp.sin(0.5 * angle) / angle
+    out[e, 0] = v[0] * k
+    out[e, 1] = v[1] * k
+    out[e, 2] = v[2] * k
+    out[e, 3] = wp.cos(0.5 * angle)
 
 
 def sample_shake_quat(
@@ -274,21 +384,19 @@ def sample_shake_quat(
 ) -> torch.Tensor:
     """Write per-env camera-shake rotations into ``out (N, 4)`` xyzw (identity where inactive) and return it.
 
-    Rotation vector: each camera axis uniform in ``[-max_deg, max_deg]``.
+    Rotation vector: each camera axis uniform in ``[-max_deg, max_deg]`` (one Warp launch, seeded from ``generator``).
     """
+    if out.dim() != 2 or out.shape[1] != 4 or out.dtype != torch.float32 or not out.is_contiguous():
+        raise ValueError(f"out must be a contiguous float32 (N, 4) tensor, got {out.dtype} {tuple(out.shape)}")
     n = out.shape[0]
     if cfg.prob <= 0.0 or cfg.max_deg <= 0.0:
         out.zero_()
         out[:, 3] = 1.0
         return out
-    r = (2.0 * torch.rand(n, 3, device=out.device, generator=generator) - 1.0) * math.radians(cfg.max_deg)
-    r = r * _env_mask(cfg.prob, n, out.device, generator).to(r.dtype).view(n, 1)
-    angle = r.norm(dim=1, keepdim=True)
-    half = 0.5 * angle
-    # sin(a/2)/a, with its limit 1/2 at a -> 0
-    k = torch.where(angle > 1e-8, torch.sin(half) / angle.clamp_min(1e-8), torch.full_like(angle, 0.5))
-    out[:, :3] = r * k
-    out[:, 3:] = torch.cos(half)
+    wp.init()
+    seed = torch.randint(0, 2**31 - 1, (1,), device=out.device, generator=generator, dtype=torch.int32)
+    wp.launch(shake_quat_kernel, dim=n, device=wp.device_from_torch(out.device), stream=warp_stream(out.device),
+              inputs=[wp.from_torch(seed), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
     return out
 
 
