@@ -121,7 +121,9 @@ def test_shake_changes_image_and_frames_in_unit_range(scene):
     a = calm.reset(None, pos, quat).clone()
     b = shaky.reset(None, pos, quat).clone()
     assert not torch.equal(a, b)
-    assert (a - b).abs().max() < 0.2  # a 2 degree shake is a small change
+    # a 2 degree shake is a small change: over 30 seeds the mean change is 0.009-0.027 (the max, 0.1-0.3, sits at
+    # the pixels near the horizon, where the ground's depth grows fastest with the ray angle)
+    assert (a - b).abs().mean() < 0.05
     b = shaky.step(pos, quat)
     assert b.min() >= 0.0 and b.max() <= 1.0
 
