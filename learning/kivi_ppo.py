@@ -29,8 +29,8 @@ class KiViPPO(PPO):
     - ``update``: PPO (optimizer over actor-without-estimator + critic), then :class:`EstimatorTrainer` (own Adam,
       truncated BPTT over the rollout segments), then the estimator's history normaliser. Estimator loss terms
       are returned as ``estimator_*`` (logged by rsl-rl as ``Loss/estimator_*``). With
-      ``EstimatorTrainCfg.overlap`` the estimator part runs in the background during the next rollout
-      (:class:`OverlappedEstimatorUpdate`) and its losses are logged one iteration later.
+      ``EstimatorTrainCfg.overlap`` the estimator part starts first and runs in the background beside PPO's update
+      and the next rollout (:class:`OverlappedEstimatorUpdate`); its losses are logged one iteration later.
 
     rsl-rl's RolloutStorage only keeps the actor/critic groups + cached features; depth and the estimator targets
     live in the side buffer (depth as ``estimator_cfg['depth_dtype']``, float16 by default).
@@ -124,8 +124,14 @@ class KiViPPO(PPO):
     # --- update ----------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
         self._raise_on_nan()
-        loss_dict = super().update()
-        est_losses = self.update_estimator()
+        if self.overlap is not None:
+            # The estimator's update of this rollout starts first and runs in the background beside PPO's (they
+            # share no data: PPO's mini-batches hold the features cached at rollout time).
+            est_losses = self.update_estimator()
+            loss_dict = super().update()
+        else:
+            loss_dict = super().update()
+            est_losses = self.update_estimator()
         loss_dict.update({f"estimator_{k}": v for k, v in est_losses.items()})
         self.completed_iterations += 1
         return loss_dict

@@ -114,3 +114,31 @@ def test_priority_stream_carries_torch_and_warp_work():
     finally:
         torch.cuda.set_stream(before)
         wp.set_stream(wp.stream_from_torch(before), device="cuda")
+
+
+def test_overlapped_estimator_update_runs_beside_ppos_update(monkeypatch):
+    """With overlap the estimator's update of a rollout starts before PPO's update and runs beside it."""
+    import sys
+    from pathlib import Path
+
+    from rsl_rl.algorithms import PPO
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic_vec_env import SyntheticVecEnv
+
+    from learning import make_runner
+
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
+    runner = make_runner(env, "kivi", log_dir=None, device="cpu",
+                         estimator_train={"num_learning_epochs": 1, "overlap": True})
+    seen = []
+    ppo_update = PPO.update
+
+    def recording_update(self):
+        seen.append(self.overlap.running)  # the background update of this rollout is in flight
+        return ppo_update(self)
+
+    monkeypatch.setattr(PPO, "update", recording_update)
+    runner.learn(num_learning_iterations=2)
+    runner.alg.overlap.finish()
+    assert seen == [True, True]
