@@ -127,7 +127,9 @@ class GraphedGradStep:
         autocast = (torch.autocast(device_type, dtype=tr.autocast_dtype, cache_enabled=False)
                     if tr.autocast_dtype is not None else nullcontext())
         with autocast:
-            visual = est.visuospatial.depth_encoder(self.frames)[self.frame_index] if self.vision else None
+            # index_select: its backward is an index_add_ (capturable), where ``encoded[index]``'s sorts the index
+            visual = (torch.index_select(est.visuospatial.depth_encoder(self.frames), 0, self.frame_index)
+                      if self.vision else None)
             out, _ = est.forward_tokens(self.h, visual, self.state, self.dones, self.T, decode=True)
         if tr.autocast_dtype is not None:
             out = {k: v.float() for k, v in out.items()}
