@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from learning.estimator import Estimator, EstimatorDims
-from learning.estimator.estimator import distinct_frame_sources, encode_distinct_frames
+from learning.estimator.estimator import encode_distinct_frames, frame_sources, new_frame_mask
 from learning.variants import get_variant
 
 torch.set_num_threads(2)
@@ -24,7 +24,7 @@ def _depth_held_for(period: torch.Tensor, T: int) -> torch.Tensor:
 
 def test_sources_point_at_the_last_distinct_step():
     depth = _depth_held_for(torch.tensor([1, 2, 5]), T=6)
-    distinct, source = distinct_frame_sources(depth)
+    distinct, source = frame_sources(new_frame_mask(depth))
     B = 3
     # env 0: new every step; env 1: t = 0, 2, 4; env 2: t = 0, 5.
     expect_new = sorted([t * B + 0 for t in range(6)] + [t * B + 1 for t in (0, 2, 4)] + [0 * B + 2, 5 * B + 2])

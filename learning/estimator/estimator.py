@@ -30,12 +30,6 @@ def frame_sources(new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return new.flatten().nonzero().squeeze(1), source
 
 
-def distinct_frame_sources(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where a segment's depth input ``(T, B, C, H, W)`` repeats the previous step's: :func:`frame_sources` of
-    :func:`new_frame_mask`."""
-    return frame_sources(new_frame_mask(depth))
-
-
 def distinct_frame_index(new: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``new (T, B)`` -> ``(distinct (K,), index (T * B,))``: the flat steps whose frames are new, and for every step
     the row of its frame among those K (``encoded[index]`` spreads K encoded frames over the T * B steps)."""

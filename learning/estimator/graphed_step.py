@@ -13,13 +13,10 @@ the CPU tests check against :meth:`EstimatorTrainer.update`'s plain path).
 
 from __future__ import annotations
 
-from contextlib import nullcontext
-
 import torch
 import torch.nn as nn
 
 from learning.estimator.estimator import distinct_frame_index, new_frame_mask
-from learning.estimator.losses import estimator_loss
 from learning.estimator.rollout import EstimatorRollout
 
 FRAME_CAPACITY_QUANTUM = 256
@@ -106,15 +103,12 @@ class GraphedGradStep:
             source = t * N + env_ids[b]  # rows of the rollout's (T * N, C, H, W) depth
             frames = rollout.depth.reshape(T * N, *self.frame_shape)[source]  # type: ignore[union-attr]
             frames = frames.float() / 255.0 if frames.dtype == torch.uint8 else frames
-            self.frames[:count].copy_(frames)  # type: ignore[index]  (rows past count keep old, finite frames)
+            self.frames[:count].copy_(frames)  # type: ignore[index]  (rows past count: unused, finite)
             self.frame_index.copy_(index)
 
     def _grow(self, capacity: int) -> None:
         """Reallocate the frame buffer for ``capacity`` frames; a graph captured for the old one is dropped."""
-        old = self.frames
         self.frames = torch.zeros(capacity, *self.frame_shape, device=self.device)
-        if old is not None:
-            self.frames[: old.shape[0]].copy_(old)
         self.frame_capacity = capacity
         self._graph, self._outputs, self._graph_grads = None, None, []
 
@@ -123,17 +117,14 @@ class GraphedGradStep:
         """Forward, loss, backward, clip, Adam over the static buffers (what the graph captures)."""
         tr = self.trainer
         est = tr.estimator
-        device_type = self.device.type
-        autocast = (torch.autocast(device_type, dtype=tr.autocast_dtype, cache_enabled=False)
-                    if tr.autocast_dtype is not None else nullcontext())
-        with autocast:
+
+        def forward() -> dict[str, torch.Tensor]:
             # index_select: its backward is an index_add_ (capturable), where ``encoded[index]``'s sorts the index
             visual = (torch.index_select(est.visuospatial.depth_encoder(self.frames), 0, self.frame_index)
                       if self.vision else None)
-            out, _ = est.forward_tokens(self.h, visual, self.state, self.dones, self.T, decode=True)
-        if tr.autocast_dtype is not None:
-            out = {k: v.float() for k, v in out.items()}
-        total, terms = estimator_loss(out, self.batch, tr.cfg.loss)
+            return est.forward_tokens(self.h, visual, self.state, self.dones, self.T, decode=True)[0]
+
+        total, terms = tr.loss_of(forward, self.batch, self.device.type, cache_casts=False)
         total.backward()
         nn.utils.clip_grad_norm_(est.parameters(), tr.cfg.max_grad_norm)
         tr.optimizer.step()

@@ -42,16 +42,21 @@ class EstimatorTrainer:
     def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Forward one mini-batch of segments and return ``(total loss, terms)``; the loss is computed in float32
         (outputs of an autocast forward pass are cast back)."""
-        device_type = batch["history"].device.type
+        return self.loss_of(lambda: self.estimator.forward_sequence(
+            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True,
+            step_fn=self.step_fn, tokens_fn=self.tokens_fn,
+        )[0], batch, batch["history"].device.type)
+
+    def loss_of(self, forward, targets: dict, device_type: str, cache_casts: bool = True
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``(total loss, terms)`` of the outputs ``forward()`` returns, run under this trainer's autocast
+        (``cache_casts=False`` inside a CUDA graph capture), cast back to float32 for the loss."""
         with torch.autocast(device_type, dtype=self.autocast_dtype or torch.float32,
-                            enabled=self.autocast_dtype is not None):
-            out, _ = self.estimator.forward_sequence(
-                batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True,
-                step_fn=self.step_fn, tokens_fn=self.tokens_fn,
-            )
+                            enabled=self.autocast_dtype is not None, cache_enabled=cache_casts):
+            out = forward()
         if self.autocast_dtype is not None:
             out = {k: v.float() for k, v in out.items()}
-        return estimator_loss(out, batch, self.cfg.loss)
+        return estimator_loss(out, targets, self.cfg.loss)
 
     def update(self, rollout: EstimatorRollout) -> dict[str, float]:
         """Run ``num_learning_epochs`` x ``num_mini_batches`` gradient steps; return the mean loss terms."""

@@ -101,10 +101,9 @@ class DomainRandomizer:
         )
         # Per column of one (N, 31) uniform draw: payload, com shift (3), kp (12), kd (12), static and dynamic
         # friction, delay (in substeps); low and span of each.
-        c = cfg
-        delay = (c.system_delay_s[0] / physics_dt, c.system_delay_s[1] / physics_dt)
-        ranges = [(c.payload_kg, 1), (c.com_shift_m, 3), (c.kp_factor, 12), (c.kd_factor, 12),
-                  (c.static_friction, 1), (c.dynamic_friction, 1), (delay, 1)]
+        delay = (cfg.system_delay_s[0] / physics_dt, cfg.system_delay_s[1] / physics_dt)
+        ranges = [(cfg.payload_kg, 1), (cfg.com_shift_m, 3), (cfg.kp_factor, 12), (cfg.kd_factor, 12),
+                  (cfg.static_friction, 1), (cfg.dynamic_friction, 1), (delay, 1)]
         self._widths = [w for _, w in ranges]
         self._low = torch.tensor([lo for (lo, _), w in ranges for _ in range(w)], device=device)
         self._span = torch.tensor([hi - lo for (lo, hi), w in ranges for _ in range(w)], device=device)

@@ -315,6 +315,12 @@ def apply_disturbances_kernel(
     depth[e, r, c] = d
 
 
+def _warp_seed(device: torch.device, generator: torch.Generator | None) -> wp.array:
+    """A ``(1,)`` int32 seed for a Warp launch, drawn from ``generator`` on ``device`` (no host sync)."""
+    wp.init()  # (a no-op once Warp runs)
+    return wp.from_torch(torch.randint(0, 2**31 - 1, (1,), device=device, generator=generator, dtype=torch.int32))
+
+
 def apply_disturbances(
     depth: torch.Tensor,
     cfg: DepthDisturbanceCfg,
@@ -347,10 +353,9 @@ def apply_disturbances(
     if n == 0 or not (blades or patches or noise_prob > 0.0 or dropout_prob > 0.0 or fb.prob > 0.0):
         return depth
     dev = depth.device
-    wp.init()  # (a no-op once Warp runs)
-    seed = torch.randint(0, 2**31 - 1, (1,), device=dev, generator=generator, dtype=torch.int32)
+    wp_seed = _warp_seed(dev, generator)
     draws = torch.empty(n, _FIRST_ITEM + 4 * (blades + patches), device=dev)
-    wp_seed, wp_draws = wp.from_torch(seed), wp.from_torch(draws)
+    wp_draws = wp.from_torch(draws)
     wp_dev, stream = wp.device_from_torch(dev), warp_stream(dev)
     wp.launch(disturbance_draws_kernel, dim=n, device=wp_dev, stream=stream, inputs=[
         wp_seed, h, w, tg.prob if blades else 0.0, blades, tg.max_width_px, tg.height_frac[0], tg.height_frac[1],
@@ -393,10 +398,8 @@ def sample_shake_quat(
         out.zero_()
         out[:, 3] = 1.0
         return out
-    wp.init()
-    seed = torch.randint(0, 2**31 - 1, (1,), device=out.device, generator=generator, dtype=torch.int32)
     wp.launch(shake_quat_kernel, dim=n, device=wp.device_from_torch(out.device), stream=warp_stream(out.device),
-              inputs=[wp.from_torch(seed), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
+              inputs=[_warp_seed(out.device, generator), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
     return out
 
 
