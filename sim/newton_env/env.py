@@ -21,10 +21,12 @@ from newton.sensors import SensorContact
 from sim import lite3
 from sim.newton_env.config import EnvCfg
 from sim.newton_env.derived_state import DerivedState
+from sim.newton_env.episode_end import COUNT_NAMES as END_COUNT_NAMES
+from sim.newton_env.episode_end import EpisodeEnd
+from sim.newton_env.episode_start import EpisodeStart
 from sim.newton_env.leg_contacts import LegHeightfieldContacts
 from sim.newton_env.observations import ObservationBuilder
 from sim.newton_env.pd_control import pd_torque_kernel
-from sim.newton_env.quaternion import quat_from_yaw
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
 from sim.newton_env.scene import build_model, world_shape_index
@@ -65,7 +67,19 @@ class KiViEnv(VecEnv):
             self._build_physics()
         self._build_buffers()
         self.curriculum = self._make_curriculum()
-        self._directional_type_ids = self._make_directional_type_ids()
+        self._directional = self._make_directional_envs()
+        self._episode_start = self._make_episode_start()
+        t = cfg.termination
+        self._episode_end = EpisodeEnd(
+            healthy=self.healthy, contact_force=self.contact_sensor.total_force, rpy=self.base_rpy,
+            episode_length=self.episode_length_buf, overflow=self._overflow, in_contact=self._in_contact,
+            terminated=self._terminated, time_out=self.time_out_buf, reset=self.reset_buf,
+            contact_threshold=t.contact_force_threshold, base_body=self.layout.base_body,
+            terminate_on_base=t.terminate_on_base_contact,
+            thighs=tuple(self.layout.thigh_bodies) if t.terminate_on_thigh_contact else (),
+            max_roll=t.max_roll, max_pitch=t.max_pitch, max_episode_length=self.max_episode_length,
+            iteration_bits=ITERATION_LIMIT_BITS,
+        )
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
         self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
@@ -152,8 +166,11 @@ class KiViEnv(VecEnv):
         self.base_pos = self._q[:, 0:3]
         self.base_quat = self._q[:, 3:7]
         # PD inputs/outputs (Warp arrays with torch views).
-        self._wp_action = wp.zeros((n, 12), dtype=float, device=wpdev)
-        self._wp_prev_action = wp.zeros((n, 12), dtype=float, device=wpdev)
+        # Per-env (N, 12) buffers zeroed at a reset, one tensor (one launch zeroes them all): actions a_t, a_{t-1},
+        # a_{t-2}, the previous step's joint velocities, joint accelerations.
+        self._step_buffers = torch.zeros(5, n, 12, device=dev)
+        self._wp_action = wp.from_torch(self._step_buffers[0])
+        self._wp_prev_action = wp.from_torch(self._step_buffers[1])
         self._wp_kp = wp.full((n, 12), self.cfg.robot.kp, dtype=float, device=wpdev)
         self._wp_kd = wp.full((n, 12), self.cfg.robot.kd, dtype=float, device=wpdev)
         self._wp_delay = wp.zeros(n, dtype=wp.int32, device=wpdev)
@@ -162,7 +179,7 @@ class KiViEnv(VecEnv):
         self._wp_effort = wp.array(np.asarray([j.effort for j in desc.revolute_joints], dtype=np.float32), device=wpdev)
         self.actions = wp.to_torch(self._wp_action)
         self.last_actions = wp.to_torch(self._wp_prev_action)
-        self.last_last_actions = torch.zeros(n, 12, device=dev)
+        self.last_last_actions = self._step_buffers[2]
         self.torques = wp.to_torch(self._wp_torque)
         self.kp = wp.to_torch(self._wp_kp)
         self.kd = wp.to_torch(self._wp_kd)
@@ -188,8 +205,8 @@ class KiViEnv(VecEnv):
             lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, gravity_b=self.projected_gravity,
             rpy=self.base_rpy, foot_pos=self.foot_pos, foot_force=self.foot_forces,
         )
-        self.last_joint_vel = torch.zeros(n, 12, device=dev)
-        self.joint_acc = torch.zeros(n, 12, device=dev)
+        self.last_joint_vel = self._step_buffers[3]
+        self.joint_acc = self._step_buffers[4]
         self.commands = torch.zeros(n, 3, device=dev)
         c = self.cfg.commands
         # Constants live on the device once (a torch.tensor(list, device=cuda) per step is a blocking copy).
@@ -198,8 +215,12 @@ class KiViEnv(VecEnv):
         if self.terrain is not None:  # without curriculum: env e spawns on tile e (mod the tile count)
             origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), dtype=torch.float32, device=dev)
             self._fixed_spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
+        else:
+            self._fixed_spawn = torch.zeros(n, 3, device=dev)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._terminated = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._in_contact = torch.zeros(n, L.bodies_per_world, dtype=torch.bool, device=dev)
         self.time_out_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self.spawn_pos = torch.zeros(n, 3, device=dev)
         self.common_step_counter = 0
@@ -223,7 +244,6 @@ class KiViEnv(VecEnv):
         self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
         # Body index sets as device tensors (indexing with a Python list copies it to the device every time).
         self._non_feet = torch.tensor(L.non_foot_bodies, dtype=torch.long, device=dev)
-        self._thighs = torch.tensor(L.thigh_bodies, dtype=torch.long, device=dev)
 
     def _make_curriculum(self):
         if self.terrain is None or not self.cfg.terrain.curriculum:
@@ -234,14 +254,31 @@ class KiViEnv(VecEnv):
             self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed, max_init_level=self.cfg.terrain.max_init_level
         )
 
-    def _make_directional_type_ids(self) -> torch.Tensor | None:
-        """``TERRAIN_TYPES`` indices of ``TerrainSceneCfg.directional_types`` (None if there are none)."""
+    def _make_directional_envs(self) -> torch.Tensor | None:
+        """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or such
+        types). Fixed for the env's lifetime: the curriculum moves envs between levels, never between columns."""
         from terrains import TERRAIN_TYPES
 
         names = self.cfg.terrain.directional_types
-        if not names:
+        if self.curriculum is None or not names:
             return None
-        return torch.tensor([TERRAIN_TYPES.index(t) for t in names], dtype=torch.long, device=self.device)
+        ids = torch.tensor([TERRAIN_TYPES.index(t) for t in names], dtype=torch.long, device=self.device)
+        return torch.isin(self.curriculum.env_type_ids, ids)
+
+    def _make_episode_start(self) -> EpisodeStart:
+        t, c, L = self.cfg.terrain, self.cfg.commands, self.layout
+        return EpisodeStart(
+            generator=self.generator, directional=self._directional, default_q=self.default_joint_pos,
+            lower=self.joint_lower, upper=self.joint_upper, joint_q=self.state.joint_q, joint_qd=self.state.joint_qd,
+            zeroed=self._step_buffers, contact_force=self.contact_sensor.total_force,
+            bodies_per_world=L.bodies_per_world, episode_length=self.episode_length_buf, spawn_pos=self.spawn_pos,
+            commands=self.commands, rpy=self.base_rpy, reset_mask=self._reset_mask_ext[: self.num_envs],
+            spread=t.spawn_spread, yaw_range=t.spawn_yaw_range, directional_yaw_range=t.directional_yaw_range,
+            lift=lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin, thigh=lite3.THIGH_LENGTH,
+            shank=lite3.SHANK_LENGTH, command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
+            command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]), small_threshold=c.small_command_threshold,
+            directional_vx=c.directional_lin_vel_x, heading_gain=c.heading_gain,
+        )
 
     def _make_sensors(self):
         if self.cfg.sensors is None:
@@ -342,25 +379,24 @@ class KiViEnv(VecEnv):
         if self.sensors is not None:
             with section("sensors"):
                 self.sensors.update(self.common_step_counter, self.base_pos, self.base_quat, self.foot_pos)
+        with section("terminations"):
+            # Bodies in contact, terminated / time-out / reset flags and the step's termination counts: one launch.
+            counts = self._episode_end.update()
+            self.nan_resets += counts[0].long()
         with section("rewards"):
-            in_contact = torch.norm(self._contact_force, dim=-1) > self.cfg.termination.contact_force_threshold
             rewards = self.reward_manager.compute(
                 RewardState(
                     lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, command=self.commands,
                     joint_vel=self.joint_vel, joint_acc=self.joint_acc, torque=self.torques, action=self.actions,
                     prev_action=self.last_actions, prev_prev_action=self.last_last_actions,
-                    body_in_contact=in_contact[:, self._non_feet],
+                    body_in_contact=self._in_contact[:, self._non_feet],
                 )
             )
             rewards = torch.where(finite, rewards, 0.0)
-        with section("terminations_and_log"):
-            terminated = self._check_termination(in_contact, finite)
-            self.time_out_buf = self.episode_length_buf >= self.max_episode_length
-            self.reset_buf = terminated | self.time_out_buf
-            self.nan_resets += (~finite).sum()
+        with section("curriculum_and_log"):
             if self.curriculum is not None:
                 self._update_curriculum(self.reset_buf)
-            extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(terminated)}
+            extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(counts)}
         with section("resets"):
             self._reset_envs(self.reset_buf, in_step=True)
             self._push_model_changes()
@@ -375,33 +411,15 @@ class KiViEnv(VecEnv):
     def _resample_steps(self) -> int:
         return max(1, int(round(self.cfg.commands.resample_time_s / self.dt)))
 
-    def _check_termination(self, in_contact: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
-        t = self.cfg.termination
-        done = ~finite
-        if t.terminate_on_base_contact:
-            done |= in_contact[:, self.layout.base_body]
-        if t.terminate_on_thigh_contact:
-            done |= in_contact[:, self._thighs].any(dim=1)
-        roll, pitch = self.base_rpy[:, 0], self.base_rpy[:, 1]
-        done |= (torch.abs(roll) > t.max_roll) | (torch.abs(pitch) > t.max_pitch)
-        self._term_counts = {
-            "Episode_Termination/diverged": (~finite).sum(),
-            "Episode_Termination/base_contact": in_contact[:, self.layout.base_body].sum(),
-        }
-        return done
-
-    def _episode_log(self, terminated: torch.Tensor) -> dict:
-        """Logged scalars of this step: episode reward terms of the finished episodes, terminations, curriculum."""
+    def _episode_log(self, counts: torch.Tensor) -> dict:
+        """Logged scalars of this step: episode reward terms of the finished episodes, this step's termination
+        and solver counts ``counts`` (``episode_end.COUNT_NAMES``), curriculum levels."""
         log = self.reward_manager.pop_episode_means(self.reset_buf, self.cfg.termination.episode_length_s)
-        log.update(self._term_counts)
-        log["Episode_Termination/time_out"] = self.time_out_buf.sum()
         # MuJoCo-Warp's per-world bitmask mixes capacity overflows (constraint rows, contacts: dropped) with its
-        # iteration caps (solver / line search stopped before its tolerance): logged apart.
-        log["Solver/overflow_worlds"] = ((self._overflow & ~ITERATION_LIMIT_BITS) != 0).sum()
-        log["Solver/iteration_limit_worlds"] = ((self._overflow & ITERATION_LIMIT_BITS) != 0).sum()
+        # iteration caps (solver / line search stopped before its tolerance): counted apart.
+        log.update({name: counts[k] for k, name in enumerate(END_COUNT_NAMES)})
         if self.sensors is not None:  # envs of the previous step's resets whose depth refill did not fit
             log["Sensors/depth_reset_overflow"] = self.sensors.depth_sensor.reset_overflow.clone()
-        log["Episode_Termination/terminated"] = terminated.sum()
         if self.curriculum is not None:
             for name, level in self.curriculum.mean_level_per_type().items():
                 log[f"Curriculum/terrain_level_{name}"] = level
@@ -441,64 +459,27 @@ class KiViEnv(VecEnv):
 
         ``in_step``: the per-step resets of ``step()`` (few envs): depth is refilled for at most
         ``DepthSensor.reset_capacity`` of them (the rest are counted in ``Sensors/depth_reset_overflow``)."""
-        n, dev = self.num_envs, self.device
-        m1, m2 = mask, mask[:, None]
         section = self._section
         with section("resets/randomize"):
             self.randomizer.sample(mask)
             self._apply_randomization(mask)
-        spawn = self._spawn_points(mask)
-        torch.where(m2, spawn, self.spawn_pos, out=self.spawn_pos)
-        yaw_lo, yaw_hi = self.cfg.terrain.spawn_yaw_range
-        yaw = yaw_lo + (yaw_hi - yaw_lo) * torch.rand(n, generator=self.generator, device=dev)
-        directional = self._directional_envs()
-        if directional is not None:  # heading along the tile's goal direction (+x)
-            d_lo, d_hi = self.cfg.terrain.directional_yaw_range
-            d_yaw = d_lo + (d_hi - d_lo) * torch.rand(n, generator=self.generator, device=dev)
-            yaw = torch.where(directional, d_yaw, yaw)
-        joints = self.default_joint_pos * self.randomizer.init_joint_factor(mask)
-        joints = torch.clamp(joints, self.joint_lower, self.joint_upper)
-        base_q = torch.zeros(n, 7, device=dev)
-        base_q[:, 0:3] = spawn
-        # Lowest foot of the sampled pose just touches the ground (+ margin): straighter legs than the default
-        # would otherwise start up to 9 cm inside it, and the solver's push-out makes worlds blow up.
-        legs = joints.view(n, 4, 3)
-        drop = lite3.leg_drop(legs[:, :, 1], legs[:, :, 2]).amax(dim=1)
-        base_q[:, 2] += drop + lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin
-        base_q[:, 3:7] = quat_from_yaw(yaw)
-        torch.where(m2, torch.cat([base_q, joints], dim=1), self._q, out=self._q)
-        self._qd.masked_fill_(m2, 0.0)
-        self.actions.masked_fill_(m2, 0.0)
-        self.last_actions.masked_fill_(m2, 0.0)
-        self.last_last_actions.masked_fill_(m2, 0.0)
-        self.last_joint_vel.masked_fill_(m2, 0.0)
-        self.joint_acc.masked_fill_(m2, 0.0)
-        self.episode_length_buf.masked_fill_(m1, 0)
-        self._reset_mask_ext[:n].copy_(mask)
+        # Spawn pose (spread, heading, joints x factor, feet on the ground), zero velocities, actions, their
+        # histories, contact forces and episode length: one launch (sim/newton_env/episode_start.py).
+        self._episode_start.reset_pose(mask, self._spawn_surface_points(), self.randomizer.init_joint_factor(mask))
         with section("resets/fk_and_solver"):
             newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
             self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
-        self._contact_force.masked_fill_(mask[:, None, None], 0.0)
         self._refresh_derived()
         if self.sensors is not None:
             with section("resets/sensors"):
                 self.sensors.reset(mask, self.base_pos, self.base_quat, self.foot_pos, compact=in_step)
 
-    def _spawn_points(self, mask: torch.Tensor) -> torch.Tensor:
-        """World spawn points ``(N, 3)`` (z = ground height) for the envs in ``mask``."""
-        n, dev = self.num_envs, self.device
+    def _spawn_surface_points(self) -> torch.Tensor:
+        """Spawn points ``(N, 3)`` of every env (tile centre on the surface, z = ground height; the origin on flat
+        ground), before ``TerrainSceneCfg.spawn_spread``."""
         if self.curriculum is not None:
-            spawn = self.curriculum.spawn_positions(torch.arange(n, device=dev))
-        elif self.terrain is not None:
-            spawn = self._fixed_spawn
-        else:
-            spawn = torch.zeros(n, 3, device=dev)
-        spread = self.cfg.terrain.spawn_spread
-        if spread > 0:
-            offset = (2.0 * torch.rand(n, 2, generator=self.generator, device=dev) - 1.0) * spread
-            spawn = spawn.clone()
-            spawn[:, :2] += offset
-        return spawn
+            return self.curriculum.spawn_positions()
+        return self._fixed_spawn
 
     def _apply_randomization(self, mask: torch.Tensor) -> None:
         """Write the sampled parameters of the envs in ``mask`` into the PD law and the model arrays.
@@ -537,34 +518,14 @@ class KiViEnv(VecEnv):
             self._model_dirty = False
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
-        c, n, g, dev = self.cfg.commands, self.num_envs, self.generator, self.device
-        lo, hi = self._command_low, self._command_high
-        cmd = lo + (hi - lo) * torch.rand(n, 3, generator=g, device=dev)
-        small = torch.norm(cmd[:, :2], dim=1, keepdim=True) < c.small_command_threshold
-        cmd[:, :2] = torch.where(small, 0.0, cmd[:, :2])
-        directional = self._directional_envs()
-        if directional is not None:  # forward only, no lateral command; the yaw rate follows the heading
-            v_lo, v_hi = c.directional_lin_vel_x
-            forward = torch.zeros_like(cmd)
-            forward[:, 0] = v_lo + (v_hi - v_lo) * torch.rand(n, generator=g, device=dev)
-            cmd = torch.where(directional[:, None], forward, cmd)
-        torch.where(mask[:, None], cmd, self.commands, out=self.commands)
-        if directional is not None:
-            self._steer_heading(directional)
+        """New commands for the envs in ``mask (N,) bool`` (``CommandsCfg``), then the heading-steered yaw rate of
+        every directional env (legged_gym's heading command): one launch."""
+        self._episode_start.resample_commands(mask)
 
     def _directional_envs(self) -> torch.Tensor | None:
         """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or
         such types)."""
-        if self.curriculum is None or self._directional_type_ids is None:
-            return None
-        return torch.isin(self.curriculum.env_type_ids, self._directional_type_ids)
-
-    def _steer_heading(self, directional: torch.Tensor) -> None:
-        """Yaw-rate command of the envs in ``directional (N,) bool``: ``heading_gain`` x the heading error to +x,
-        clipped to ``CommandsCfg.ang_vel_yaw`` (legged_gym's heading command)."""
-        yaw = self.base_rpy[:, 2]  # in (-pi, pi]: the heading error to +x
-        rate = torch.clamp(-self.cfg.commands.heading_gain * yaw, self._command_low[2], self._command_high[2])
-        self.commands[:, 2] = torch.where(directional, rate, self.commands[:, 2])
+        return self._directional
 
     # ------------------------------------------------------------------ checkpointable state
     def state_dict(self) -> dict:

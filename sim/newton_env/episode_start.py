@@ -1,0 +1,198 @@
+"""Starting an episode in one Warp launch each: the robot's spawn pose and step buffers (``reset_pose_kernel``) and
+the velocity commands (``resample_commands_kernel``), instead of ~55 torch ops per env step.
+
+One thread per env; the envs outside the mask are not touched (the heading steering of ``resample_commands_kernel``
+excepted, which runs for every directional env). Random draws come from Warp's per-thread RNG, seeded by one draw
+from the env's torch generator per launch, so the env seed still fixes every episode.
+"""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from sim.raycast_depth.depth_camera import warp_stream
+from sim.raycast_depth.disturbances import _warp_seed
+
+
+@wp.kernel
+def reset_pose_kernel(
+    mask: wp.array(dtype=wp.bool),
+    spawn: wp.array(dtype=wp.vec3),
+    directional: wp.array(dtype=wp.bool),
+    joint_factor: wp.array2d(dtype=float),
+    default_q: wp.array(dtype=float),
+    lower: wp.array(dtype=float),
+    upper: wp.array(dtype=float),
+    seed: wp.array(dtype=wp.int32),
+    spread: float,
+    yaw_range: wp.vec2,
+    directional_yaw_range: wp.vec2,
+    lift: float,
+    thigh: float,
+    shank: float,
+    bodies_per_world: int,
+    spawn_pos: wp.array(dtype=wp.vec3),
+    joint_q: wp.array2d(dtype=float),
+    joint_qd: wp.array2d(dtype=float),
+    zeroed: wp.array3d(dtype=float),
+    contact_force: wp.array(dtype=wp.vec3),
+    episode_length: wp.array(dtype=wp.int64),
+    reset_mask: wp.array(dtype=wp.bool),
+):
+    """Env ``i`` in ``mask``: spawn point + uniform xy offset in ``[-spread, spread]``, yaw uniform in ``yaw_range``
+    (``directional_yaw_range`` on directional tiles), joints ``default_q * joint_factor`` clamped to the limits,
+    base height so that the lowest foot centre is ``lift`` above the spawn point; zero velocities, zero rows of
+    ``zeroed (K, N, 12)`` (actions and their histories), zero contact forces and episode length.
+    ``reset_mask[i]`` receives ``mask[i]`` (the masks of ``eval_fk`` / ``solver.reset``)."""
+    i = wp.tid()
+    m = mask[i]
+    reset_mask[i] = m
+    if not m:
+        return
+    rng = wp.rand_init(seed[0], i)
+    ox = wp.randf(rng, -spread, spread)
+    oy = wp.randf(rng, -spread, spread)
+    yaw = wp.randf(rng, yaw_range[0], yaw_range[1])
+    d_yaw = wp.randf(rng, directional_yaw_range[0], directional_yaw_range[1])
+    if directional.shape[0] > 0:
+        if directional[i]:
+            yaw = d_yaw
+    p = spawn[i] + wp.vec3(ox, oy, 0.0)
+    spawn_pos[i] = p
+    drop = float(-1.0e6)
+    for j in range(12):
+        q = wp.clamp(default_q[j] * joint_factor[i, j], lower[j], upper[j])
+        joint_q[i, 7 + j] = q
+        if j % 3 == 2:  # knee: the leg's vertical HipY-to-foot distance (sim.lite3.leg_drop)
+            a1 = -joint_q[i, 7 + j - 1]
+            drop = wp.max(drop, thigh * wp.cos(a1) + shank * wp.cos(a1 - q))
+    joint_q[i, 0] = p[0]
+    joint_q[i, 1] = p[1]
+    joint_q[i, 2] = p[2] + drop + lift
+    joint_q[i, 3] = 0.0
+    joint_q[i, 4] = 0.0
+    joint_q[i, 5] = wp.sin(0.5 * yaw)
+    joint_q[i, 6] = wp.cos(0.5 * yaw)
+    for j in range(joint_qd.shape[1]):
+        joint_qd[i, j] = 0.0
+    for k in range(zeroed.shape[0]):
+        for j in range(zeroed.shape[2]):
+            zeroed[k, i, j] = 0.0
+    for b in range(bodies_per_world):
+        contact_force[i * bodies_per_world + b] = wp.vec3(0.0)
+    episode_length[i] = wp.int64(0)
+
+
+@wp.kernel
+def resample_commands_kernel(
+    mask: wp.array(dtype=wp.bool),
+    directional: wp.array(dtype=wp.bool),
+    low: wp.vec3,
+    high: wp.vec3,
+    small_threshold: float,
+    directional_vx: wp.vec2,
+    heading_gain: float,
+    yaw: wp.array2d(dtype=float),
+    seed: wp.array(dtype=wp.int32),
+    commands: wp.array(dtype=wp.vec3),
+):
+    """Env ``i`` in ``mask``: ``(vx, vy, yaw rate)`` uniform in ``[low, high]``, ``(vx, vy) = 0`` when
+    ``|(vx, vy)| < small_threshold``; on directional tiles ``(vx, 0, .)`` with ``vx`` uniform in ``directional_vx``.
+    Every directional env then gets the yaw rate ``-heading_gain * yaw`` (``yaw = yaw[i, 2]``, the base's heading
+    error to +x) clipped to ``[low[2], high[2]]`` (legged_gym's heading command)."""
+    i = wp.tid()
+    is_dir = False
+    if directional.shape[0] > 0:
+        is_dir = directional[i]
+    cmd = commands[i]
+    if mask[i]:
+        rng = wp.rand_init(seed[0], i)
+        vx = wp.randf(rng, low[0], high[0])
+        vy = wp.randf(rng, low[1], high[1])
+        wz = wp.randf(rng, low[2], high[2])
+        fwd = wp.randf(rng, directional_vx[0], directional_vx[1])
+        if wp.sqrt(vx * vx + vy * vy) < small_threshold:
+            vx = 0.0
+            vy = 0.0
+        if is_dir:
+            vx = fwd
+            vy = 0.0
+            wz = 0.0
+        cmd = wp.vec3(vx, vy, wz)
+    if is_dir:
+        cmd = wp.vec3(cmd[0], cmd[1], wp.clamp(-heading_gain * yaw[i, 2], low[2], high[2]))
+    commands[i] = cmd
+
+
+class EpisodeStart:
+    """Launches the two kernels on torch's current stream, on the env's persistent buffers (zero-copy views).
+
+    Args:
+        generator: the env's torch generator (one seed draw per launch).
+        directional: ``(N,) bool`` envs on directional tiles, or None (no such envs).
+        default_q, lower, upper: ``(12,)`` default joint positions and limits (rad).
+        joint_q, joint_qd: Newton's flat state arrays (``N * coords``, ``N * dofs``; free base first).
+        zeroed: ``(K, N, 12)`` float32 buffer whose rows of the reset envs are zeroed (actions and their histories,
+            previous joint velocities, joint accelerations).
+        contact_force: Newton's flat ``(N * bodies_per_world)`` vec3 contact forces (N).
+        episode_length: ``(N,) int64``; spawn_pos ``(N, 3)`` m (written); commands ``(N, 3)`` (written);
+            rpy ``(N, 3)`` rad (read: the heading); reset_mask ``(N,) bool`` (receives each reset's mask).
+        spread, yaw_range, directional_yaw_range: spawn xy half-width (m) and heading ranges (rad).
+        lift: height (m) of the lowest foot centre above the spawn point (foot radius + margin).
+        thigh, shank: leg segment lengths (m) of ``sim.lite3.leg_drop``.
+        command_low, command_high: ``(vx, vy, yaw rate)`` ranges; small_threshold, directional_vx, heading_gain:
+            as in ``CommandsCfg``.
+    """
+
+    def __init__(self, *, generator: torch.Generator, directional: torch.Tensor | None, default_q: torch.Tensor,
+                 lower: torch.Tensor, upper: torch.Tensor, joint_q: wp.array, joint_qd: wp.array,
+                 zeroed: torch.Tensor, contact_force: wp.array, bodies_per_world: int, episode_length: torch.Tensor,
+                 spawn_pos: torch.Tensor, commands: torch.Tensor, rpy: torch.Tensor, reset_mask: torch.Tensor,
+                 spread: float, yaw_range: tuple[float, float], directional_yaw_range: tuple[float, float],
+                 lift: float, thigh: float, shank: float, command_low: tuple[float, float, float],
+                 command_high: tuple[float, float, float], small_threshold: float,
+                 directional_vx: tuple[float, float], heading_gain: float) -> None:
+        n = spawn_pos.shape[0]
+        self.device, self.generator, self.num_envs = spawn_pos.device, generator, n
+        if zeroed.dim() != 3 or zeroed.shape[1:] != (n, 12) or not zeroed.is_contiguous():
+            raise ValueError(f"EpisodeStart: zeroed must be a contiguous (K, {n}, 12) tensor, got {tuple(zeroed.shape)}")
+        if directional is None:
+            directional = torch.zeros(0, dtype=torch.bool, device=self.device)
+        self._keep = [directional.contiguous(), *(t.float().contiguous() for t in (default_q, lower, upper))]
+        self.directional = wp.from_torch(self._keep[0], dtype=wp.bool)
+        self.joint_consts = [wp.from_torch(t) for t in self._keep[1:]]
+        self.pose_params = [float(spread), wp.vec2(*yaw_range), wp.vec2(*directional_yaw_range), float(lift),
+                            float(thigh), float(shank), int(bodies_per_world)]
+        self.pose_out = [
+            wp.from_torch(spawn_pos, dtype=wp.vec3),
+            joint_q.reshape((n, joint_q.shape[0] // n)),
+            joint_qd.reshape((n, joint_qd.shape[0] // n)),
+            wp.from_torch(zeroed),
+            contact_force,
+            wp.from_torch(episode_length, dtype=wp.int64),
+            wp.from_torch(reset_mask, dtype=wp.bool),
+        ]
+        self.command_params = [wp.vec3(*command_low), wp.vec3(*command_high), float(small_threshold),
+                               wp.vec2(*directional_vx), float(heading_gain), wp.from_torch(rpy)]
+        self.commands = wp.from_torch(commands, dtype=wp.vec3)
+
+    def reset_pose(self, mask: torch.Tensor, spawn: torch.Tensor, joint_factor: torch.Tensor) -> None:
+        """Reset the envs of ``mask (N,) bool`` to ``spawn (N, 3)`` surface points (m) with joints
+        ``default * joint_factor (N, 12)``."""
+        wp.launch(
+            reset_pose_kernel, dim=self.num_envs,
+            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), wp.from_torch(spawn.contiguous(), dtype=wp.vec3),
+                    self.directional, wp.from_torch(joint_factor.contiguous()), *self.joint_consts,
+                    _warp_seed(self.device, self.generator), *self.pose_params, *self.pose_out],
+            device=self.pose_out[1].device, stream=warp_stream(self.device),
+        )
+
+    def resample_commands(self, mask: torch.Tensor) -> None:
+        """New commands for the envs of ``mask (N,) bool``; heading steering for every directional env."""
+        wp.launch(
+            resample_commands_kernel, dim=self.num_envs,
+            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), self.directional, *self.command_params,
+                    _warp_seed(self.device, self.generator), self.commands],
+            device=self.commands.device, stream=warp_stream(self.device),
+        )

@@ -1,0 +1,134 @@
+"""The episode-start kernels (sim/newton_env/episode_start.py) against the torch formulas they replace."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import warp as wp
+
+from sim import lite3
+from sim.newton_env.episode_start import EpisodeStart
+
+N, BODIES = 64, 13
+DEFAULT_Q = torch.tensor(lite3.lite3_description().default_joint_pos)
+LOWER = torch.full((12,), -1.0)
+UPPER = torch.full((12,), 2.0)
+
+
+def make(directional=None, spread=0.3, seed=0, **overrides):
+    wp.init()
+    g = torch.Generator().manual_seed(seed)
+    bufs = dict(
+        joint_q=wp.zeros(N * 19, dtype=float, device="cpu"),
+        joint_qd=wp.full(N * 18, 7.0, dtype=float, device="cpu"),
+        zeroed=torch.full((5, N, 12), 3.0),
+        contact_force=wp.full(N * BODIES, wp.vec3(1.0, 2.0, 3.0), dtype=wp.vec3, device="cpu"),
+        episode_length=torch.full((N,), 11, dtype=torch.long),
+        spawn_pos=torch.zeros(N, 3),
+        commands=torch.full((N, 3), 5.0),
+        rpy=torch.zeros(N, 3),
+        reset_mask=torch.zeros(N, dtype=torch.bool),
+    )
+    kw = dict(
+        generator=g, directional=directional, default_q=DEFAULT_Q, lower=LOWER, upper=UPPER,
+        bodies_per_world=BODIES, spread=spread, yaw_range=(-1.0, 2.0), directional_yaw_range=(-0.3, 0.3),
+        lift=0.05, thigh=lite3.THIGH_LENGTH, shank=lite3.SHANK_LENGTH, command_low=(-1.0, -0.5, -0.8),
+        command_high=(1.5, 0.5, 0.8), small_threshold=0.2, directional_vx=(0.3, 1.0), heading_gain=0.5,
+    )
+    kw.update(bufs)
+    kw.update(overrides)
+    return EpisodeStart(**kw), bufs
+
+
+def test_reset_pose_matches_the_torch_formulas_and_touches_only_the_mask():
+    start, b = make()
+    mask = torch.arange(N) % 3 == 0
+    spawn = torch.randn(N, 3)
+    factor = 0.5 + torch.rand(N, 12)
+    start.reset_pose(mask, spawn, factor)
+    q = wp.to_torch(b["joint_q"]).view(N, 19)
+    qd = wp.to_torch(b["joint_qd"]).view(N, 18)
+    force = wp.to_torch(b["contact_force"]).view(N, BODIES, 3)
+    m = mask
+    joints = torch.clamp(DEFAULT_Q * factor, LOWER, UPPER)
+    torch.testing.assert_close(q[m, 7:], joints[m])
+    legs = joints.view(N, 4, 3)
+    drop = lite3.leg_drop(legs[:, :, 1], legs[:, :, 2]).amax(dim=1)
+    offset = b["spawn_pos"] - spawn
+    assert offset[m, :2].abs().max() <= 0.3 and offset[m, :2].abs().max() > 0.1 and offset[m, 2].abs().max() == 0
+    torch.testing.assert_close(q[m, :2], b["spawn_pos"][m, :2])
+    torch.testing.assert_close(q[m, 2], spawn[m, 2] + drop[m] + 0.05)
+    yaw = 2.0 * torch.atan2(q[m, 5], q[m, 6])
+    assert yaw.min() >= -1.0 and yaw.max() <= 2.0 and yaw.std() > 0.5
+    assert (q[m, 3:5] == 0).all() and torch.allclose(q[m, 3:7].norm(dim=1), torch.ones(int(m.sum())))
+    assert (qd[m] == 0).all() and (b["zeroed"][:, m] == 0).all() and (force[m] == 0).all()
+    assert (b["episode_length"][m] == 0).all()
+    # Envs outside the mask are untouched; the reset mask is copied.
+    assert (q[~m] == 0).all() and (qd[~m] == 7).all() and (b["zeroed"][:, ~m] == 3).all()
+    assert (force[~m] == torch.tensor([1.0, 2.0, 3.0])).all() and (b["episode_length"][~m] == 11).all()
+    assert (b["spawn_pos"][~m] == 0).all()
+    assert torch.equal(b["reset_mask"], mask)
+
+
+def test_directional_envs_spawn_heading_along_x():
+    directional = torch.arange(N) < N // 2
+    start, b = make(directional=directional)
+    start.reset_pose(torch.ones(N, dtype=torch.bool), torch.zeros(N, 3), torch.ones(N, 12))
+    q = wp.to_torch(b["joint_q"]).view(N, 19)
+    yaw = 2.0 * torch.atan2(q[:, 5], q[:, 6])
+    assert yaw[directional].abs().max() <= 0.3 + 1e-6
+    assert yaw[~directional].max() > 0.5
+
+
+def test_draws_follow_the_torch_generator():
+    def pose(seed):
+        start, b = make(seed=seed)
+        start.reset_pose(torch.ones(N, dtype=torch.bool), torch.zeros(N, 3), torch.ones(N, 12))
+        start.resample_commands(torch.ones(N, dtype=torch.bool))
+        return wp.to_torch(b["joint_q"]).clone(), b["commands"].clone()
+
+    a, b, c = pose(1), pose(1), pose(2)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert not torch.equal(a[0], c[0]) and not torch.equal(a[1], c[1])
+
+
+def test_commands_ranges_small_threshold_and_untouched_envs():
+    start, b = make()
+    mask = torch.arange(N) % 2 == 0
+    start.resample_commands(mask)
+    c = b["commands"]
+    assert (c[~mask] == 5.0).all()
+    cm = c[mask]
+    lo, hi = torch.tensor([-1.0, -0.5, -0.8]), torch.tensor([1.5, 0.5, 0.8])
+    assert (cm >= lo).all() and (cm <= hi).all()
+    speed = cm[:, :2].norm(dim=1)
+    assert ((speed == 0) | (speed >= 0.2)).all()
+    many, mb = make(seed=3)
+    for _ in range(20):  # some draws fall below the threshold and are zeroed
+        many.resample_commands(torch.ones(N, dtype=torch.bool))
+        if (mb["commands"][:, :2].norm(dim=1) == 0).any():
+            break
+    else:
+        pytest.fail("no command below small_threshold was zeroed in 20 x 64 draws")
+
+
+def test_directional_commands_are_forward_and_steer_the_heading():
+    directional = torch.arange(N) < N // 2
+    start, b = make(directional=directional)
+    b["rpy"][:, 2] = torch.linspace(-math.pi, math.pi, N)
+    mask = torch.arange(N) % 2 == 0
+    start.resample_commands(mask)
+    c = b["commands"]
+    dm = directional & mask
+    assert (c[dm, 0] >= 0.3).all() and (c[dm, 0] <= 1.0).all() and (c[dm, 1] == 0).all()
+    # Heading steering for every directional env, resampled or not; the others keep their yaw rate.
+    expected = torch.clamp(-0.5 * b["rpy"][:, 2], -0.8, 0.8)
+    torch.testing.assert_close(c[directional, 2], expected[directional])
+    assert (c[~directional & ~mask] == 5.0).all()
+
+
+def test_bad_buffer_shape_is_refused():
+    with pytest.raises(ValueError, match="zeroed must be a contiguous"):
+        make(zeroed=torch.zeros(5, N, 11))
