@@ -240,6 +240,7 @@ class KiViEnv(VecEnv):
         self._nominal_base_inertia = self._body_inertia[:, L.base_body].clone()
         self._nominal_base_inv_inertia = self._body_inv_inertia[:, L.base_body].clone()
         self._model_dirty = False
+        self._model_pending = torch.zeros(n, dtype=torch.bool, device=dev)  # envs whose samples await the push
         shape_mu = wp.to_torch(self.model.shape_material_mu)
         self._robot_shape_mu = shape_mu[: n * L.shapes_per_world].view(n, L.shapes_per_world)
         # Body index sets as device tensors (indexing with a Python list copies it to the device every time).
@@ -482,20 +483,28 @@ class KiViEnv(VecEnv):
         return self._fixed_spawn
 
     def _apply_randomization(self, mask: torch.Tensor) -> None:
-        """Write the sampled parameters of the envs in ``mask`` into the PD law and the model arrays.
+        """Put the sampled parameters of the envs in ``mask`` into effect.
 
-        Gains and delay act at once. Mass, centre of mass and friction are written into Newton's model now
-        and pushed to MuJoCo-Warp by ``_push_model_changes`` every ``model_update_interval`` policy steps:
-        the push recomputes MuJoCo's derived constants for all worlds (hundreds of launches), too costly
-        for every step. Every episode still runs with a draw from the table.
+        Gains and delay act at once. Mass, centre of mass and friction reach the solver only when
+        ``_push_model_changes`` hands the model to MuJoCo-Warp, every ``model_update_interval`` policy steps (the
+        push recomputes MuJoCo's derived constants for all worlds, hundreds of launches, too costly for every
+        step): the envs are marked here and their values written into Newton's model at the push. Every episode
+        still runs with a draw from the table.
         """
-        p, L = self.randomizer.params, self.layout
+        p = self.randomizer.params
         m2 = mask[:, None]
         torch.where(m2, self.cfg.robot.kp * p.kp_factor, self.kp, out=self.kp)
         torch.where(m2, self.cfg.robot.kd * p.kd_factor, self.kd, out=self.kd)
         torch.where(mask, p.delay_substeps, self.delay_substeps, out=self.delay_substeps)
-        if not self.rand_cfg.enabled:
-            return
+        if self.rand_cfg.enabled:
+            self._model_pending |= mask
+            self._model_dirty = True
+
+    def _write_model_params(self, mask: torch.Tensor) -> None:
+        """Write the sampled base mass, inertia, centre of mass and friction of the envs in ``mask`` into Newton's
+        model arrays."""
+        p, L = self.randomizer.params, self.layout
+        m2 = mask[:, None]
         b = L.base_body
         mass = self._nominal_base_mass + p.payload
         scale = (mass / self._nominal_base_mass)[:, None, None]
@@ -507,13 +516,15 @@ class KiViEnv(VecEnv):
         self._body_inv_inertia[:, b] = torch.where(m3, self._nominal_base_inv_inertia / scale, self._body_inv_inertia[:, b])
         mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
         torch.where(m2, mu, self._robot_shape_mu, out=self._robot_shape_mu)
-        self._model_dirty = True
 
     def _push_model_changes(self, force: bool = False) -> None:
-        """Hand changed masses/friction to the solver (every ``model_update_interval`` steps, or now)."""
+        """Write the marked envs' masses/friction into the model and hand it to the solver (every
+        ``model_update_interval`` steps, or now)."""
         interval = self.cfg.sim.model_update_interval
         if self._model_dirty and (force or self.common_step_counter % interval == 0):
             with self._section("resets/model_push"):
+                self._write_model_params(self._model_pending)
+                self._model_pending.zero_()
                 self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
             self._model_dirty = False
 

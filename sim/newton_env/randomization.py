@@ -64,7 +64,8 @@ def uniform(lo: float, hi: float, shape: tuple[int, ...], generator: torch.Gener
 
 @dataclass
 class RandomizedParams:
-    """Per-env samples (``N = num_envs``); the env writes them into the model and the PD law."""
+    """Per-env samples (``N = num_envs``; float ones are column views of the randomizer's ``(N, 31)`` table); the env
+    writes them into the model and the PD law."""
 
     payload: torch.Tensor  # (N,) kg
     com_shift: torch.Tensor  # (N, 3) m
@@ -90,42 +91,31 @@ class DomainRandomizer:
         self.max_delay = decimation
         self.physics_dt = physics_dt
         n = num_envs
-        self.params = RandomizedParams(
-            payload=torch.zeros(n, device=device),
-            com_shift=torch.zeros(n, 3, device=device),
-            kp_factor=torch.ones(n, 12, device=device),
-            kd_factor=torch.ones(n, 12, device=device),
-            static_friction=torch.ones(n, device=device),
-            dynamic_friction=torch.ones(n, device=device),
-            delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
-        )
-        # Per column of one (N, 31) uniform draw: payload, com shift (3), kp (12), kd (12), static and dynamic
-        # friction, delay (in substeps); low and span of each.
+        # Per column of one (N, 31) table (and one uniform draw per reset): payload, com shift (3), kp (12), kd (12),
+        # static and dynamic friction, delay (in substeps, before rounding); the parameters are views of it.
         delay = (cfg.system_delay_s[0] / physics_dt, cfg.system_delay_s[1] / physics_dt)
         ranges = [(cfg.payload_kg, 1), (cfg.com_shift_m, 3), (cfg.kp_factor, 12), (cfg.kd_factor, 12),
                   (cfg.static_friction, 1), (cfg.dynamic_friction, 1), (delay, 1)]
-        self._widths = [w for _, w in ranges]
+        widths = [w for _, w in ranges]
         self._low = torch.tensor([lo for (lo, _), w in ranges for _ in range(w)], device=device)
         self._span = torch.tensor([hi - lo for (lo, hi), w in ranges for _ in range(w)], device=device)
+        nominal = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0]  # payload, com, kp, kd, frictions, delay before any draw
+        self._table = torch.tensor([v for v, w in zip(nominal, widths) for _ in range(w)], device=device).repeat(n, 1)
+        payload, com, kp, kd, sf, df, _ = self._table.split(widths, dim=1)
+        self.params = RandomizedParams(
+            payload=payload[:, 0], com_shift=com, kp_factor=kp, kd_factor=kd, static_friction=sf[:, 0],
+            dynamic_friction=df[:, 0], delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
+        )
 
     def sample(self, mask: torch.Tensor) -> None:
         """Resample every parameter of the envs where ``mask`` (bool (N,)) is set (one uniform draw for all)."""
         if not self.cfg.enabled:
             return
-        p = self.params
-        m1 = mask
-        m2 = mask[:, None]
         u = torch.addcmul(self._low, self._span, torch.rand(self.num_envs, self._low.shape[0], generator=self.generator,
                                                             device=self.device))
-        payload, com, kp, kd, sf, df, delay = u.split(self._widths, dim=1)
-        torch.where(m1, payload[:, 0], p.payload, out=p.payload)
-        torch.where(m2, com, p.com_shift, out=p.com_shift)
-        torch.where(m2, kp, p.kp_factor, out=p.kp_factor)
-        torch.where(m2, kd, p.kd_factor, out=p.kd_factor)
-        torch.where(m1, sf[:, 0], p.static_friction, out=p.static_friction)
-        torch.where(m1, df[:, 0], p.dynamic_friction, out=p.dynamic_friction)
-        delay = torch.round(delay[:, 0]).clamp(0, self.max_delay).to(torch.int32)
-        torch.where(m1, delay, p.delay_substeps, out=p.delay_substeps)
+        torch.where(mask[:, None], u, self._table, out=self._table)
+        delay = torch.round(self._table[:, -1]).clamp(0, self.max_delay).to(torch.int32)
+        torch.where(mask, delay, self.params.delay_substeps, out=self.params.delay_substeps)
 
     def applied_friction(self) -> torch.Tensor:
         p = self.params
