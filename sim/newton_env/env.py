@@ -257,7 +257,8 @@ class KiViEnv(VecEnv):
 
     def _make_directional_envs(self) -> torch.Tensor | None:
         """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or such
-        types). Fixed for the env's lifetime: the curriculum moves envs between levels, never between columns."""
+        types). The curriculum moves envs between levels, never between columns; ``load_state_dict`` refreshes it in
+        place (the kernels of ``_episode_start`` hold views of it) should a loaded state assign other columns."""
         from terrains import TERRAIN_TYPES
 
         names = self.cfg.terrain.directional_types
@@ -549,3 +550,5 @@ class KiViEnv(VecEnv):
         self.common_step_counter = int(state.get("common_step_counter", 0))
         if self.curriculum is not None and "curriculum" in state:
             self.curriculum.load_state_dict(state["curriculum"])
+            if self._directional is not None:
+                self._directional.copy_(self._make_directional_envs())
