@@ -143,6 +143,7 @@ class RewardManager:
         self.terms = {name: w * dt for name, w in cfg.weights.items() if w != 0.0}
         # One (N, terms) buffer; ``episode_sums[name]`` are column views of it (one reduction logs all terms).
         self._sums = torch.zeros(num_envs, len(self.terms), device=device)
+        self._weights = torch.tensor(list(self.terms.values()), dtype=torch.float32, device=device)
         self.episode_sums = {name: self._sums[:, k] for k, name in enumerate(self.terms)}
 
     def compute(self, state: RewardState) -> torch.Tensor:
@@ -150,7 +151,7 @@ class RewardManager:
         state.tracking_sigma = self.cfg.tracking_sigma
         if not self.terms:
             return torch.zeros_like(state.lin_vel_b[:, 0])
-        weighted = torch.stack([REWARD_FUNCTIONS[name](state) * w for name, w in self.terms.items()], dim=1)
+        weighted = torch.stack([REWARD_FUNCTIONS[name](state) for name in self.terms], dim=1) * self._weights
         self._sums += weighted
         total = weighted.sum(dim=1)
         if self.cfg.only_positive_total:
