@@ -12,7 +12,7 @@ import torch
 import warp as wp
 
 from sim.raycast_depth.depth_camera import warp_stream
-from sim.raycast_depth.disturbances import _warp_seed
+from sim.raycast_depth.disturbances import warp_seed
 
 
 @wp.kernel
@@ -42,8 +42,10 @@ def reset_pose_kernel(
 ):
     """Env ``i`` in ``mask``: spawn point + uniform xy offset in ``[-spread, spread]``, yaw uniform in ``yaw_range``
     (``directional_yaw_range`` on directional tiles), joints ``default_q * joint_factor`` clamped to the limits,
-    base height so that the lowest foot centre is ``lift`` above the spawn point; zero velocities, zero rows of
-    ``zeroed (K, N, 12)`` (actions and their histories), zero contact forces and episode length.
+    base height so that the lowest foot centre is ``lift`` above the spawn point (straighter legs than the default
+    would otherwise start up to 9 cm inside the ground, and the solver's push-out makes worlds blow up); zero
+    velocities, zero rows of ``zeroed (K, N, 12)`` (actions and their histories), zero contact forces and episode
+    length.
     ``reset_mask[i]`` receives ``mask[i]`` (the masks of ``eval_fk`` / ``solver.reset``)."""
     i = wp.tid()
     m = mask[i]
@@ -184,7 +186,7 @@ class EpisodeStart:
             reset_pose_kernel, dim=self.num_envs,
             inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), wp.from_torch(spawn.contiguous(), dtype=wp.vec3),
                     self.directional, wp.from_torch(joint_factor.contiguous()), *self.joint_consts,
-                    _warp_seed(self.device, self.generator), *self.pose_params, *self.pose_out],
+                    warp_seed(self.device, self.generator), *self.pose_params, *self.pose_out],
             device=self.pose_out[1].device, stream=warp_stream(self.device),
         )
 
@@ -193,6 +195,6 @@ class EpisodeStart:
         wp.launch(
             resample_commands_kernel, dim=self.num_envs,
             inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), self.directional, *self.command_params,
-                    _warp_seed(self.device, self.generator), self.commands],
+                    warp_seed(self.device, self.generator), self.commands],
             device=self.commands.device, stream=warp_stream(self.device),
         )

@@ -315,7 +315,7 @@ def apply_disturbances_kernel(
     depth[e, r, c] = d
 
 
-def _warp_seed(device: torch.device, generator: torch.Generator | None) -> wp.array:
+def warp_seed(device: torch.device, generator: torch.Generator | None) -> wp.array:
     """A ``(1,)`` int32 seed for a Warp launch, drawn from ``generator`` on ``device`` (no host sync)."""
     wp.init()  # (a no-op once Warp runs)
     return wp.from_torch(torch.randint(0, 2**31 - 1, (1,), device=device, generator=generator, dtype=torch.int32))
@@ -353,7 +353,7 @@ def apply_disturbances(
     if n == 0 or not (blades or patches or noise_prob > 0.0 or dropout_prob > 0.0 or fb.prob > 0.0):
         return depth
     dev = depth.device
-    wp_seed = _warp_seed(dev, generator)
+    wp_seed = warp_seed(dev, generator)
     draws = torch.empty(n, _FIRST_ITEM + 4 * (blades + patches), device=dev)
     wp_draws = wp.from_torch(draws)
     wp_dev, stream = wp.device_from_torch(dev), warp_stream(dev)
@@ -399,7 +399,7 @@ def sample_shake_quat(
         out[:, 3] = 1.0
         return out
     wp.launch(shake_quat_kernel, dim=n, device=wp.device_from_torch(out.device), stream=warp_stream(out.device),
-              inputs=[_warp_seed(out.device, generator), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
+              inputs=[warp_seed(out.device, generator), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
     return out
 
 
