@@ -120,36 +120,17 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
       --out $b/bench_$name.json >> $b/bench.log 2>&1
     echo "stepping ($run) rc=$?"; tail -c 400 $b/bench_$name.json; cp $b/bench_$name.json "$out/" 2>/dev/null
   done
-  # Training throughput, 5 timed iterations each, kernels cached by now: the synchronous update (sync), the same
-  # with rsl-rl's per-step NaN check and its host syncs (nancheck: the code before session 6), and the update
-  # overlapped with the next rollout on the default streams (plain) and with the rollout on a high-priority
-  # stream (priority). TRAIN_MODES overrides the list; the default runs the training configurations in use (all four
-  # ran in session 7).
-  # A mode may end in @k: the same with one Newton collision pass every k substeps (--collision-interval k),
-  # e.g. plain@4 (bench_train_plain_k4.json).
-  # A mode may also end in +graph (before any @k): the same with the estimator's CUDA-graph step
-  # (--estimator-cuda-graph), e.g. priority+graph (bench_train_priority_graph.json).
-  # And a mode may start with EPOCHSxMINI_BATCHES: (before the rest) for other estimator epochs / mini-batches than
-  # EST_EPOCHS x EST_MINI_BATCHES, e.g. 1x4:priority+graph (bench_train_priority_graph_e1x4.json): one pass over
-  # the rollout in 4 mini-batches of 1024 envs, a fifth of the 5 x 1 update's work.
+  # Training throughput, 5 timed iterations each, kernels cached by now: TRAIN_MODES entries as read by
+  # benchmarks/train_modes.sh (synchronous, with rsl-rl's per-step NaN check, overlapped on the default streams or with
+  # the rollout on a high-priority stream; +graph, @k and EPOCHSxMINI_BATCHES: variants). The default runs the
+  # training configurations in use (all four modes ran in session 7).
+  source "$(dirname "$0")/train_modes.sh"
+  SYNC_EST=("${sync_est[@]}")
   for spec in ${TRAIN_MODES:-priority priority@4}; do
-    run_est=("${sync_est[@]}"); est_name=""
-    case $spec in *x*:*)
-      em=${spec%%:*}; spec=${spec#*:}; est_name=_e$em; run_est=(); prev=""
-      for a in "${sync_est[@]}"; do  # the same settings with the epochs and mini-batches replaced
-        case $prev in --estimator-epochs) a=${em%x*};; --estimator-mini-batches) a=${em#*x};; esac
-        run_est+=("$a"); prev=$a
-      done;;
-    esac
-    mode=${spec%@*}; ki=(); gr=(); graph_name=""
-    case $mode in *+graph) mode=${mode%+graph}; gr=(--estimator-cuda-graph); graph_name=_graph;; esac
-    name=$mode$graph_name$est_name
-    [ "$spec" != "${spec%@*}" ] && ki=(--collision-interval "${spec#*@}") && name=${name}_k${spec#*@}
-    case $mode in sync) ov=();; nancheck) ov=(--per-step-nan-check);; *) ov=(--estimator-overlap $mode);; esac
+    train_mode "$spec" || continue
     timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-      --train-iterations 5 "${run_est[@]}" ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${coll[@]+"${coll[@]}"} ${ki[@]+"${ki[@]}"} \
-      --out $b/bench_train_$name.json >> $b/bench.log 2>&1
-    echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$name.json; cp $b/bench_train_$name.json "$out/" 2>/dev/null
+      --train-iterations 5 "${TM_ARGS[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_train_$TM_NAME.json >> $b/bench.log 2>&1
+    echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$TM_NAME.json; cp $b/bench_train_$TM_NAME.json "$out/" 2>/dev/null
   done
   (cd $b && tar czf "$out/bench.tgz" *)
   save_cache
