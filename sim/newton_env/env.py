@@ -69,17 +69,7 @@ class KiViEnv(VecEnv):
         self.curriculum = self._make_curriculum()
         self._directional = self._make_directional_envs()
         self._episode_start = self._make_episode_start()
-        t = cfg.termination
-        self._episode_end = EpisodeEnd(
-            healthy=self.healthy, contact_force=self.contact_sensor.total_force, rpy=self.base_rpy,
-            episode_length=self.episode_length_buf, overflow=self._overflow, in_contact=self._in_contact,
-            terminated=self._terminated, time_out=self.time_out_buf, reset=self.reset_buf,
-            contact_threshold=t.contact_force_threshold, base_body=self.layout.base_body,
-            terminate_on_base=t.terminate_on_base_contact,
-            thighs=tuple(self.layout.thigh_bodies) if t.terminate_on_thigh_contact else (),
-            max_roll=t.max_roll, max_pitch=t.max_pitch, max_episode_length=self.max_episode_length,
-            iteration_bits=ITERATION_LIMIT_BITS,
-        )
+        self._episode_end = self._make_episode_end()
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
         self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
@@ -208,10 +198,6 @@ class KiViEnv(VecEnv):
         self.last_joint_vel = self._step_buffers[3]
         self.joint_acc = self._step_buffers[4]
         self.commands = torch.zeros(n, 3, device=dev)
-        c = self.cfg.commands
-        # Constants live on the device once (a torch.tensor(list, device=cuda) per step is a blocking copy).
-        self._command_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
-        self._command_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
         if self.terrain is not None:  # without curriculum: env e spawns on tile e (mod the tile count)
             origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), dtype=torch.float32, device=dev)
             self._fixed_spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
@@ -280,6 +266,19 @@ class KiViEnv(VecEnv):
             shank=lite3.SHANK_LENGTH, command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
             command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]), small_threshold=c.small_command_threshold,
             directional_vx=c.directional_lin_vel_x, heading_gain=c.heading_gain,
+        )
+
+    def _make_episode_end(self) -> EpisodeEnd:
+        t = self.cfg.termination
+        return EpisodeEnd(
+            healthy=self.healthy, contact_force=self.contact_sensor.total_force, rpy=self.base_rpy,
+            episode_length=self.episode_length_buf, overflow=self._overflow, in_contact=self._in_contact,
+            terminated=self._terminated, time_out=self.time_out_buf, reset=self.reset_buf,
+            contact_threshold=t.contact_force_threshold, base_body=self.layout.base_body,
+            terminate_on_base=t.terminate_on_base_contact,
+            thighs=tuple(self.layout.thigh_bodies) if t.terminate_on_thigh_contact else (),
+            max_roll=t.max_roll, max_pitch=t.max_pitch, max_episode_length=self.max_episode_length,
+            iteration_bits=ITERATION_LIMIT_BITS,
         )
 
     def _make_sensors(self):
