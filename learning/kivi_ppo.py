@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager, nullcontext
 from itertools import chain
 
 import torch
@@ -71,6 +72,11 @@ class KiViPPO(PPO):
             self.est_trainer = EstimatorTrainer(
                 self._raw_actor.estimator, estimator_cfg, self.gpu_world_size, self.grad_reduce_bucket_mb
             )
+        # Draws from torch's default CUDA generator (action sampling, PPO's mini-batch permutation) must not run
+        # beside a background capture of the estimator's gradient step (EstimatorTrainer.capture_lock).
+        self._rng_guard: AbstractContextManager = (self.est_trainer.capture_lock
+                                                   if estimator_cfg.overlap and estimator_cfg.cuda_graph
+                                                   else nullcontext())
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
@@ -91,7 +97,8 @@ class KiViPPO(PPO):
         features = actor.estimate(obs)
         stored = obs.select(*self.storage_keys)
         stored[FEATURE_KEY] = features
-        return super().act(stored)
+        with self._rng_guard:
+            return super().act(stored)
 
     def process_env_step(
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
@@ -128,7 +135,8 @@ class KiViPPO(PPO):
             # The estimator's update of this rollout starts first and runs in the background beside PPO's (they
             # share no data: PPO's mini-batches hold the features cached at rollout time).
             est_losses = self.update_estimator()
-            loss_dict = super().update()
+            with self._rng_guard:
+                loss_dict = super().update()
         else:
             loss_dict = super().update()
             est_losses = self.update_estimator()

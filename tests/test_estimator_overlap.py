@@ -142,3 +142,49 @@ def test_overlapped_estimator_update_runs_beside_ppos_update(monkeypatch):
     runner.learn(num_learning_iterations=2)
     runner.alg.overlap.finish()
     assert seen == [True, True]
+
+
+def _kivi_runner(estimator_train: dict, device: str = "cpu"):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic_vec_env import SyntheticVecEnv
+
+    from learning import make_runner
+
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device=device)
+    return make_runner(env, "kivi", log_dir=None, device=device, estimator_train=estimator_train)
+
+
+def test_action_sampling_waits_for_a_background_graph_capture():
+    """A CUDA graph capture flags torch's default generator for the whole process: with overlap + cuda_graph the
+    policy's action sampling (and PPO's update) hold the trainer's capture lock, so they wait while a capture runs."""
+    import threading
+
+    runner = _kivi_runner({"num_learning_epochs": 1, "overlap": True, "cuda_graph": True})
+    alg = runner.alg
+    assert alg._rng_guard is alg.est_trainer.capture_lock
+    obs = runner.env.get_observations().to(runner.device)
+    done = threading.Event()
+    worker = threading.Thread(target=lambda: (alg.act(obs), done.set()), daemon=True)
+    with alg.est_trainer.capture_lock:  # what GraphedGradStep._capture holds
+        worker.start()
+        assert not done.wait(0.5)  # blocked on the lock, not finished
+    assert done.wait(30.0)
+    worker.join()
+    plain = _kivi_runner({"num_learning_epochs": 1, "overlap": True})
+    with plain.alg.est_trainer.capture_lock:  # no graph: nothing is captured, sampling does not take the lock
+        plain.alg.act(plain.env.get_observations().to(plain.device))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="a CUDA graph capture needs CUDA")
+def test_overlapped_graph_capture_beside_action_sampling_on_cuda():
+    """The 1 epoch x 4 mini-batch graphed update captures during its first update, beside the rollout and PPO's
+    update (at 4096 envs on an H100 that race made PPO's torch.normal raise "Offset increment outside graph capture"
+    before the capture lock; whether this small run hits the race depends on timing, that it trains must hold)."""
+    runner = _kivi_runner({"num_learning_epochs": 1, "num_mini_batches": 4, "overlap": True, "overlap_priority": True,
+                           "cuda_graph": True}, device="cuda")
+    runner.learn(num_learning_iterations=3)
+    runner.alg.overlap.finish()
+    assert runner.alg.est_trainer.graphed.captures >= 1

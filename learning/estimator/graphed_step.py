@@ -136,8 +136,9 @@ class GraphedGradStep:
         tr.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
         graph = torch.cuda.CUDAGraph()
         try:
-            # thread_local: the env's rollout may run on the main thread meanwhile (EstimatorTrainCfg.overlap)
-            with torch.cuda.graph(graph, capture_error_mode="thread_local"):
+            # thread_local: the env's rollout may run on the main thread meanwhile (EstimatorTrainCfg.overlap);
+            # capture_lock: no draw from the default CUDA generator may run beside the capture (see the trainer)
+            with tr.capture_lock, torch.cuda.graph(graph, capture_error_mode="thread_local"):
                 outputs = self._body()
         except Exception as err:
             raise RuntimeError("capturing the estimator's gradient step as a CUDA graph failed "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import torch
 import torch.nn as nn
 
@@ -33,6 +35,10 @@ class EstimatorTrainer:
         self.capturable = cfg.cuda_graph and next(estimator.parameters()).device.type == "cuda"
         self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate, capturable=self.capturable)
         self.graphed: GraphedGradStep | None = None
+        self.capture_lock = threading.Lock()
+        """Held while a CUDA graph of the gradient step is captured. A capture flags torch's default CUDA generator
+        as capturing for the whole process, so any draw from it on another thread (PPO's action sampling beside an
+        overlapped update) fails with "Offset increment outside graph capture"; those draws hold this lock."""
         vs = estimator.visuospatial
         recurrent = vs is not None and vs.state_shape is not None
         self.step_fn = torch.compile(vs.step) if cfg.compile_scope == "step" and recurrent else None
