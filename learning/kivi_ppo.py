@@ -17,6 +17,7 @@ from learning.estimator.config import EstimatorTrainCfg
 from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
+from learning.graphed_ppo_update import GraphedPPOUpdate
 from learning.models import FEATURE_KEY, KiViActor
 
 
@@ -49,15 +50,22 @@ class KiViPPO(PPO):
         optimizer: str = "adam",
         learning_rate: float = 1e-3,
         check_for_nan: bool = True,
+        cuda_graph_update: bool = False,
         **kwargs,
     ) -> None:
         if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
             raise ValueError("KiViPPO does not support rnd_cfg / symmetry_cfg")
         super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **kwargs)
         # PPO optimises everything but the estimator (no shared gradients, separate optimizer below).
-        self.optimizer = resolve_optimizer(optimizer)(
-            chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters()), lr=learning_rate
-        )  # type: ignore
+        ppo_params = chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
+        if not isinstance(cuda_graph_update, bool):
+            raise ValueError(f"KiViPPO cuda_graph_update must be a bool, got {cuda_graph_update!r}")
+        self.graphed_update: GraphedPPOUpdate | None = None
+        if cuda_graph_update:
+            self.graphed_update = GraphedPPOUpdate(self, list(ppo_params), optimizer)
+            self.optimizer = self.graphed_update.optimizer
+        else:
+            self.optimizer = resolve_optimizer(optimizer)(ppo_params, lr=learning_rate)  # type: ignore
         if not isinstance(estimator_cfg, EstimatorTrainCfg):
             estimator_cfg = EstimatorTrainCfg(**(estimator_cfg or {}))
         self.estimator_cfg = estimator_cfg
@@ -131,18 +139,27 @@ class KiViPPO(PPO):
     # --- update ----------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
         self._raise_on_nan()
-        if self.overlap is not None:
+        capturing = self.graphed_update is not None and self.graphed_update.will_capture
+        if self.overlap is not None and not capturing:
             # The estimator's update of this rollout starts first and runs in the background beside PPO's (they
             # share no data: PPO's mini-batches hold the features cached at rollout time).
             est_losses = self.update_estimator()
             with self._rng_guard:
-                loss_dict = super().update()
+                loss_dict = self._ppo_update()
         else:
-            loss_dict = super().update()
+            if self.overlap is not None:  # PPO's update captures its graph: nothing may run beside the capture
+                self.overlap.finish()
+            loss_dict = self._ppo_update()
             est_losses = self.update_estimator()
         loss_dict.update({f"estimator_{k}": v for k, v in est_losses.items()})
         self.completed_iterations += 1
         return loss_dict
+
+    def _ppo_update(self) -> dict[str, float]:
+        """rsl-rl's PPO update, or the same through captured mini-batch steps (``cuda_graph_update``)."""
+        if self.graphed_update is not None:
+            return self.graphed_update.update()
+        return super().update()
 
     def update_estimator(self) -> dict[str, float]:
         """Estimator epochs on the current rollout, then its history normaliser update.
@@ -165,6 +182,8 @@ class KiViPPO(PPO):
         if self.overlap is not None:
             self.overlap.finish()  # the checkpoint holds the newest estimator (its losses are logged next update)
         saved = super().save()
+        if self.graphed_update is not None:  # float lr, not capturable: what an eager PPO loads
+            saved["optimizer_state_dict"] = self.graphed_update.portable_state_dict()
         saved["estimator_optimizer_state_dict"] = self.est_trainer.optimizer.state_dict()
         saved["completed_iterations"] = self.completed_iterations
         return saved
@@ -173,6 +192,8 @@ class KiViPPO(PPO):
         if self.overlap is not None:
             self.overlap.finish()
         load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if self.graphed_update is not None and (load_cfg is None or load_cfg.get("optimizer")):
+            self.graphed_update.bind_learning_rate()  # Adam reads the device learning rate again
         if self.overlap is not None:
             self.overlap.load_from_acting()
         if load_cfg is None or load_cfg.get("optimizer"):

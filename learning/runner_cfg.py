@@ -80,6 +80,7 @@ def make_train_cfg(
         "max_grad_norm": 1.0,
         "optimizer": "adam",
         "check_for_nan": True,
+        "cuda_graph_update": False,
         "estimator_cfg": train.to_dict(),
     }
     return {
@@ -123,8 +124,9 @@ ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_m
 def add_estimator_train_args(parser) -> None:
     """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values),
     ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``), ``--estimator-bf16``
-    (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``) and
-    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``)."""
+    (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``),
+    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``) and ``--ppo-cuda-graph`` (KiViPPO's ``cuda_graph_update``,
+    see :func:`ppo_update_overrides`)."""
     parser.add_argument("--estimator-epochs", type=int, default=None,
                         help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
     parser.add_argument("--estimator-mini-batches", type=int, default=None,
@@ -138,6 +140,9 @@ def add_estimator_train_args(parser) -> None:
     parser.add_argument("--estimator-cuda-graph", action="store_true",
                         help="run each estimator gradient step through static buffers as one captured CUDA graph "
                              "(EstimatorTrainCfg.cuda_graph; one process, not with --estimator-compile)")
+    parser.add_argument("--ppo-cuda-graph", action="store_true",
+                        help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
+                             "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)")
     parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
                              "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
@@ -168,6 +173,11 @@ def estimator_train_overrides(args) -> dict:
         out["overlap"] = True
         out["overlap_priority"] = args.estimator_overlap == "priority"
     return out
+
+
+def ppo_update_overrides(args) -> dict:
+    """The ``algorithm_overrides`` of :func:`make_train_cfg` given by ``--ppo-cuda-graph`` (empty when unset)."""
+    return {"cuda_graph_update": True} if getattr(args, "ppo_cuda_graph", False) else {}
 
 
 class KiViRunner(OnPolicyRunner):

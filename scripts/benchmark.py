@@ -30,7 +30,7 @@ import sim  # noqa: E402,F401  (sets thread policy before torch)
 from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
 import torch  # noqa: E402
-from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 
 
 def peak_memory_mb(device: str) -> float:
@@ -130,7 +130,8 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
 def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner, make_train_cfg
 
-    cfg = make_train_cfg(args.variant, estimator_train=args.estimator_train)
+    cfg = make_train_cfg(args.variant, estimator_train=args.estimator_train,
+                         algorithm_overrides=ppo_update_overrides(args))
     if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before session 6
         cfg["check_for_nan"], cfg["algorithm"]["check_for_nan"] = True, False
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
@@ -178,6 +179,7 @@ def time_training(env, args) -> dict:
             "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
             "per_step_nan_check": args.per_step_nan_check,
             "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
+            "ppo_cuda_graph": runner.alg.graphed_update is not None,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 

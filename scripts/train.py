@@ -34,7 +34,7 @@ from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
-from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 
 VARIANTS = ("kivi", "no_kin", "no_memory", "gru", "blind")
 
@@ -283,6 +283,7 @@ def main(argv=None) -> int:
               + (" (rank 0 writes them)" if info.is_distributed else ""))
         runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
                              save_interval=args.save_interval, estimator_train=args.estimator_train,
+                             algorithm_overrides=ppo_update_overrides(args),
                              resume=str(args.resume) if args.resume is not None else None)
         if args.resume is not None:
             print(f"{tag} resumed {args.resume} at iteration {runner.current_learning_iteration}")

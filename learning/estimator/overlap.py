@@ -28,6 +28,7 @@ def use_priority_stream(device: torch.device) -> torch.cuda.Stream:
     (after the work queued so far); returns it. The env's captured physics graph then launches on it too."""
     import warp as wp
 
+    wp.init()  # (idempotent) Warp's runtime may not be up yet when no env was built first
     stream = torch.cuda.Stream(device, priority=-100)  # lower is higher; torch clamps to the highest there is
     wp.synchronize_device(str(device))
     stream.wait_stream(torch.cuda.current_stream(device))
