@@ -39,6 +39,9 @@ case "${EST_COMPILE:-0}" in 1|step) est+=(--estimator-compile step);; sequence) 
 # (EstimatorTrainCfg.overlap; session 6: +7 % in training); EST_OVERLAP=priority: with the rollout on a
 # highest-priority CUDA stream (EstimatorTrainCfg.overlap_priority).
 overlap=()
+# PPO_GRAPH=1: every PPO mini-batch step one captured CUDA graph (train.py --ppo-cuda-graph; session 12: PPO's update
+# 0.23 -> 0.08 s per iteration at 4096 envs on an H100).
+ppo=(); [ "${PPO_GRAPH:-0}" = 1 ] && ppo=(--ppo-cuda-graph)
 case "${EST_OVERLAP:-0}" in 1|plain) overlap=(--estimator-overlap plain);; priority) overlap=(--estimator-overlap priority);; esac
 sync_est=("${est[@]}")  # the estimator settings without EST_OVERLAP (the benchmark's training modes add their own)
 est+=(${overlap[@]+"${overlap[@]}"})
@@ -145,7 +148,7 @@ echo "resume: ${resume[*]:-none}"
 # Iterations are bounded by time: chunks of 20 iterations, each ending with a checkpoint, while they fit in
 # MINUTES (train.py --max-minutes, counted from the end of the env build); `timeout` is only the safety net, with
 # room for the build (a fresh machine compiles the kernels for ~4 min when SKIP_BENCH=1). The newest checkpoint is kept.
-train_args=(--num-envs 4096 --max-iterations 100000 --save-interval 20 "${est[@]}" ${coll[@]+"${coll[@]}"} --log-dir /tmp/gl)
+train_args=(--num-envs 4096 --max-iterations 100000 --save-interval 20 "${est[@]}" ${ppo[@]+"${ppo[@]}"} ${coll[@]+"${coll[@]}"} --log-dir /tmp/gl)
 if [ "${DISTRIBUTED:-0}" = 1 ]; then
   # Issue 8 on a one-GPU machine: the same run through torchrun (one process, NCCL, rank-0 logging/checkpoints).
   # Should it fail, the plain run takes the time that is left (the kernels are compiled by then).

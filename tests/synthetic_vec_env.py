@@ -76,7 +76,7 @@ class SyntheticVecEnv(VecEnv):
 
     def _reset(self, mask: torch.Tensor) -> None:
         m = mask.view(-1, 1)
-        self.o = torch.where(m, torch.cat([self._randn(self.num_envs, 33), torch.zeros(self.num_envs, 12)], 1), self.o)
+        self.o = torch.where(m, torch.cat([self._randn(self.num_envs, 33), torch.zeros(self.num_envs, 12, device=self.device)], 1), self.o)
         self.history = torch.where(m.unsqueeze(-1), self.o.unsqueeze(1).expand(-1, self.L, -1), self.history)
         h0 = self._randn(self.num_envs, 1).expand(-1, 4)
         self.h = torch.where(m, h0, self.h)
