@@ -83,6 +83,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         raise SystemExit("train.py: --estimator-overlap runs in one process only; drop it or --distributed")
     if args.distributed and args.estimator_cuda_graph:
         raise SystemExit("train.py: --estimator-cuda-graph runs in one process only; drop it or --distributed")
+    if args.distributed and args.ppo_cuda_graph:
+        raise SystemExit("train.py: --ppo-cuda-graph runs in one process only; drop it or --distributed")
     return args
 
 

@@ -27,10 +27,11 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     # The resumed run collides once per policy step (--collision-interval 4 -> SimCfg.collision_interval) and
     # updates the estimator in the background (--estimator-overlap priority; the priority stream is CUDA-only, a
     # no-op here) through the static-buffer step (--estimator-cuda-graph: eager on CPU; it loads the eager run's
-    # estimator optimizer state): its checkpoint holds the finished update.
+    # estimator optimizer state) and PPO's static-buffer update (--ppo-cuda-graph: eager on CPU, from the eager
+    # run's Adam state): its checkpoint holds the finished update.
     assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
                             "--collision-interval", "4", "--estimator-overlap", "priority",
-                            "--estimator-cuda-graph")) == 0
+                            "--estimator-cuda-graph", "--ppo-cuda-graph")) == 0
     out = capsys.readouterr().out
     assert "resumed" in out and "1 iterations" not in out
     assert "collision=newton every 4 substeps (contact gap 0.005 m, feet 0.035 m, analytic)" in out  # feet: by the interval
@@ -39,6 +40,10 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True
     assert newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap_priority"] is True
     assert newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["cuda_graph"] is True
+    assert newest["kivi"]["config"]["algorithm"]["cuda_graph_update"] is True
+    assert all(isinstance(g["lr"], float) for g in newest["optimizer_state_dict"]["param_groups"])
+    assert not any(torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
+                   for k in saved["actor_state_dict"] if k.startswith("mlp.")), "PPO's update changed the actor"
     est_keys = [k for k in saved["actor_state_dict"] if k.startswith("estimator.") and "normalizer" not in k]
     assert est_keys and any(not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
                             for k in est_keys), "the background update finished before the save"
@@ -62,6 +67,8 @@ def test_bad_arguments_are_named(tmp_path):
         train.main(_args(tmp_path, "--distributed", "--estimator-overlap"))
     with pytest.raises(SystemExit, match="--estimator-cuda-graph runs in one process only"):
         train.main(_args(tmp_path, "--distributed", "--estimator-cuda-graph"))
+    with pytest.raises(SystemExit, match="--ppo-cuda-graph runs in one process only"):
+        train.main(_args(tmp_path, "--distributed", "--ppo-cuda-graph"))
 
 
 def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
