@@ -125,7 +125,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   done
   # Training throughput, 5 timed iterations each, kernels cached by now: TRAIN_MODES entries as read by
   # benchmarks/train_modes.sh (synchronous, with rsl-rl's per-step NaN check, overlapped on the default streams or with
-  # the rollout on a high-priority stream; +graph, @k and EPOCHSxMINI_BATCHES: variants). The default runs the
+  # the rollout on a high-priority stream; +graph, +ppo, @k and EPOCHSxMINI_BATCHES: variants). The default runs the
   # training configurations in use (all four modes ran in session 7).
   source "$(dirname "$0")/train_modes.sh"
   SYNC_EST=("${sync_est[@]}")

@@ -2,17 +2,18 @@
 # Sourced by the session script; tests/test_train_modes.py checks it on CPU, so a typo costs no GPU call.
 #
 # train_mode SPEC sets TM_NAME (the result is bench_train_$TM_NAME.json) and the array TM_ARGS (estimator, overlap,
-# CUDA-graph and collision-interval arguments) from the estimator settings in the array SYNC_EST.
-# SPEC: [EPOCHSxMINI_BATCHES:]MODE[+graph][@k]
+# CUDA-graph, PPO-graph and collision-interval arguments) from the estimator settings in the array SYNC_EST.
+# SPEC: [EPOCHSxMINI_BATCHES:]MODE[+graph][+ppo][@k]
 #   MODE      sync (synchronous update), nancheck (the same with rsl-rl's per-step NaN check and its host syncs),
 #             plain (update overlapped with the next rollout), priority (the same, rollout on a high-priority stream)
 #   +graph    the estimator's CUDA-graph gradient step (--estimator-cuda-graph)
+#   +ppo      PPO's mini-batch steps as captured CUDA graphs (--ppo-cuda-graph)
 #   @k        one Newton collision pass every k substeps (--collision-interval k)
 #   EPOCHSxMINI_BATCHES:  other estimator epochs / mini-batches than SYNC_EST's, e.g. 1x4:priority+graph
 # Returns 1 (with a message on stderr) for a malformed SPEC.
 train_mode() {
-  local spec=$1 est_name="" em="" prev="" a mode graph_name=""
-  local -a run_est=("${SYNC_EST[@]}") ov=() gr=() ki=()
+  local spec=$1 est_name="" em="" prev="" a mode graph_name="" ppo_name="" pass
+  local -a run_est=("${SYNC_EST[@]}") ov=() gr=() pg=() ki=()
   case $spec in
     *:*)
       em=${spec%%:*}; spec=${spec#*:}
@@ -26,19 +27,24 @@ train_mode() {
       done;;
   esac
   mode=${spec%@*}
-  case $mode in *+graph) mode=${mode%+graph}; gr=(--estimator-cuda-graph); graph_name=_graph;; esac
+  for pass in 1 2; do  # +graph and +ppo in either order
+    case $mode in
+      *+graph) mode=${mode%+graph}; gr=(--estimator-cuda-graph); graph_name=_graph;;
+      *+ppo) mode=${mode%+ppo}; pg=(--ppo-cuda-graph); ppo_name=_ppo;;
+    esac
+  done
   case $mode in
     sync) ;;
     nancheck) ov=(--per-step-nan-check);;
     plain|priority) ov=(--estimator-overlap "$mode");;
     *) echo "train_mode: unknown mode '$mode' in '$1' (sync, nancheck, plain, priority)" >&2; return 1;;
   esac
-  TM_NAME=$mode$graph_name$est_name
+  TM_NAME=$mode$graph_name$ppo_name$est_name
   if [ "$spec" != "${spec%@*}" ]; then
     if ! [[ ${spec#*@} =~ ^[1-9][0-9]*$ ]]; then
       echo "train_mode: collision interval '${spec#*@}' in '$1' is not a positive integer" >&2; return 1
     fi
     ki=(--collision-interval "${spec#*@}"); TM_NAME=${TM_NAME}_k${spec#*@}
   fi
-  TM_ARGS=(${run_est[@]+"${run_est[@]}"} ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${ki[@]+"${ki[@]}"})
+  TM_ARGS=(${run_est[@]+"${run_est[@]}"} ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${pg[@]+"${pg[@]}"} ${ki[@]+"${ki[@]}"})
 }
