@@ -42,6 +42,8 @@ overlap=()
 # PPO_GRAPH=1: every PPO mini-batch step one captured CUDA graph (train.py --ppo-cuda-graph; session 12: PPO's update
 # 0.23 -> 0.08 s per iteration at 4096 envs on an H100).
 ppo=(); [ "${PPO_GRAPH:-0}" = 1 ] && ppo=(--ppo-cuda-graph)
+# ACT_GRAPH=1: the acting estimator's step of every policy step one captured CUDA graph (train.py --act-cuda-graph).
+[ "${ACT_GRAPH:-0}" = 1 ] && ppo+=(--act-cuda-graph)
 case "${EST_OVERLAP:-0}" in 1|plain) overlap=(--estimator-overlap plain);; priority) overlap=(--estimator-overlap priority);; esac
 sync_est=("${est[@]}")  # the estimator settings without EST_OVERLAP (the benchmark's training modes add their own)
 est+=(${overlap[@]+"${overlap[@]}"})
@@ -125,7 +127,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   done
   # Training throughput, 5 timed iterations each, kernels cached by now: TRAIN_MODES entries as read by
   # benchmarks/train_modes.sh (synchronous, with rsl-rl's per-step NaN check, overlapped on the default streams or with
-  # the rollout on a high-priority stream; +graph, +ppo, @k and EPOCHSxMINI_BATCHES: variants). The default runs the
+  # the rollout on a high-priority stream; +graph, +ppo, +act, @k and EPOCHSxMINI_BATCHES: variants). The default runs the
   # training configurations in use (all four modes ran in session 7).
   source "$(dirname "$0")/train_modes.sh"
   SYNC_EST=("${sync_est[@]}")

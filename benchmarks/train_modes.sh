@@ -3,17 +3,18 @@
 #
 # train_mode SPEC sets TM_NAME (the result is bench_train_$TM_NAME.json) and the array TM_ARGS (estimator, overlap,
 # CUDA-graph, PPO-graph and collision-interval arguments) from the estimator settings in the array SYNC_EST.
-# SPEC: [EPOCHSxMINI_BATCHES:]MODE[+graph][+ppo][@k]
+# SPEC: [EPOCHSxMINI_BATCHES:]MODE[+graph][+ppo][+act][@k]
 #   MODE      sync (synchronous update), nancheck (the same with rsl-rl's per-step NaN check and its host syncs),
 #             plain (update overlapped with the next rollout), priority (the same, rollout on a high-priority stream)
 #   +graph    the estimator's CUDA-graph gradient step (--estimator-cuda-graph)
 #   +ppo      PPO's mini-batch steps as captured CUDA graphs (--ppo-cuda-graph)
+#   +act      the acting estimator's step as a captured CUDA graph (--act-cuda-graph)
 #   @k        one Newton collision pass every k substeps (--collision-interval k)
 #   EPOCHSxMINI_BATCHES:  other estimator epochs / mini-batches than SYNC_EST's, e.g. 1x4:priority+graph
 # Returns 1 (with a message on stderr) for a malformed SPEC.
 train_mode() {
-  local spec=$1 est_name="" em="" prev="" a mode graph_name="" ppo_name="" pass
-  local -a run_est=("${SYNC_EST[@]}") ov=() gr=() pg=() ki=()
+  local spec=$1 est_name="" em="" prev="" a mode graph_name="" ppo_name="" act_name="" pass
+  local -a run_est=("${SYNC_EST[@]}") ov=() gr=() pg=() ag=() ki=()
   case $spec in
     *:*)
       em=${spec%%:*}; spec=${spec#*:}
@@ -27,10 +28,11 @@ train_mode() {
       done;;
   esac
   mode=${spec%@*}
-  for pass in 1 2; do  # +graph and +ppo in either order
+  for pass in 1 2 3; do  # +graph, +ppo and +act in any order
     case $mode in
       *+graph) mode=${mode%+graph}; gr=(--estimator-cuda-graph); graph_name=_graph;;
       *+ppo) mode=${mode%+ppo}; pg=(--ppo-cuda-graph); ppo_name=_ppo;;
+      *+act) mode=${mode%+act}; ag=(--act-cuda-graph); act_name=_act;;
     esac
   done
   case $mode in
@@ -39,12 +41,12 @@ train_mode() {
     plain|priority) ov=(--estimator-overlap "$mode");;
     *) echo "train_mode: unknown mode '$mode' in '$1' (sync, nancheck, plain, priority)" >&2; return 1;;
   esac
-  TM_NAME=$mode$graph_name$ppo_name$est_name
+  TM_NAME=$mode$graph_name$ppo_name$act_name$est_name
   if [ "$spec" != "${spec%@*}" ]; then
     if ! [[ ${spec#*@} =~ ^[1-9][0-9]*$ ]]; then
       echo "train_mode: collision interval '${spec#*@}' in '$1' is not a positive integer" >&2; return 1
     fi
     ki=(--collision-interval "${spec#*@}"); TM_NAME=${TM_NAME}_k${spec#*@}
   fi
-  TM_ARGS=(${run_est[@]+"${run_est[@]}"} ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${pg[@]+"${pg[@]}"} ${ki[@]+"${ki[@]}"})
+  TM_ARGS=(${run_est[@]+"${run_est[@]}"} ${ov[@]+"${ov[@]}"} ${gr[@]+"${gr[@]}"} ${pg[@]+"${pg[@]}"} ${ag[@]+"${ag[@]}"} ${ki[@]+"${ki[@]}"})
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager, nullcontext
+from functools import partial
 from itertools import chain
 
 import torch
@@ -14,6 +15,7 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
 
 from learning.estimator.config import EstimatorTrainCfg
+from learning.estimator.graphed_act import GraphedEstimatorStep
 from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
@@ -51,6 +53,7 @@ class KiViPPO(PPO):
         learning_rate: float = 1e-3,
         check_for_nan: bool = True,
         cuda_graph_update: bool = False,
+        cuda_graph_act: bool = False,
         **kwargs,
     ) -> None:
         if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
@@ -58,8 +61,9 @@ class KiViPPO(PPO):
         super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **kwargs)
         # PPO optimises everything but the estimator (no shared gradients, separate optimizer below).
         ppo_params = chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
-        if not isinstance(cuda_graph_update, bool):
-            raise ValueError(f"KiViPPO cuda_graph_update must be a bool, got {cuda_graph_update!r}")
+        for name, value in (("cuda_graph_update", cuda_graph_update), ("cuda_graph_act", cuda_graph_act)):
+            if not isinstance(value, bool):
+                raise ValueError(f"KiViPPO {name} must be a bool, got {value!r}")
         self.graphed_update: GraphedPPOUpdate | None = None
         if cuda_graph_update:
             self.graphed_update = GraphedPPOUpdate(self, list(ppo_params), optimizer)
@@ -80,11 +84,14 @@ class KiViPPO(PPO):
             self.est_trainer = EstimatorTrainer(
                 self._raw_actor.estimator, estimator_cfg, self.gpu_world_size, self.grad_reduce_bucket_mb
             )
-        # Draws from torch's default CUDA generator (action sampling, PPO's mini-batch permutation) must not run
-        # beside a background capture of the estimator's gradient step (EstimatorTrainer.capture_lock).
+        # Draws from torch's default CUDA generator (action sampling, PPO's mini-batch permutation) and replays of
+        # captured graphs (PPO's, the acting estimator's) must not run beside a background capture of the
+        # estimator's gradient step (EstimatorTrainer.capture_lock).
         self._rng_guard: AbstractContextManager = (self.est_trainer.capture_lock
                                                    if estimator_cfg.overlap and estimator_cfg.cuda_graph
                                                    else nullcontext())
+        self.graphed_act = GraphedEstimatorStep(self._raw_actor.estimator) if cuda_graph_act else None
+        """The acting estimator's step as captured CUDA graphs (``cuda_graph_act``), else None."""
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
@@ -102,10 +109,13 @@ class KiViPPO(PPO):
         actor = self._raw_actor
         state = actor.state_for(obs.batch_size[0])
         self.est_rollout.record_obs(self.storage.step, obs, state)
-        features = actor.estimate(obs)
-        stored = obs.select(*self.storage_keys)
-        stored[FEATURE_KEY] = features
-        with self._rng_guard:
+        with self._rng_guard:  # (the acting graph's replay and the action sample)
+            step_fn = None
+            if self.graphed_act is not None:  # no capture beside a background update (one default generator)
+                step_fn = partial(self.graphed_act.run, may_capture=self.overlap is None or not self.overlap.running)
+            features = actor.estimate(obs, step_fn)
+            stored = obs.select(*self.storage_keys)
+            stored[FEATURE_KEY] = features
             return super().act(stored)
 
     def process_env_step(

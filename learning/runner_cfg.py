@@ -81,6 +81,7 @@ def make_train_cfg(
         "optimizer": "adam",
         "check_for_nan": True,
         "cuda_graph_update": False,
+        "cuda_graph_act": False,
         "estimator_cfg": train.to_dict(),
     }
     return {
@@ -125,8 +126,8 @@ def add_estimator_train_args(parser) -> None:
     """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values),
     ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``), ``--estimator-bf16``
     (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``),
-    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``) and ``--ppo-cuda-graph`` (KiViPPO's ``cuda_graph_update``,
-    see :func:`ppo_update_overrides`)."""
+    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``), ``--ppo-cuda-graph`` and ``--act-cuda-graph`` (KiViPPO's
+    ``cuda_graph_update`` / ``cuda_graph_act``, see :func:`ppo_update_overrides`)."""
     parser.add_argument("--estimator-epochs", type=int, default=None,
                         help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
     parser.add_argument("--estimator-mini-batches", type=int, default=None,
@@ -143,6 +144,9 @@ def add_estimator_train_args(parser) -> None:
     parser.add_argument("--ppo-cuda-graph", action="store_true",
                         help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
                              "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)")
+    parser.add_argument("--act-cuda-graph", action="store_true",
+                        help="run the acting estimator's step of every policy step as one captured CUDA graph "
+                             "(KiViPPO cuda_graph_act)")
     parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
                              "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
@@ -176,8 +180,14 @@ def estimator_train_overrides(args) -> dict:
 
 
 def ppo_update_overrides(args) -> dict:
-    """The ``algorithm_overrides`` of :func:`make_train_cfg` given by ``--ppo-cuda-graph`` (empty when unset)."""
-    return {"cuda_graph_update": True} if getattr(args, "ppo_cuda_graph", False) else {}
+    """The ``algorithm_overrides`` of :func:`make_train_cfg` given by ``--ppo-cuda-graph`` and ``--act-cuda-graph``
+    (empty when unset)."""
+    out = {}
+    if getattr(args, "ppo_cuda_graph", False):
+        out["cuda_graph_update"] = True
+    if getattr(args, "act_cuda_graph", False):
+        out["cuda_graph_act"] = True
+    return out
 
 
 class KiViRunner(OnPolicyRunner):

@@ -180,6 +180,7 @@ def time_training(env, args) -> dict:
             "per_step_nan_check": args.per_step_nan_check,
             "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
             "ppo_cuda_graph": runner.alg.graphed_update is not None,
+            "act_cuda_graph": runner.alg.graphed_act is not None,
             "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
             "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
 

@@ -30,6 +30,8 @@ def train_mode(spec: str) -> tuple[int, str, list[str], str]:
      ["--estimator-overlap", "priority", "--estimator-cuda-graph", "--ppo-cuda-graph"]),
     ("priority+ppo+graph", "priority_graph_ppo",
      ["--estimator-overlap", "priority", "--estimator-cuda-graph", "--ppo-cuda-graph"]),
+    ("priority+act+graph+ppo", "priority_graph_ppo_act",
+     ["--estimator-overlap", "priority", "--estimator-cuda-graph", "--ppo-cuda-graph", "--act-cuda-graph"]),
 ])
 def test_modes_add_their_arguments_to_the_estimator_settings(spec, name, extra):
     rc, got_name, args, err = train_mode(spec)
@@ -49,7 +51,7 @@ def test_epochs_and_mini_batches_replace_the_estimator_settings():
     ("priorty", "unknown mode 'priorty'"),
     ("1by4:priority", "not EPOCHSxMINI_BATCHES"),
     ("priority@x", "not a positive integer"),
-    ("priority+ppo+ppo+graph", "unknown mode 'priority+ppo'"),
+    ("priority+ppo+ppo+ppo+graph", "unknown mode 'priority+ppo'"),
 ])
 def test_malformed_specs_are_refused_with_a_message(spec, match):
     rc, _, _, err = train_mode(spec)
