@@ -42,7 +42,7 @@ overlap=()
 # PPO_GRAPH=1: every PPO mini-batch step one captured CUDA graph (train.py --ppo-cuda-graph; session 12: PPO's update
 # 0.23 -> 0.08 s per iteration at 4096 envs on an H100).
 ppo=(); [ "${PPO_GRAPH:-0}" = 1 ] && ppo=(--ppo-cuda-graph)
-# ACT_GRAPH=1: the acting estimator's step of every policy step one captured CUDA graph (train.py --act-cuda-graph).
+# ACT_GRAPH=1: the rollout's policy step one captured CUDA graph (train.py --act-cuda-graph).
 [ "${ACT_GRAPH:-0}" = 1 ] && ppo+=(--act-cuda-graph)
 case "${EST_OVERLAP:-0}" in 1|plain) overlap=(--estimator-overlap plain);; priority) overlap=(--estimator-overlap priority);; esac
 sync_est=("${est[@]}")  # the estimator settings without EST_OVERLAP (the benchmark's training modes add their own)

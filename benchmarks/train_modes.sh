@@ -8,7 +8,7 @@
 #             plain (update overlapped with the next rollout), priority (the same, rollout on a high-priority stream)
 #   +graph    the estimator's CUDA-graph gradient step (--estimator-cuda-graph)
 #   +ppo      PPO's mini-batch steps as captured CUDA graphs (--ppo-cuda-graph)
-#   +act      the acting estimator's step as a captured CUDA graph (--act-cuda-graph)
+#   +act      the rollout's policy step as a captured CUDA graph (--act-cuda-graph)
 #   @k        one Newton collision pass every k substeps (--collision-interval k)
 #   EPOCHSxMINI_BATCHES:  other estimator epochs / mini-batches than SYNC_EST's, e.g. 1x4:priority+graph
 # Returns 1 (with a message on stderr) for a malformed SPEC.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager, nullcontext
-from functools import partial
 from itertools import chain
 
 import torch
@@ -15,10 +14,10 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
 
 from learning.estimator.config import EstimatorTrainCfg
-from learning.estimator.graphed_act import GraphedEstimatorStep
 from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
+from learning.graphed_call import GraphedCall
 from learning.graphed_ppo_update import GraphedPPOUpdate
 from learning.models import FEATURE_KEY, KiViActor
 
@@ -90,8 +89,10 @@ class KiViPPO(PPO):
         self._rng_guard: AbstractContextManager = (self.est_trainer.capture_lock
                                                    if estimator_cfg.overlap and estimator_cfg.cuda_graph
                                                    else nullcontext())
-        self.graphed_act = GraphedEstimatorStep(self._raw_actor.estimator) if cuda_graph_act else None
-        """The acting estimator's step as captured CUDA graphs (``cuda_graph_act``), else None."""
+        self.graphed_act = (GraphedCall(self._policy_step, "the policy step (KiViPPO cuda_graph_act; train without "
+                                        "--act-cuda-graph)") if cuda_graph_act else None)
+        """The policy step (:meth:`_policy_step`) as captured CUDA graphs (``cuda_graph_act``), else None."""
+        self._act_keys: list[str] | None = None
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
@@ -109,14 +110,48 @@ class KiViPPO(PPO):
         actor = self._raw_actor
         state = actor.state_for(obs.batch_size[0])
         self.est_rollout.record_obs(self.storage.step, obs, state)
-        with self._rng_guard:  # (the acting graph's replay and the action sample)
-            step_fn = None
-            if self.graphed_act is not None:  # no capture beside a background update (one default generator)
-                step_fn = partial(self.graphed_act.run, may_capture=self.overlap is None or not self.overlap.running)
-            features = actor.estimate(obs, step_fn)
-            stored = obs.select(*self.storage_keys)
-            stored[FEATURE_KEY] = features
-            return super().act(stored)
+        with self._rng_guard:  # (the action sample and, with cuda_graph_act, the graph's replay)
+            if self.graphed_act is None:
+                features = actor.estimate(obs)
+                stored = obs.select(*self.storage_keys)
+                stored[FEATURE_KEY] = features
+                return super().act(stored)
+            if self._act_keys is None:
+                g = actor.estimator_groups
+                self._act_keys = sorted(set(self.storage_keys) | {g[s] for s in ("estimator_history", "estimator_depth")
+                                                                  if s in g})
+            # No capture beside a background estimator update (one default CUDA generator for the process).
+            may_capture = self.overlap is None or not self.overlap.running
+            actions, values, log_prob, features, actor.estimator_state, *params = self.graphed_act(
+                state, *(obs[k] for k in self._act_keys), may_capture=may_capture)
+        stored = obs.select(*self.storage_keys)
+        stored[FEATURE_KEY] = features
+        # What rsl-rl 5.5's PPO.act records, from the graph's outputs.
+        t = self.transition
+        t.hidden_states = (self.actor.get_hidden_state(), self.critic.get_hidden_state())
+        t.actions, t.values, t.actions_log_prob = actions, values, log_prob
+        t.distribution_params = tuple(params)
+        t.observations = stored
+        return actions
+
+    def _policy_step(self, state: torch.Tensor | None, *groups: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        """The policy step of ``act`` as a pure function of tensors (what ``cuda_graph_act`` captures): the estimator
+        ``state (N, ...)`` and the observation groups of :attr:`_act_keys` -> ``(actions, values, log_prob,
+        features, new state, *distribution params)``, computed as ``actor.estimate`` and rsl-rl's ``PPO.act`` do."""
+        actor = self._raw_actor
+        obs = TensorDict(dict(zip(self._act_keys, groups)), batch_size=[groups[0].shape[0]],  # type: ignore[arg-type]
+                         device=groups[0].device)
+        g = actor.estimator_groups
+        depth = obs[g["estimator_depth"]] if "estimator_depth" in g else None
+        with torch.no_grad():
+            features, new_state = actor.estimator.step(obs[g["estimator_history"]], depth, state)
+        stored = obs.select(*self.storage_keys)
+        stored[FEATURE_KEY] = features
+        actions = self.actor(stored, stochastic_output=True).detach()
+        values = self.critic(stored).detach()
+        log_prob = self.actor.get_output_log_prob(actions).detach()  # type: ignore[operator]
+        params = tuple(p.detach() for p in self.actor.output_distribution_params)  # type: ignore[union-attr]
+        return (actions, values, log_prob, features, new_state, *params)
 
     def process_env_step(
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]

@@ -69,16 +69,12 @@ class KiViActor(MLPModel):
         return self.estimator_state
 
     @torch.no_grad()
-    def estimate(self, obs: TensorDict, step_fn=None) -> torch.Tensor:
-        """Run the estimator one step on env observations and advance its state -> features ``(N, F)``.
-
-        ``step_fn(history, depth, state) -> (features, state)`` replaces ``estimator.step`` (e.g. its captured
-        CUDA graph, :class:`learning.estimator.graphed_act.GraphedEstimatorStep`)."""
+    def estimate(self, obs: TensorDict) -> torch.Tensor:
+        """Run the estimator one step on env observations and advance its state -> features ``(N, F)``."""
         g = self.estimator_groups
         history = obs[g["estimator_history"]]
         depth = obs[g["estimator_depth"]] if "estimator_depth" in g else None
-        step = step_fn or self.estimator.step
-        features, self.estimator_state = step(history, depth, self.state_for(history.shape[0]))
+        features, self.estimator_state = self.estimator.step(history, depth, self.state_for(history.shape[0]))
         return features
 
     # --- MLPModel overrides --------------------------------------------------------------------------------------

@@ -145,8 +145,8 @@ def add_estimator_train_args(parser) -> None:
                         help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
                              "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)")
     parser.add_argument("--act-cuda-graph", action="store_true",
-                        help="run the acting estimator's step of every policy step as one captured CUDA graph "
-                             "(KiViPPO cuda_graph_act)")
+                        help="run the rollout's policy step (acting estimator, actor, critic, action sample) as one "
+                             "captured CUDA graph (KiViPPO cuda_graph_act)")
     parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
                         help="run the estimator update in the background during the next rollout; the policy acts "
                              "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
