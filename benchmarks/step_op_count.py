@@ -1,12 +1,15 @@
 """Torch ops per env step, by part of the step, and per policy step of the training rollout (CPU or GPU).
 
     python benchmarks/step_op_count.py [--device cpu] [--num-envs 16] [--steps 20] [--collision-interval 4]
+                                       [--act-cuda-graph]
 
 On a GPU every counted op is at least one kernel launch of a few microseconds, however small the tensors, so the
 count is what fusing (Warp kernels, CUDA graphs, torch.compile) could remove. Counted: ATen ops that compute, at
 the top level (an op called inside another op is part of it), without views and allocations (``view``, ``slice``,
 ``empty``, ...). The env's step parts are its ``StepProfiler`` sections; the policy step is ``KiViPPO.act`` plus
-``KiViPPO.process_env_step``. Warp launches (physics graph, sensors) are not torch ops and are not counted. One
+``KiViPPO.process_env_step``. Warp launches (physics graph, sensors) are not torch ops and are not counted. With
+``--act-cuda-graph`` the policy step's captured function (``KiViPPO._policy_step``; eager on a CPU) is counted apart
+(``policy_graphed_ops``): on a GPU it is one graph launch, so ``policy_step_ops`` is what stays outside it. One
 JSON object to stdout and ``--out``.
 """
 
@@ -97,7 +100,8 @@ def build(args):
     env_args = argparse.Namespace(num_envs=args.num_envs, device=args.device, terrain=args.terrain, variant="kivi",
                                   seed=0, collision_interval=args.collision_interval)
     env = train_script.make_env(env_args)
-    return env, make_runner(env, "kivi", log_dir=None, device=args.device)
+    overrides = {"cuda_graph_act": True} if args.act_cuda_graph else {}
+    return env, make_runner(env, "kivi", log_dir=None, device=args.device, algorithm_overrides=overrides)
 
 
 def main(argv=None) -> int:
@@ -107,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--terrain", choices=["small", "flat"], default="small")
     p.add_argument("--collision-interval", type=int, default=1)
+    p.add_argument("--act-cuda-graph", action="store_true",
+                   help="the policy step through KiViPPO's cuda_graph_act (its captured function counted apart)")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
@@ -119,6 +125,14 @@ def main(argv=None) -> int:
     env, runner = build(args)
     alg = runner.alg
     alg.train_mode()
+    if alg.graphed_act is not None:  # label the captured function: its ops are one graph launch on a GPU
+        graphed = alg.graphed_act.fn
+
+        def labelled(*inputs):
+            with record_function(SECTION + "policy/graphed"):
+                return graphed(*inputs)
+
+        alg.graphed_act.fn = labelled
     obs = env.get_observations()
     env.profiler = SectionLabels()
     with torch.inference_mode():
@@ -144,7 +158,10 @@ def main(argv=None) -> int:
         "env_step_ops": round(sum(env_parts.values()), 1),
         "env_step_ops_by_part": env_parts,
         "policy_step_ops": round(sections.get("policy/act", 0.0) + sections.get("policy/process_env_step", 0.0), 1),
-        "policy_step_ops_by_part": {k: v for k, v in sections.items() if k.startswith("policy/")},
+        "policy_step_ops_by_part": {k: v for k, v in sections.items() if k.startswith("policy/")
+                                    and k != "policy/graphed"},
+        "act_cuda_graph": args.act_cuda_graph,
+        "policy_graphed_ops": sections.get("policy/graphed", 0.0),
         "other_ops": sections.get("other", 0.0),
         "top_ops": top,
     }

@@ -17,3 +17,13 @@ def test_step_op_count(tmp_path, capsys):
     assert "physics" not in parts
     assert abs(sum(parts.values()) - result["env_step_ops"]) < 0.5
     assert result["policy_step_ops_by_part"]["policy/act"] > 20 and result["other_ops"] == 0
+    assert result["policy_graphed_ops"] == 0 and result["act_cuda_graph"] is False
+
+
+def test_step_op_count_with_the_graphed_policy_step(tmp_path, capsys):
+    """--act-cuda-graph: the captured function's ops are counted apart; what stays outside is far less."""
+    mod = load_script("step_op_count", "benchmarks")
+    assert mod.main(["--device", "cpu", "--num-envs", "4", "--steps", "3", "--act-cuda-graph"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["act_cuda_graph"] is True and result["policy_graphed_ops"] > 60
+    assert result["policy_step_ops_by_part"]["policy/act"] < 30
