@@ -17,7 +17,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
                      "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
                      "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
                      "--contact-reduction", "off", "--leg-collider", "pipeline", "--estimator-overlap", "--per-step-nan-check",
-                     "--policy-checkpoint", str(CHECKPOINT), "--out", str(out)])
+                     "--ppo-cuda-graph", "--act-cuda-graph", "--policy-checkpoint", str(CHECKPOINT), "--out", str(out)])
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
@@ -49,6 +49,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
+    assert result["ppo_cuda_graph"] is True and result["act_cuda_graph"] is True  # static buffers, eager on a CPU
     # Stepping with the committed policy's actions, and the physics split at that state.
     assert result["policy_iteration"] > 0 and result["policy_env_steps_per_s"] > 0
     walking = result["policy_physics_breakdown"]
