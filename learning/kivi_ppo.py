@@ -164,7 +164,10 @@ class KiViPPO(PPO):
     def _record_nan(self, obs: TensorDict, rewards: torch.Tensor) -> None:
         """Accumulate, on the device, whether each observation group and the rewards held a NaN this rollout
         (rsl-rl's ``check_for_nan`` tests them at every step with a host sync each; :meth:`update` checks once)."""
-        flags = torch.stack([torch.isnan(t).any() for t in obs.values()] + [torch.isnan(rewards).any()])
+        # One norm per tensor (one multi-tensor launch on CUDA): NaN exactly where the tensor holds a NaN (an inf or
+        # an overflowing square gives inf, not NaN).
+        tensors = [t if t.is_floating_point() else t.float() for t in list(obs.values()) + [rewards]]
+        flags = torch.isnan(torch.stack(torch._foreach_norm(tensors)))
         if self._nan_seen is None:
             self._nan_sources = [f"observation group '{k}'" for k in obs.keys()] + ["rewards"]
             self._nan_seen = flags

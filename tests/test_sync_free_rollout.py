@@ -103,3 +103,24 @@ def test_rollout_bookkeeping_does_not_sync_on_cuda():
                 torch.cuda.set_sync_debug_mode(0)
     logger.flush_episodes()
     assert len(logger.rewbuffer) > 0
+
+
+def test_nan_flags_name_each_source_and_ignore_infinities():
+    """The per-step flags (one norm per tensor): a NaN anywhere in a group or the rewards is named, an inf or a
+    huge finite value (whose square overflows) is not a NaN, and flags accumulate over steps until the check."""
+    env = SyntheticVecEnv(num_envs=8, max_episode_length=16)
+    alg = make_runner(env, "kivi", log_dir=None, estimator_train={"num_learning_epochs": 1}).alg
+    obs = env.get_observations()
+    rewards = torch.zeros(8)
+    clean = obs.clone()
+    clean["policy"][0, 0] = float("inf")
+    clean["critic"][1, 2] = 3e38  # squares to inf in float32
+    alg._record_nan(clean, rewards)
+    alg._raise_on_nan()  # nothing to report
+    bad = obs.clone()
+    bad["depth"][3].view(-1)[100] = float("nan")
+    alg._record_nan(bad, rewards)
+    alg._record_nan(obs, torch.tensor([0.0] * 7 + [float("nan")]))  # a later step: the rewards
+    with pytest.raises(ValueError, match=r"in its observation group 'depth', rewards during"):
+        alg._raise_on_nan()
+    alg._raise_on_nan()  # reset after the report
