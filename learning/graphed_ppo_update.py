@@ -203,7 +203,7 @@ class GraphedPPOUpdate:
         p.actor.update_normalization(obs)
         p.critic.update_normalization(obs)
         num_updates = p.num_learning_epochs * p.num_mini_batches
-        means = (self.sums / num_updates).tolist()
-        p.learning_rate = float(self.lr)
+        *means, lr = torch.cat([self.sums / num_updates, self.lr.view(1)]).tolist()  # the one host sync
+        p.learning_rate = lr
         p.storage.clear()
         return {"value": means[0], "surrogate": means[1], "entropy": means[2]}

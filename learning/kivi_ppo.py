@@ -92,8 +92,11 @@ class KiViPPO(PPO):
         self.graphed_act = (GraphedCall(self._policy_step, "the policy step (KiViPPO cuda_graph_act; train without "
                                         "--act-cuda-graph)") if cuda_graph_act else None)
         """The policy step (:meth:`_policy_step`) as captured CUDA graphs (``cuda_graph_act``), else None."""
-        self._act_keys: list[str] | None = None
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
+        g = self._raw_actor.estimator_groups
+        self._act_keys = sorted(set(self.storage_keys) | {g[s] for s in ("estimator_history", "estimator_depth")
+                                                          if s in g})
+        """The observation groups :meth:`_policy_step` reads (the stored ones and the estimator's step inputs)."""
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
         self.check_for_nan = check_for_nan
@@ -112,27 +115,24 @@ class KiViPPO(PPO):
         self.est_rollout.record_obs(self.storage.step, obs, state)
         with self._rng_guard:  # (the action sample and, with cuda_graph_act, the graph's replay)
             if self.graphed_act is None:
-                features = actor.estimate(obs)
-                stored = obs.select(*self.storage_keys)
-                stored[FEATURE_KEY] = features
-                return super().act(stored)
-            if self._act_keys is None:
-                g = actor.estimator_groups
-                self._act_keys = sorted(set(self.storage_keys) | {g[s] for s in ("estimator_history", "estimator_depth")
-                                                                  if s in g})
+                return super().act(self._stored(obs, actor.estimate(obs)))
             # No capture beside a background estimator update (one default CUDA generator for the process).
             may_capture = self.overlap is None or not self.overlap.running
             actions, values, log_prob, features, actor.estimator_state, *params = self.graphed_act(
                 state, *(obs[k] for k in self._act_keys), may_capture=may_capture)
-        stored = obs.select(*self.storage_keys)
-        stored[FEATURE_KEY] = features
         # What rsl-rl 5.5's PPO.act records, from the graph's outputs.
         t = self.transition
         t.hidden_states = (self.actor.get_hidden_state(), self.critic.get_hidden_state())
         t.actions, t.values, t.actions_log_prob = actions, values, log_prob
         t.distribution_params = tuple(params)
-        t.observations = stored
+        t.observations = self._stored(obs, features)
         return actions
+
+    def _stored(self, obs: TensorDict, features: torch.Tensor) -> TensorDict:
+        """What the PPO storage keeps of a step: the actor / critic groups and the estimator features."""
+        stored = obs.select(*self.storage_keys)
+        stored[FEATURE_KEY] = features
+        return stored
 
     def _policy_step(self, state: torch.Tensor | None, *groups: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         """The policy step of ``act`` as a pure function of tensors (what ``cuda_graph_act`` captures): the estimator
@@ -141,12 +141,9 @@ class KiViPPO(PPO):
         actor = self._raw_actor
         obs = TensorDict(dict(zip(self._act_keys, groups)), batch_size=[groups[0].shape[0]],  # type: ignore[arg-type]
                          device=groups[0].device)
-        g = actor.estimator_groups
-        depth = obs[g["estimator_depth"]] if "estimator_depth" in g else None
         with torch.no_grad():
-            features, new_state = actor.estimator.step(obs[g["estimator_history"]], depth, state)
-        stored = obs.select(*self.storage_keys)
-        stored[FEATURE_KEY] = features
+            features, new_state = actor.estimator.step(*actor.estimator_inputs(obs), state)
+        stored = self._stored(obs, features)
         actions = self.actor(stored, stochastic_output=True).detach()
         values = self.critic(stored).detach()
         log_prob = self.actor.get_output_log_prob(actions).detach()  # type: ignore[operator]

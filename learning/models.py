@@ -68,12 +68,15 @@ class KiViActor(MLPModel):
                 self.estimator_state = self.estimator.initial_state(batch)
         return self.estimator_state
 
+    def estimator_inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The estimator's step inputs in ``obs``: ``(history (N, L, D), depth (N, C, H, W) or None)``."""
+        g = self.estimator_groups
+        return obs[g["estimator_history"]], (obs[g["estimator_depth"]] if "estimator_depth" in g else None)
+
     @torch.no_grad()
     def estimate(self, obs: TensorDict) -> torch.Tensor:
         """Run the estimator one step on env observations and advance its state -> features ``(N, F)``."""
-        g = self.estimator_groups
-        history = obs[g["estimator_history"]]
-        depth = obs[g["estimator_depth"]] if "estimator_depth" in g else None
+        history, depth = self.estimator_inputs(obs)
         features, self.estimator_state = self.estimator.step(history, depth, self.state_for(history.shape[0]))
         return features
 

@@ -79,12 +79,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--sync-report", type=Path, default=None,
                    help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)")
     args = p.parse_args(argv)
-    if args.distributed and args.estimator_overlap:
-        raise SystemExit("train.py: --estimator-overlap runs in one process only; drop it or --distributed")
-    if args.distributed and args.estimator_cuda_graph:
-        raise SystemExit("train.py: --estimator-cuda-graph runs in one process only; drop it or --distributed")
-    if args.distributed and args.ppo_cuda_graph:
-        raise SystemExit("train.py: --ppo-cuda-graph runs in one process only; drop it or --distributed")
+    for flag in ("estimator_overlap", "estimator_cuda_graph", "ppo_cuda_graph"):
+        if args.distributed and getattr(args, flag):
+            raise SystemExit(f"train.py: --{flag.replace('_', '-')} runs in one process only; drop it or --distributed")
     return args
 
 
