@@ -12,11 +12,31 @@ is captured: the function runs eagerly on the same static buffers (what the CPU 
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
+from typing import Any
 
 import torch
 
 Tensors = tuple[torch.Tensor | None, ...]
+
+
+def capture_cuda_graph(fn: Callable[[], Any], what: str, lock: Any = None) -> tuple[torch.cuda.CUDAGraph, Any]:
+    """Capture ``fn()`` as a CUDA graph; returns ``(graph, fn's outputs)`` (static tensors every replay rewrites).
+
+    The capture is thread-local (another thread may run eager CUDA work meanwhile, e.g. the rollout beside the
+    overlapped estimator update) and holds ``lock`` if given (``EstimatorTrainer.capture_lock``: a capture flags
+    torch's default CUDA generator for the whole process). ``fn`` runs once, inside the capture, so its work is not
+    done until the first replay. Raises RuntimeError naming ``what`` (and how to train without it) if it fails.
+    """
+    graph = torch.cuda.CUDAGraph()
+    try:
+        with lock if lock is not None else contextlib.nullcontext(), \
+                torch.cuda.graph(graph, capture_error_mode="thread_local"):
+            outputs = fn()
+    except Exception as err:
+        raise RuntimeError(f"capturing {what} as a CUDA graph failed") from err
+    return graph, outputs
 
 
 class GraphedCall:
@@ -80,12 +100,7 @@ class GraphedCall:
         if device.type != "cuda":
             entry: tuple = (None, static, None)
         else:
-            graph = torch.cuda.CUDAGraph()
-            try:
-                with torch.cuda.graph(graph, capture_error_mode="thread_local"):
-                    outputs = self.fn(*static)
-            except Exception as err:
-                raise RuntimeError(f"capturing {self.name} as a CUDA graph failed") from err
+            graph, outputs = capture_cuda_graph(lambda: self.fn(*static), self.name)
             entry = (graph, static, outputs)
             self.captures += 1
         self._entries[key] = entry

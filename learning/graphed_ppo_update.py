@@ -22,6 +22,8 @@ import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
 
+from learning.graphed_call import capture_cuda_graph
+
 
 class GraphedPPOUpdate:
     """The mini-batch loop of ``ppo``'s update through static buffers and (on CUDA) one captured graph.
@@ -168,14 +170,8 @@ class GraphedPPOUpdate:
 
     def _capture(self) -> None:
         self.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
-        graph = torch.cuda.CUDAGraph()
-        try:
-            with torch.cuda.graph(graph, capture_error_mode="thread_local"):
-                self._body()
-        except Exception as err:
-            raise RuntimeError("capturing PPO's mini-batch step as a CUDA graph failed (KiViPPO cuda_graph_update; "
-                               "train without --ppo-cuda-graph)") from err
-        self._graph = graph
+        self._graph, _ = capture_cuda_graph(
+            self._body, "PPO's mini-batch step (KiViPPO cuda_graph_update; train without --ppo-cuda-graph)")
         self.captures += 1
 
     def _step(self) -> None:

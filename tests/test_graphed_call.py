@@ -135,3 +135,15 @@ def test_captured_policy_step_beside_the_overlapped_graphed_updates_on_cuda():
     assert runner.alg.graphed_act.captures == 1 and runner.alg.graphed_update.captures == 1
     for p in runner.alg._raw_actor.parameters():
         assert torch.isfinite(p).all()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")
+def test_a_failed_capture_names_what_was_captured_on_cuda():
+    """A function that cannot be captured (a host read of a device value) fails with the name given, the
+    capture's own error chained."""
+    call = GraphedCall(lambda x: (x * float(x.sum()),), "the test function (train without --its-flag)", warmup_steps=0)
+    with pytest.raises(RuntimeError, match=r"capturing the test function \(train without --its-flag\) as a CUDA "
+                                           r"graph failed") as info:
+        call(torch.ones(4, device="cuda"))
+    assert info.value.__cause__ is not None
+    assert call.captures == 0

@@ -18,6 +18,7 @@ import torch.nn as nn
 
 from learning.estimator.estimator import distinct_frame_index, new_frame_mask
 from learning.estimator.rollout import EstimatorRollout
+from learning.graphed_call import capture_cuda_graph
 
 FRAME_CAPACITY_QUANTUM = 256
 """Distinct-frame capacity is rounded up to a multiple of this (and 10 % of headroom is added)."""
@@ -134,16 +135,11 @@ class GraphedGradStep:
     def _capture(self) -> None:
         tr = self.trainer
         tr.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
-        graph = torch.cuda.CUDAGraph()
-        try:
-            # thread_local: the env's rollout may run on the main thread meanwhile (EstimatorTrainCfg.overlap);
-            # capture_lock: no draw from the default CUDA generator may run beside the capture (see the trainer)
-            with tr.capture_lock, torch.cuda.graph(graph, capture_error_mode="thread_local"):
-                outputs = self._body()
-        except Exception as err:
-            raise RuntimeError("capturing the estimator's gradient step as a CUDA graph failed "
-                               "(EstimatorTrainCfg.cuda_graph; train without --estimator-cuda-graph)") from err
-        self._graph, self._outputs = graph, outputs
+        # the env's rollout may run on the main thread meanwhile (EstimatorTrainCfg.overlap); capture_lock: no draw
+        # from the default CUDA generator may run beside the capture (see the trainer)
+        self._graph, self._outputs = capture_cuda_graph(
+            self._body, "the estimator's gradient step (EstimatorTrainCfg.cuda_graph; train without "
+            "--estimator-cuda-graph)", lock=tr.capture_lock)
         self._graph_grads = [p.grad for p in tr.estimator.parameters() if p.grad is not None]
         self.captures += 1
 
