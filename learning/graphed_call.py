@@ -21,6 +21,27 @@ import torch
 Tensors = tuple[torch.Tensor | None, ...]
 
 
+@contextlib.contextmanager
+def off_the_legacy_stream(device: torch.device):
+    """Run the block (the eager warm-up steps before a capture) on a side stream if the caller is on CUDA's legacy
+    default stream, else where it is; the caller's stream waits for the block's work afterwards.
+
+    torch's recipe for capturing a backward pass: autograd's gradient-accumulation nodes, made in the warm-up, keep
+    the stream they were made on, and a capture may not make the legacy stream wait on it (CUDA error "operation
+    would make the legacy stream depend on a capturing blocking stream", seen on an H100 when PPO's update ran on
+    the default stream).
+    """
+    if device.type != "cuda" or torch.cuda.current_stream(device) != torch.cuda.default_stream(device):
+        yield
+        return
+    caller = torch.cuda.current_stream(device)
+    side = torch.cuda.Stream(device)
+    side.wait_stream(caller)
+    with torch.cuda.stream(side):
+        yield
+    caller.wait_stream(side)
+
+
 def capture_cuda_graph(fn: Callable[[], Any], what: str, lock: Any = None) -> tuple[torch.cuda.CUDAGraph, Any]:
     """Capture ``fn()`` as a CUDA graph; returns ``(graph, fn's outputs)`` (static tensors every replay rewrites).
 

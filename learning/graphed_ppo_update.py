@@ -22,7 +22,7 @@ import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
 
-from learning.graphed_call import capture_cuda_graph
+from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
 
 
 class GraphedPPOUpdate:
@@ -176,8 +176,9 @@ class GraphedPPOUpdate:
 
     def _step(self) -> None:
         if not self.use_graph or self.steps < self.warmup_steps:
-            self.optimizer.zero_grad(set_to_none=True)
-            self._body()
+            with off_the_legacy_stream(self.device):
+                self.optimizer.zero_grad(set_to_none=True)
+                self._body()
         else:
             if self._graph is None:
                 self._capture()  # the capture does not run the step: replay it

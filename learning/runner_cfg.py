@@ -104,8 +104,9 @@ def make_train_cfg(
             "hidden_dims": list(actor_hidden_dims),
             "activation": activation,
             "obs_normalization": True,
-            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": init_noise_std,
-                                 "std_type": "scalar"},
+            # rsl-rl's GaussianDistribution, sampled without torch.normal's host read (learning/action_distribution.py)
+            "distribution_cfg": {"class_name": "learning.action_distribution:SyncFreeGaussianDistribution",
+                                 "init_std": init_noise_std, "std_type": "scalar"},
         },
         "critic": {
             "class_name": "MLPModel",

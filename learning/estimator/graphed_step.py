@@ -18,7 +18,7 @@ import torch.nn as nn
 
 from learning.estimator.estimator import distinct_frame_index, new_frame_mask
 from learning.estimator.rollout import EstimatorRollout
-from learning.graphed_call import capture_cuda_graph
+from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
 
 FRAME_CAPACITY_QUANTUM = 256
 """Distinct-frame capacity is rounded up to a multiple of this (and 10 % of headroom is added)."""
@@ -151,8 +151,9 @@ class GraphedGradStep:
         self._stage(rollout, env_ids)
         tr = self.trainer
         if not self.use_graph or self.steps < self.warmup_steps:
-            tr.optimizer.zero_grad(set_to_none=True)
-            _, terms = self._body()
+            with off_the_legacy_stream(self.device):
+                tr.optimizer.zero_grad(set_to_none=True)
+                _, terms = self._body()
         else:
             if self._graph is None:
                 self._capture()

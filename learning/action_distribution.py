@@ -1,0 +1,24 @@
+"""The policy's Gaussian action distribution, sampled without a host synchronisation.
+
+rsl-rl's ``GaussianDistribution.sample`` calls ``torch.distributions.Normal.sample``, i.e. ``torch.normal(mean,
+std)``, which in torch 2.11 reads ``std >= 0`` back to the host before it draws: one host synchronisation per policy
+step of the rollout (found by ``tests/test_sync_free_rollout.py`` on an H100), and a call that cannot be captured in
+a CUDA graph (``KiViPPO(cuda_graph_act=True)``). :class:`SyncFreeGaussianDistribution` draws the same distribution
+as ``mean + std * N(0, 1)``; ``std`` is clamped to ``[1e-6, 1e6]`` by ``update`` already, so the check is moot.
+Parameters, log-probabilities, entropy and KL are rsl-rl's, so checkpoints load either way.
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.modules.distribution import GaussianDistribution
+
+
+class SyncFreeGaussianDistribution(GaussianDistribution):
+    """``GaussianDistribution`` whose ``sample()`` is ``mean + std * randn_like(mean)``: ``(B, num_actions)``."""
+
+    def sample(self) -> torch.Tensor:
+        dist = self._distribution
+        if dist is None:
+            raise RuntimeError("SyncFreeGaussianDistribution.sample() before update(): no distribution yet")
+        return torch.addcmul(dist.loc, dist.scale, torch.randn_like(dist.loc))
