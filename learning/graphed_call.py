@@ -26,10 +26,11 @@ def off_the_legacy_stream(device: torch.device):
     """Run the block (the eager warm-up steps before a capture) on a side stream if the caller is on CUDA's legacy
     default stream, else where it is; the caller's stream waits for the block's work afterwards.
 
-    torch's recipe for capturing a backward pass: autograd's gradient-accumulation nodes, made in the warm-up, keep
-    the stream they were made on, and a capture may not make the legacy stream wait on it (CUDA error "operation
-    would make the legacy stream depend on a capturing blocking stream", seen on an H100 when PPO's update ran on
-    the default stream).
+    torch's recipe for capturing a backward pass: autograd nodes made in the warm-up and still referenced at the
+    capture (rsl-rl's distribution keeps the last forward pass's graph) keep the stream they ran on, and the capture
+    may not make the legacy stream wait on it (CUDA error "operation would make the legacy stream depend on a
+    capturing blocking stream", seen on an H100 when PPO's update ran on the default stream; pytorch/pytorch#180090
+    names the same fix).
     """
     if device.type != "cuda" or torch.cuda.current_stream(device) != torch.cuda.default_stream(device):
         yield
