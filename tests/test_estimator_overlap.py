@@ -100,7 +100,7 @@ def test_overlap_refuses_several_processes():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the rollout's high-priority stream needs CUDA")
-def test_priority_stream_carries_torch_and_warp_work():
+def test_priority_stream_carries_torch_and_warp_work_on_cuda():
 
     device = torch.device("cuda")
     before = torch.cuda.current_stream(device)
