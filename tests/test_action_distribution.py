@@ -3,12 +3,19 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from rsl_rl.modules.distribution import GaussianDistribution
 
-from learning.action_distribution import SyncFreeGaussianDistribution
-from learning.runner_cfg import make_train_cfg
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic_vec_env import SyntheticVecEnv  # noqa: E402
+
+from learning import make_runner  # noqa: E402
+from learning.action_distribution import SyncFreeGaussianDistribution  # noqa: E402
+from learning.runner_cfg import make_train_cfg  # noqa: E402
 
 
 def test_samples_have_the_distributions_mean_and_std():
@@ -44,3 +51,26 @@ def test_sample_before_update_names_the_problem():
 def test_the_actor_uses_it():
     cfg = make_train_cfg("kivi")["actor"]["distribution_cfg"]
     assert cfg["class_name"] == "learning.action_distribution:SyncFreeGaussianDistribution"
+
+
+@pytest.mark.parametrize("cuda_graph_act", [False, True])
+def test_the_rollouts_action_sample_does_not_call_torch_normal(monkeypatch, cuda_graph_act):
+    """torch.normal's argument check syncs with the host on CUDA (and cannot be captured): the policy step, plain or
+    through the act graph's static buffers, must not call it."""
+    env = SyntheticVecEnv(num_envs=8, max_episode_length=16)
+    runner = make_runner(env, "kivi", log_dir=None, algorithm_overrides={"cuda_graph_act": cuda_graph_act},
+                         estimator_train={"num_learning_epochs": 1})
+    alg = runner.alg
+    alg.train_mode()
+
+    def no_normal(*args, **kwargs):
+        raise AssertionError("torch.normal called in the policy step")
+
+    monkeypatch.setattr(torch, "normal", no_normal)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(4):  # past the act graph's warm-up calls
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+    assert torch.isfinite(actions).all() and actions.std() > 0
