@@ -4,8 +4,9 @@ rsl-rl's ``GaussianDistribution.sample`` calls ``torch.distributions.Normal.samp
 std)``, whose argument check reads ``std.min() >= 0`` back to the host before it draws (``.item()`` in ATen's
 ``normal``, pytorch/pytorch#108968): one host synchronisation per policy step of the rollout (found on an H100 by
 ``tests/test_sync_free_rollout.py``, torch 2.11) and a call that cannot be captured in a CUDA graph
-(``KiViPPO(cuda_graph_act=True)``'s capture failed on it). :class:`SyncFreeGaussianDistribution` draws the same distribution
-as ``mean + std * N(0, 1)``; ``std`` is clamped to ``[1e-6, 1e6]`` by ``update`` already, so the check is moot.
+(``KiViPPO(cuda_graph_act=True)``'s capture failed on it). :class:`SyncFreeGaussianDistribution` draws the same
+distribution as ``mean + std * N(0, 1)``; ``std`` is clamped to ``[1e-6, 1e6]`` by ``update`` already, so the check
+is moot.
 Parameters, log-probabilities, entropy and KL are rsl-rl's, so checkpoints load either way.
 """
 

@@ -25,7 +25,8 @@ FRAME_CAPACITY_QUANTUM = 256
 
 
 def frame_capacity_for(count: int, limit: int) -> int:
-    """Capacity for ``count`` distinct frames: +10 %, rounded up to :data:`FRAME_CAPACITY_QUANTUM`, at most ``limit``."""
+    """Capacity for ``count`` distinct frames: +10 %, rounded up to :data:`FRAME_CAPACITY_QUANTUM`, at most
+    ``limit``."""
     want = int(count * 1.1) + 1
     return min(limit, -(-want // FRAME_CAPACITY_QUANTUM) * FRAME_CAPACITY_QUANTUM)
 
