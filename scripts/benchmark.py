@@ -8,7 +8,10 @@ Steps the env with random actions after a warm-up and prints, as its last stdout
 ``physics_steps_per_s`` (200 Hz substeps per second, all worlds), ``physics_only_env_steps_per_s`` (the
 captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``terrain_generation_s``,
 ``terrain_triangles``, ``depth_rays_per_s``, ``scan_rays_per_s``, ``depth_resolution``, with
-``--train-iterations`` ``rollout_env_steps_per_s`` and ``train_env_steps_per_s``, and with ``--physics-breakdown``
+``--train-iterations`` ``rollout_env_steps_per_s``, ``train_env_steps_per_s`` (the timed iterations and the rest of
+the last background estimator update, which ``--estimator-overlap`` leaves in flight) and
+``train_steady_env_steps_per_s`` (the timed iterations alone: that rest is waited for once per run, so this is the
+rate of a long run), and with ``--physics-breakdown``
 ``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels), and with
 ``--policy-checkpoint`` ``policy_env_steps_per_s`` and ``policy_physics_breakdown`` (stepping with a trained
 policy's actions, the state training collects from).
@@ -174,6 +177,7 @@ def time_training(env, args) -> dict:
     if overlap is not None:
         per_it["estimator_tail_s"] = round(tail, 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
+            "train_steady_env_steps_per_s": round(steps / (dt - tail), 1),
             "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
             "estimator_overlap": overlap is not None,
             "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,

@@ -47,6 +47,10 @@ def test_benchmark_json_keys(tmp_path, capsys):
     split = result["iteration_parts_s"]
     assert split["estimator_update_s"] > 0 and split["ppo_update_s"] > 0 and split["collection_s"] > 0
     assert result["estimator_overlap"] is True and split["estimator_tail_s"] > 0  # the last update, waited for
+    # The steady rate leaves out that wait, which a run pays once.
+    iteration_steps = result["train_iterations"] * 24 * result["num_envs"]
+    assert abs(result["train_steady_env_steps_per_s"] - iteration_steps / (iteration_steps / result[
+        "train_env_steps_per_s"] - split["estimator_tail_s"])) < 0.01 * result["train_steady_env_steps_per_s"]
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
     assert result["ppo_cuda_graph"] is True and result["act_cuda_graph"] is True  # static buffers, eager on a CPU
