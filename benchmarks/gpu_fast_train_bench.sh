@@ -17,22 +17,26 @@ t0=$(date +%s); deadline=${DEADLINE:-540}; out=${OUT:-/tmp/out}; iterations=${TR
 [[ $deadline =~ ^[1-9][0-9]*$ ]] || { echo "gpu_fast_train_bench.sh: DEADLINE '$deadline' is not a positive integer (seconds)" >&2; exit 1; }
 source "$(dirname "$0")/train_modes.sh"
 SYNC_EST=(--estimator-epochs 5 --estimator-mini-batches 1)
-names=(); cmds=()
-for spec in ${FAST_MODES:-1x4:priority+graph+ppo+act 1x4:priority+graph+ppo}; do
-  train_mode "$spec" || exit 1
-  names+=("$TM_NAME")
-  cmds+=("python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on --train-iterations $iterations ${TM_ARGS[*]} --out $out/bench_train_$TM_NAME.json")
-done
-if [ "${DRY_RUN:-0}" = 1 ]; then printf '%s\n' "${cmds[@]}"; exit 0; fi
+specs=(${FAST_MODES:-1x4:priority+graph+ppo+act 1x4:priority+graph+ppo})
+for spec in "${specs[@]}"; do train_mode "$spec" || exit 1; done  # every spec checked before any GPU time
+bench_cmd() {  # SPEC -> CMD (the benchmark's command line) and TM_NAME
+  train_mode "$1"
+  CMD=("${TRAIN_BENCH[@]}" --train-iterations "$iterations" "${TM_ARGS[@]}" --out "$out/bench_train_$TM_NAME.json")
+}
+if [ "${DRY_RUN:-0}" = 1 ]; then
+  for spec in "${specs[@]}"; do bench_cmd "$spec"; echo "${CMD[*]}"; done
+  exit 0
+fi
 python3 -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)" \
   || { echo "gpu_fast_train_bench.sh: torch sees no CUDA device here; this benchmark only runs on a GPU machine" >&2; exit 2; }
 mkdir -p "$out"
-for i in "${!cmds[@]}"; do
+for spec in "${specs[@]}"; do
+  bench_cmd "$spec"
   left=$(( deadline - ($(date +%s) - t0) ))
-  [ $left -lt 60 ] && { echo "skipped ${names[$i]}: ${left} s left before DEADLINE"; continue; }
-  timeout $left ${cmds[$i]} >> "$out/fast_bench.log" 2>&1
-  echo "${names[$i]} rc=$? at $(( $(date +%s) - t0 )) s"
-  python3 - "$out/bench_train_${names[$i]}.json" <<'PY'
+  [ $left -lt 60 ] && { echo "skipped $TM_NAME: ${left} s left before DEADLINE"; continue; }
+  timeout $left "${CMD[@]}" >> "$out/fast_bench.log" 2>&1
+  echo "$TM_NAME rc=$? at $(( $(date +%s) - t0 )) s"
+  python3 - "$out/bench_train_$TM_NAME.json" <<'PY'
 import json, sys
 try:
     d = json.load(open(sys.argv[1]))

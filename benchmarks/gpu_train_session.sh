@@ -133,8 +133,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   SYNC_EST=("${sync_est[@]}")
   for spec in ${TRAIN_MODES:-priority priority@4}; do
     train_mode "$spec" || continue
-    timeout 200 python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on \
-      --train-iterations 5 "${TM_ARGS[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_train_$TM_NAME.json >> $b/bench.log 2>&1
+    timeout 200 "${TRAIN_BENCH[@]}" --train-iterations 5 "${TM_ARGS[@]}" ${coll[@]+"${coll[@]}"} --out $b/bench_train_$TM_NAME.json >> $b/bench.log 2>&1
     echo "train ($spec) rc=$?"; tail -c 700 $b/bench_train_$TM_NAME.json; cp $b/bench_train_$TM_NAME.json "$out/" 2>/dev/null
   done
   (cd $b && tar czf "$out/bench.tgz" *)

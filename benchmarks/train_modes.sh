@@ -12,6 +12,10 @@
 #   @k        one Newton collision pass every k substeps (--collision-interval k)
 #   EPOCHSxMINI_BATCHES:  other estimator epochs / mini-batches than SYNC_EST's, e.g. 1x4:priority+graph
 # Returns 1 (with a message on stderr) for a malformed SPEC.
+#
+# TRAIN_BENCH: the training-throughput benchmark the modes run in (4096 envs, default terrain, all sensors, 50
+# stepping steps); callers add --train-iterations, TM_ARGS and --out.
+TRAIN_BENCH=(python3 scripts/benchmark.py --device cuda --num-envs 4096 --steps 50 --terrain default --sensors on)
 train_mode() {
   local spec=$1 est_name="" em="" prev="" a mode graph_name="" ppo_name="" act_name="" pass
   local -a run_est=("${SYNC_EST[@]}") ov=() gr=() pg=() ag=() ki=()

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SKIP_WITHOUT_CUDA = re.compile(r"@pytest\.mark\.skipif\(not torch\.cuda\.is_available\(\).*\n(?:@.*\n)*def (\w+)\(")
 
 
-def test_every_test_skipped_without_cuda_is_named_on_cuda():
+def test_every_test_skipped_without_cuda_has_the_on_cuda_suffix():
     names = [m.group(1) for f in sorted((ROOT / "tests").glob("test_*.py"))
              for m in SKIP_WITHOUT_CUDA.finditer(f.read_text())]
     assert len(names) >= 9
