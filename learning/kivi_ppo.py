@@ -19,6 +19,7 @@ from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
 from learning.graphed_call import GraphedCall
 from learning.graphed_ppo_update import GraphedPPOUpdate
+from learning.in_place_normalization import keep_normalizers_in_place
 from learning.models import FEATURE_KEY, KiViActor
 
 
@@ -58,6 +59,9 @@ class KiViPPO(PPO):
         if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
             raise ValueError("KiViPPO does not support rnd_cfg / symmetry_cfg")
         super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **kwargs)
+        # Captured graphs (cuda_graph_act / cuda_graph_update) read the normalisers' statistics by address;
+        # rsl-rl's update would rebind ``_std`` to a new tensor (learning/in_place_normalization.py).
+        keep_normalizers_in_place(actor, critic)
         # PPO optimises everything but the estimator (no shared gradients, separate optimizer below).
         ppo_params = chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
         for name, value in (("cuda_graph_update", cuda_graph_update), ("cuda_graph_act", cuda_graph_act)):

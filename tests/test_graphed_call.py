@@ -102,6 +102,28 @@ def test_training_with_the_static_policy_step_is_training_without_it():
     assert graphed.alg._act_keys is not None and "depth" in graphed.alg._act_keys
 
 
+def _policy_step_follows_the_training(device: str, tol: float) -> None:
+    """Two training iterations past the capture move the weights and all three normalisers (actor, critic, the
+    estimator's history): the static-buffer policy step's deterministic outputs stay the eager step's."""
+    runner = _runner(True, device=device)
+    _train(runner)
+    alg = runner.alg
+    obs = runner.env.get_observations().to(device)
+    state = alg._raw_actor.state_for(obs.batch_size[0])
+    groups = [obs[k] for k in alg._act_keys]
+    with torch.inference_mode():
+        ref = alg._policy_step(state, *groups)
+        got = alg.graphed_act(state, *groups)
+    names = ("actions", "values", "log_prob", "features", "state", "mean", "std")
+    for i in (1, 3, 4, 5, 6):  # all but the random draw and its log-probability
+        torch.testing.assert_close(got[i], ref[i], rtol=tol, atol=tol, msg=lambda m, i=i: f"{names[i]}: {m}")
+    assert alg.graphed_act.captures == (1 if device == "cuda" else 0)
+
+
+def test_static_policy_step_follows_the_training():
+    _policy_step_follows_the_training("cpu", 0.0)
+
+
 def test_cuda_graph_act_flag():
     import argparse
 
@@ -120,6 +142,13 @@ def test_cuda_graph_act_flag():
 def test_captured_call_gives_the_plain_call_on_cuda():
     call = _estimator_steps_match("cuda", 1e-5)  # the same kernels, replayed
     assert call.captures == 1
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")
+def test_captured_policy_step_follows_the_training_on_cuda():
+    """The replayed graph reads the normalisers' statistics where they are updated (before the fix in
+    learning/in_place_normalization.py it read the freed first ``_std``)."""
+    _policy_step_follows_the_training("cuda", 1e-4)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")

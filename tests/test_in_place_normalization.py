@@ -1,0 +1,82 @@
+"""The tensors that captured CUDA graphs read keep their storage through training: ``InPlaceEmpiricalNormalization``
+gives rsl-rl's statistics in the same tensors, and a KiViPPO run (every variant, with and without the overlapped
+estimator update, a checkpoint save and load) moves no parameter or buffer of the actor, the critic or the acting
+estimator to a new tensor. A graph reads by address, so on a CPU this is what can be checked of it."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from rsl_rl.modules import EmpiricalNormalization
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic_vec_env import SyntheticVecEnv  # noqa: E402
+
+from learning import make_runner  # noqa: E402
+from learning.in_place_normalization import InPlaceEmpiricalNormalization, keep_normalizers_in_place  # noqa: E402
+from learning.variants import variant_names  # noqa: E402
+
+torch.set_num_threads(2)
+
+
+def test_in_place_statistics_are_rsl_rls():
+    torch.manual_seed(0)
+    plain, in_place = EmpiricalNormalization(5), EmpiricalNormalization(5)
+    assert keep_normalizers_in_place(torch.nn.Sequential(in_place, torch.nn.Linear(5, 2))) == 1
+    assert type(in_place) is InPlaceEmpiricalNormalization
+    storage = {k: v.data_ptr() for k, v in in_place.state_dict().items()}
+    for i in range(4):
+        x = torch.randn(64, 5) * (i + 1) + i
+        with torch.inference_mode():  # as in rsl-rl's rollout
+            plain.update(x)
+            in_place.update(x)
+        for k, v in plain.state_dict().items():
+            assert torch.equal(in_place.state_dict()[k], v), k
+    assert {k: v.data_ptr() for k, v in in_place.state_dict().items()} == storage
+    assert not torch.equal(in_place._std, torch.ones(1, 5))  # the statistics did move
+    y = torch.randn(3, 5)
+    assert torch.equal(in_place(y), plain(y))
+    fresh = EmpiricalNormalization(5)
+    fresh.load_state_dict(in_place.state_dict())  # the same keys both ways
+    assert torch.equal(fresh(y), in_place(y))
+    assert keep_normalizers_in_place(in_place) == 0  # already swapped
+
+
+def _storage(alg) -> dict[str, int]:
+    """Every parameter and buffer of what the graphs read: actor (with the acting estimator) and critic."""
+    named = {}
+    for prefix, module in (("actor", alg._raw_actor), ("critic", alg._raw_critic)):
+        for name, t in list(module.named_parameters()) + list(module.named_buffers()):
+            named[f"{prefix}.{name}"] = t.data_ptr()
+    return named
+
+
+def _normalizer_stds(alg) -> list[torch.Tensor]:
+    return [m._std.clone() for m in list(alg._raw_actor.modules()) + list(alg._raw_critic.modules())
+            if isinstance(m, EmpiricalNormalization)]
+
+
+@pytest.mark.parametrize("variant", variant_names())
+@pytest.mark.parametrize("overlap", [False, True], ids=["sequential", "overlapped"])
+def test_training_keeps_every_graph_read_tensor_in_place(variant, overlap, tmp_path):
+    torch.manual_seed(0)
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64) if variant in ("kivi", "blind") else (24, 32),
+                          max_episode_length=16, seed=0)
+    runner = make_runner(env, variant, log_dir=None, device="cpu",
+                         estimator_train={"num_learning_epochs": 1, "overlap": overlap})
+    alg = runner.alg
+    before, stds = _storage(alg), _normalizer_stds(alg)
+    assert len(stds) >= 3  # the actor's and critic's observations, the estimator's history (blind has one too)
+    runner.learn(num_learning_iterations=2)
+    path = tmp_path / "model.pt"
+    runner.save(str(path))
+    runner.load(str(path))
+    runner.learn(num_learning_iterations=1)
+    if alg.overlap is not None:
+        alg.overlap.finish()
+    moved = [name for name, ptr in _storage(alg).items() if before.get(name) != ptr]
+    assert not moved, f"tensors rebound to new storage (a captured graph would read stale memory): {moved}"
+    assert all(not torch.equal(a, b) for a, b in zip(stds, _normalizer_stds(alg)))  # they were updated
