@@ -18,6 +18,8 @@ from typing import Any
 
 import torch
 
+from learning.graph_reads import GraphReads
+
 Tensors = tuple[torch.Tensor | None, ...]
 
 
@@ -68,15 +70,19 @@ class GraphedCall:
         fn: the function (of tensors or None; returns a tuple of tensors or None).
         name: what it is, for the error message of a failed capture.
         warmup_steps: eager calls per input signature before its capture (cuDNN / cuBLAS choose their kernels).
+        reads: the module tensors ``fn`` reads in place, checked before every call through the static buffers (on a
+            CPU too): a rebound one raises instead of being read stale.
 
     Attributes:
         captures: CUDA graphs captured so far (none on a CPU).
     """
 
-    def __init__(self, fn: Callable[..., Tensors], name: str, warmup_steps: int = 2) -> None:
+    def __init__(self, fn: Callable[..., Tensors], name: str, warmup_steps: int = 2,
+                 reads: GraphReads | None = None) -> None:
         self.fn = fn
         self.name = name
         self.warmup_steps = warmup_steps
+        self.reads = reads
         self.captures = 0
         self._seen: dict[tuple, int] = {}
         self._entries: dict[tuple, tuple[torch.cuda.CUDAGraph | None, Tensors, Tensors | None]] = {}
@@ -105,7 +111,11 @@ class GraphedCall:
             if seen < self.warmup_steps or not may_capture:
                 self._seen[key] = seen + 1
                 return self.fn(*inputs)
+            if self.reads is not None:
+                self.reads.check(self.name)
             entry = self._capture(key, inputs)
+        elif self.reads is not None:
+            self.reads.check(self.name)
         graph, static, outputs = entry
         for dst, src in zip(static, inputs):
             if dst is not None:

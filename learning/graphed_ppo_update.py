@@ -22,7 +22,10 @@ import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
 
+from learning.graph_reads import GraphReads
 from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
+
+NAME = "PPO's mini-batch step (KiViPPO cuda_graph_update; train without --ppo-cuda-graph)"
 
 
 class GraphedPPOUpdate:
@@ -73,6 +76,8 @@ class GraphedPPOUpdate:
         self.steps = 0
         self.captures = 0
         self._graph: torch.cuda.CUDAGraph | None = None
+        self.reads = GraphReads(actor=ppo._raw_actor, critic=ppo._raw_critic)
+        """The actor's and critic's tensors the step reads in place, checked before each step past the warm-up."""
 
     @property
     def will_capture(self) -> bool:
@@ -83,6 +88,7 @@ class GraphedPPOUpdate:
     def reset(self) -> None:
         """Drop the captured graph (after the optimizer's state was replaced); the next update captures again."""
         self._graph = None
+        self.reads.clear()
         self.steps = 0
 
     def bind_learning_rate(self) -> None:
@@ -170,11 +176,12 @@ class GraphedPPOUpdate:
 
     def _capture(self) -> None:
         self.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
-        self._graph, _ = capture_cuda_graph(
-            self._body, "PPO's mini-batch step (KiViPPO cuda_graph_update; train without --ppo-cuda-graph)")
+        self._graph, _ = capture_cuda_graph(self._body, NAME)
         self.captures += 1
 
     def _step(self) -> None:
+        if self.steps >= self.warmup_steps:
+            self.reads.check(NAME)  # (on a CPU too: the graph's contract, though the step runs eagerly)
         if not self.use_graph or self.steps < self.warmup_steps:
             with off_the_legacy_stream(self.device):
                 self.optimizer.zero_grad(set_to_none=True)

@@ -21,6 +21,7 @@ class InPlaceEmpiricalNormalization(EmpiricalNormalization):
     """``EmpiricalNormalization`` whose ``update`` leaves ``_mean``, ``_var`` and ``_std`` in the same tensors
     (``(1, D)`` each); the statistics are rsl-rl's to the bit, and so are the state-dict keys."""
 
+    @torch.jit.unused
     def update(self, x: torch.Tensor) -> None:
         std = self._std
         super().update(x)

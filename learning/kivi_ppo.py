@@ -17,6 +17,7 @@ from learning.estimator.config import EstimatorTrainCfg
 from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
+from learning.graph_reads import GraphReads
 from learning.graphed_call import GraphedCall
 from learning.graphed_ppo_update import GraphedPPOUpdate
 from learning.in_place_normalization import keep_normalizers_in_place
@@ -94,7 +95,9 @@ class KiViPPO(PPO):
                                                    if estimator_cfg.overlap and estimator_cfg.cuda_graph
                                                    else nullcontext())
         self.graphed_act = (GraphedCall(self._policy_step, "the policy step (KiViPPO cuda_graph_act; train without "
-                                        "--act-cuda-graph)") if cuda_graph_act else None)
+                                        "--act-cuda-graph)",
+                                        reads=GraphReads(actor=self._raw_actor, critic=self._raw_critic))
+                            if cuda_graph_act else None)
         """The policy step (:meth:`_policy_step`) as captured CUDA graphs (``cuda_graph_act``), else None."""
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         g = self._raw_actor.estimator_groups

@@ -1,7 +1,8 @@
 """The tensors that captured CUDA graphs read keep their storage through training: ``InPlaceEmpiricalNormalization``
 gives rsl-rl's statistics in the same tensors, and a KiViPPO run (every variant, with and without the overlapped
 estimator update, a checkpoint save and load) moves no parameter or buffer of the actor, the critic or the acting
-estimator to a new tensor. A graph reads by address, so on a CPU this is what can be checked of it."""
+estimator to a new tensor. A graph reads by address, so on a CPU this is what can be checked of it; ``GraphReads``
+checks it before every static-buffer call (policy step, PPO step, estimator step) and names what was rebound."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic_vec_env import SyntheticVecEnv  # noqa: E402
 
 from learning import make_runner  # noqa: E402
+from learning.graph_reads import GraphReads  # noqa: E402
 from learning.in_place_normalization import InPlaceEmpiricalNormalization, keep_normalizers_in_place  # noqa: E402
 from learning.variants import variant_names  # noqa: E402
 
@@ -80,3 +82,55 @@ def test_training_keeps_every_graph_read_tensor_in_place(variant, overlap, tmp_p
     moved = [name for name, ptr in _storage(alg).items() if before.get(name) != ptr]
     assert not moved, f"tensors rebound to new storage (a captured graph would read stale memory): {moved}"
     assert all(not torch.equal(a, b) for a, b in zip(stds, _normalizer_stds(alg)))  # they were updated
+
+
+def test_graph_reads_name_what_was_rebound():
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), EmpiricalNormalization(4))
+    reads = GraphReads(model=net)
+    assert reads.moved() == []
+    reads.check("the test graph")  # records
+    with torch.no_grad():
+        net[0].weight.mul_(2.0)  # in place: fine
+    reads.check("the test graph")
+    net[1]._std = torch.ones(1, 4)  # what rsl-rl's normaliser did
+    net[0].bias.data = torch.zeros(4)
+    assert reads.moved() == ["model.0.bias", "model.1._std"]
+    with pytest.raises(RuntimeError, match=r"the test graph: 2 tensor\(s\) it reads were rebound to new storage since "
+                                           r"its capture \(model\.0\.bias, model\.1\._std\)"):
+        reads.check("the test graph")
+    reads.clear()  # a new capture records the new bindings
+    reads.check("the test graph")
+    assert reads.moved() == []
+
+
+def _rebind_a_normalizer_std(alg) -> None:
+    norm = alg._raw_critic.obs_normalizer
+    norm._std = norm._std.clone()
+
+
+@pytest.mark.parametrize("graph", ["act", "update"])
+def test_static_paths_refuse_a_rebound_tensor(graph):
+    """Past the warm-up, the static-buffer policy step and PPO update check the bindings on a CPU too, so a rebinding
+    fails a CPU test (it cannot corrupt a CPU run, but it would the captured graph)."""
+    torch.manual_seed(0)
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
+    option = {"act": "cuda_graph_act", "update": "cuda_graph_update"}[graph]
+    runner = make_runner(env, "kivi", log_dir=None, device="cpu", algorithm_overrides={option: True},
+                         estimator_train={"num_learning_epochs": 1})
+    runner.learn(num_learning_iterations=1)  # past every warm-up: the bindings are recorded
+    _rebind_a_normalizer_std(runner.alg)
+    what = {"act": r"the policy step \(KiViPPO cuda_graph_act", "update": r"PPO's mini-batch step"}[graph]
+    with pytest.raises(RuntimeError, match=what + r".*rebound to new storage.*critic\.obs_normalizer\._std"):
+        runner.learn(num_learning_iterations=1)
+
+
+def test_static_estimator_step_refuses_a_rebound_tensor():
+    torch.manual_seed(0)
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
+    runner = make_runner(env, "kivi", log_dir=None, device="cpu",
+                         estimator_train={"num_learning_epochs": 2, "num_mini_batches": 2, "cuda_graph": True})
+    runner.learn(num_learning_iterations=1)  # 4 gradient steps: past the warm-up of 3
+    est = runner.alg.est_trainer.estimator
+    est.history_normalizer._std = est.history_normalizer._std.clone()
+    with pytest.raises(RuntimeError, match=r"the estimator's gradient step.*estimator\.history_normalizer\._std"):
+        runner.learn(num_learning_iterations=1)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-from rsl_rl.modules import EmpiricalNormalization
 
 from learning.estimator.config import EstimatorCfg, EstimatorDims
 from learning.estimator.kinesthetic import KinestheticModule
 from learning.estimator.visuospatial import VisuospatialModule
+from learning.in_place_normalization import InPlaceEmpiricalNormalization
 
 
 def new_frame_mask(depth: torch.Tensor) -> torch.Tensor:
@@ -64,7 +64,7 @@ class Estimator(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.dims = dims
-        self.history_normalizer = EmpiricalNormalization(dims.obs_dim)
+        self.history_normalizer = InPlaceEmpiricalNormalization(dims.obs_dim)  # read in place by captured graphs
         hist_dim = dims.history_len * dims.obs_dim
         self.visuospatial = VisuospatialModule(cfg, dims) if cfg.use_vision else None
         if cfg.fused_kinesthetic:

@@ -18,7 +18,10 @@ import torch.nn as nn
 
 from learning.estimator.estimator import distinct_frame_index, new_frame_mask
 from learning.estimator.rollout import EstimatorRollout
+from learning.graph_reads import GraphReads
 from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
+
+NAME = "the estimator's gradient step (EstimatorTrainCfg.cuda_graph; train without --estimator-cuda-graph)"
 
 FRAME_CAPACITY_QUANTUM = 256
 """Distinct-frame capacity is rounded up to a multiple of this (and 10 % of headroom is added)."""
@@ -76,6 +79,8 @@ class GraphedGradStep:
         self._outputs: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
         self._graph_grads: list[torch.Tensor] = []
         self._new: torch.Tensor | None = None
+        self.reads = GraphReads(estimator=est)
+        """The estimator's tensors the step reads in place, checked before each step past the warm-up."""
 
     # --- staging (eager, outside the graph) ----------------------------------------------------------------------
     def begin_update(self, rollout: EstimatorRollout) -> None:
@@ -113,6 +118,7 @@ class GraphedGradStep:
         self.frames = torch.zeros(capacity, *self.frame_shape, device=self.device)
         self.frame_capacity = capacity
         self._graph, self._outputs, self._graph_grads = None, None, []
+        self.reads.clear()
 
     # --- the step ----------------------------------------------------------------------------------------------
     def _body(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -138,9 +144,7 @@ class GraphedGradStep:
         tr.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
         # the env's rollout may run on the main thread meanwhile (EstimatorTrainCfg.overlap); capture_lock: no draw
         # from the default CUDA generator may run beside the capture (see the trainer)
-        self._graph, self._outputs = capture_cuda_graph(
-            self._body, "the estimator's gradient step (EstimatorTrainCfg.cuda_graph; train without "
-            "--estimator-cuda-graph)", lock=tr.capture_lock)
+        self._graph, self._outputs = capture_cuda_graph(self._body, NAME, lock=tr.capture_lock)
         self._graph_grads = [p.grad for p in tr.estimator.parameters() if p.grad is not None]
         self.captures += 1
 
@@ -151,6 +155,8 @@ class GraphedGradStep:
             raise ValueError(f"GraphedGradStep: expected {self.B} env ids, got {tuple(env_ids.shape)}")
         self._stage(rollout, env_ids)
         tr = self.trainer
+        if self.steps >= self.warmup_steps:
+            self.reads.check(NAME)  # (on a CPU too: the graph's contract, though the step runs eagerly)
         if not self.use_graph or self.steps < self.warmup_steps:
             with off_the_legacy_stream(self.device):
                 tr.optimizer.zero_grad(set_to_none=True)
