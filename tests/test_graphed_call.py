@@ -148,7 +148,7 @@ def test_captured_call_gives_the_plain_call_on_cuda():
 def test_captured_policy_step_follows_the_training_on_cuda():
     """The replayed graph reads the normalisers' statistics where they are updated (before the fix in
     learning/in_place_normalization.py it read the freed first ``_std``)."""
-    _policy_step_follows_the_training("cuda", 1e-4)
+    _policy_step_follows_the_training("cuda", 1e-3)  # (kernel choices; a stale normaliser is off by O(1))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")
