@@ -111,11 +111,10 @@ class GraphedCall:
             if seen < self.warmup_steps or not may_capture:
                 self._seen[key] = seen + 1
                 return self.fn(*inputs)
-            if self.reads is not None:
-                self.reads.check(self.name)
-            entry = self._capture(key, inputs)
-        elif self.reads is not None:
+        if self.reads is not None:  # (records at the first capture, checks before every later call)
             self.reads.check(self.name)
+        if entry is None:
+            entry = self._capture(key, inputs)
         graph, static, outputs = entry
         for dst, src in zip(static, inputs):
             if dst is not None:

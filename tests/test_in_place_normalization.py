@@ -47,15 +47,6 @@ def test_in_place_statistics_are_rsl_rls():
     assert keep_normalizers_in_place(in_place) == 0  # already swapped
 
 
-def _storage(alg) -> dict[str, int]:
-    """Every parameter and buffer of what the graphs read: actor (with the acting estimator) and critic."""
-    named = {}
-    for prefix, module in (("actor", alg._raw_actor), ("critic", alg._raw_critic)):
-        for name, t in list(module.named_parameters()) + list(module.named_buffers()):
-            named[f"{prefix}.{name}"] = t.data_ptr()
-    return named
-
-
 def _normalizer_stds(alg) -> list[torch.Tensor]:
     return [m._std.clone() for m in list(alg._raw_actor.modules()) + list(alg._raw_critic.modules())
             if isinstance(m, EmpiricalNormalization)]
@@ -70,7 +61,9 @@ def test_training_keeps_every_graph_read_tensor_in_place(variant, overlap, tmp_p
     runner = make_runner(env, variant, log_dir=None, device="cpu",
                          estimator_train={"num_learning_epochs": 1, "overlap": overlap})
     alg = runner.alg
-    before, stds = _storage(alg), _normalizer_stds(alg)
+    reads = GraphReads(actor=alg._raw_actor, critic=alg._raw_critic)  # (the acting estimator is the actor's)
+    reads.check("the test")  # records every parameter's and buffer's storage
+    stds = _normalizer_stds(alg)
     assert len(stds) >= 3  # the actor's and critic's observations, the estimator's history (blind has one too)
     runner.learn(num_learning_iterations=2)
     path = tmp_path / "model.pt"
@@ -79,7 +72,7 @@ def test_training_keeps_every_graph_read_tensor_in_place(variant, overlap, tmp_p
     runner.learn(num_learning_iterations=1)
     if alg.overlap is not None:
         alg.overlap.finish()
-    moved = [name for name, ptr in _storage(alg).items() if before.get(name) != ptr]
+    moved = reads.moved()
     assert not moved, f"tensors rebound to new storage (a captured graph would read stale memory): {moved}"
     assert all(not torch.equal(a, b) for a, b in zip(stds, _normalizer_stds(alg)))  # they were updated
 
