@@ -5,13 +5,31 @@
 # capturing for the whole process: every later test that draws a random number then fails too ("Offset increment
 # outside graph capture", session 13), which hides which test broke. Logs: $OUT/cuda_tests/<test>.log; a summary
 # line per test and the count at the end; exit status 1 if any failed. TIMEOUT (s, default 120) per test.
+# ONLY_IMPORTABLE=1: only the tests whose module imports here (the others are listed as not run, with the missing
+# module): on a GPU machine given just rsl-rl's wheels (benchmarks/torch_wheels.sh, 1.3 MB, one call instead of
+# the four that carry Warp and Newton), the seven that need torch + rsl-rl alone. DRY_RUN=1: print the tests it
+# would run and exit (no GPU needed).
 set -u
 export PYTHONUNBUFFERED=1
+mapfile -t ids < <(grep -n "^def test_.*_on_cuda(" tests/test_*.py | sed -E 's/^([^:]+):[0-9]+:def ([a-z0-9_]+)\(.*/\1::\2/')
+[ ${#ids[@]} -gt 0 ] || { echo "gpu_cuda_tests.sh: no *_on_cuda tests found under tests/" >&2; exit 2; }
+not_run=0
+if [ "${ONLY_IMPORTABLE:-0}" = 1 ]; then
+  keep=()
+  for f in $(printf '%s\n' "${ids[@]}" | cut -d: -f1 | sort -u); do
+    if why=$(python3 -c "import sys; sys.path.insert(0, 'tests'); sys.path.insert(0, '.'); import conftest
+import importlib; importlib.import_module(sys.argv[1])" "$(basename "$f" .py)" 2>&1 | tail -1 | grep -oE "No module named '[^']+'"); then
+      for id in "${ids[@]}"; do [[ $id == "$f::"* ]] && { echo "NOT RUN $id: its module does not import here ($why)"; not_run=$((not_run + 1)); }; done
+    else
+      for id in "${ids[@]}"; do [[ $id == "$f::"* ]] && keep+=("$id"); done
+    fi
+  done
+  ids=(${keep[@]+"${keep[@]}"})
+fi
+if [ "${DRY_RUN:-0}" = 1 ]; then printf 'would run %s\n' ${ids[@]+"${ids[@]}"}; exit 0; fi
 python3 -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)" \
   || { echo "gpu_cuda_tests.sh: torch sees no CUDA device here; these tests only run on a GPU machine" >&2; exit 2; }
 out=${OUT:-/tmp/out}/cuda_tests; mkdir -p "$out"
-mapfile -t ids < <(grep -n "^def test_.*_on_cuda(" tests/test_*.py | sed -E 's/^([^:]+):[0-9]+:def ([a-z0-9_]+)\(.*/\1::\2/')
-[ ${#ids[@]} -gt 0 ] || { echo "gpu_cuda_tests.sh: no *_on_cuda tests found under tests/" >&2; exit 2; }
 failed=0
 for id in "${ids[@]}"; do
   name=${id##*::}; t0=$(date +%s)
@@ -21,5 +39,6 @@ for id in "${ids[@]}"; do
   elif [ $rc = 0 ]; then echo "passed  $id ($(( $(date +%s) - t0 )) s)"
   else failed=$((failed + 1)); echo "FAILED  $id (rc $rc): $(grep -E '^E ' "$out/$name.log" | head -1)"; fi
 done
-echo "$(( ${#ids[@]} - failed )) passed, $failed failed or skipped of ${#ids[@]} CUDA tests"
+echo "$(( ${#ids[@]} - failed )) passed, $failed failed or skipped of ${#ids[@]} CUDA tests run" \
+  "($not_run not run: their modules do not import here)"
 [ $failed = 0 ]

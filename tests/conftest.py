@@ -13,13 +13,18 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-import warp as wp  # noqa: E402
+try:
+    import warp as wp  # noqa: E402
+except ModuleNotFoundError:
+    # A GPU machine given only torch + rsl-rl (benchmarks/gpu_cuda_tests.sh ONLY_IMPORTABLE=1) runs the tests that
+    # need no Warp; every other test module fails at its own `import warp` / `import sim...`, naming it.
+    wp = None
+if wp is not None:
+    from sim.runtime import quiet_warp
 
-from sim.runtime import quiet_warp  # noqa: E402
-
-quiet_warp()
-if os.environ.get("WARP_CACHE_PATH"):
-    wp.config.kernel_cache_dir = os.environ["WARP_CACHE_PATH"]
+    quiet_warp()
+    if os.environ.get("WARP_CACHE_PATH"):
+        wp.config.kernel_cache_dir = os.environ["WARP_CACHE_PATH"]
 
 REFERENCE_URDF = ROOT.parent / "shared" / "reference" / "lite3" / "Lite3.urdf"
 

@@ -28,3 +28,32 @@ def test_the_script_refuses_without_cuda(tmp_path):
                          env={**os.environ, "OUT": str(tmp_path)}, timeout=120)
     assert run.returncode == 2
     assert "no CUDA device" in run.stderr
+
+
+def _dry_run(tmp_path, **env) -> list[str]:
+    run = subprocess.run(["bash", "benchmarks/gpu_cuda_tests.sh"], cwd=ROOT, capture_output=True, text=True,
+                         env={**os.environ, "OUT": str(tmp_path), "DRY_RUN": "1", **env}, timeout=300)
+    assert run.returncode == 0, run.stderr
+    return run.stdout.splitlines()
+
+
+def test_only_importable_leaves_out_the_tests_that_need_warp(tmp_path):
+    """A machine with torch + rsl-rl but no Warp (simulated: a path hook that refuses warp, newton and mujoco, as a
+    missing package does) runs the torch-only CUDA tests and names the others, with the module they lack."""
+    every = [line.removeprefix("would run ") for line in _dry_run(tmp_path)]
+    assert len(every) >= 10 and all("::test_" in t and t.endswith("_on_cuda") for t in every)
+    (tmp_path / "sitecustomize.py").write_text(
+        "import sys\n"
+        "class NoWarp:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('warp', 'newton', 'mujoco', 'mujoco_warp'):\n"
+        "            raise ModuleNotFoundError(f\"No module named '{name}'\", name=name)\n"
+        "sys.meta_path.insert(0, NoWarp())\n")
+    lines = _dry_run(tmp_path, ONLY_IMPORTABLE="1", PYTHONPATH=str(tmp_path))
+    run = [line.removeprefix("would run ") for line in lines if line.startswith("would run ")]
+    not_run = [line for line in lines if line.startswith("NOT RUN ")]
+    assert sorted(run + [line.split()[2].rstrip(":") for line in not_run]) == sorted(every)
+    assert "tests/test_graphed_ppo_update.py::test_captured_update_trains_like_rsl_rls_update_on_cuda" in run
+    assert "tests/test_graphed_call.py::test_captured_policy_step_follows_the_training_on_cuda" in run
+    assert not_run and all("(No module named 'warp')" in line and "test_estimator_overlap.py" in line
+                           for line in not_run)
