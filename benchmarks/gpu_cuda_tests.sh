@@ -7,22 +7,23 @@
 # line per test and the count at the end; exit status 1 if any failed. TIMEOUT (s, default 120) per test.
 # ONLY_IMPORTABLE=1: only the tests whose module imports here (the others are listed as not run, with the missing
 # module): on a GPU machine given just rsl-rl's wheels (benchmarks/torch_wheels.sh, 1.3 MB, one call instead of
-# the four that carry Warp and Newton), the seven that need torch + rsl-rl alone. DRY_RUN=1: print the tests it
+# the four that carry Warp and Newton), the eight that need torch + rsl-rl alone. DRY_RUN=1: print the tests it
 # would run and exit (no GPU needed).
 set -u
 export PYTHONUNBUFFERED=1
 mapfile -t ids < <(grep -n "^def test_.*_on_cuda(" tests/test_*.py | sed -E 's/^([^:]+):[0-9]+:def ([a-z0-9_]+)\(.*/\1::\2/')
 [ ${#ids[@]} -gt 0 ] || { echo "gpu_cuda_tests.sh: no *_on_cuda tests found under tests/" >&2; exit 2; }
+missing_module() {  # tests/test_x.py -> "No module named '...'" where it does not import (after conftest), else ""
+  python3 -c "import importlib, sys; sys.path[:0] = ['.', 'tests']; import conftest
+importlib.import_module(sys.argv[1])" "$(basename "$1" .py)" 2>&1 | tail -1 | grep -oE "No module named '[^']+'"
+}
 not_run=0
 if [ "${ONLY_IMPORTABLE:-0}" = 1 ]; then
-  keep=()
-  for f in $(printf '%s\n' "${ids[@]}" | cut -d: -f1 | sort -u); do
-    if why=$(python3 -c "import sys; sys.path.insert(0, 'tests'); sys.path.insert(0, '.'); import conftest
-import importlib; importlib.import_module(sys.argv[1])" "$(basename "$f" .py)" 2>&1 | tail -1 | grep -oE "No module named '[^']+'"); then
-      for id in "${ids[@]}"; do [[ $id == "$f::"* ]] && { echo "NOT RUN $id: its module does not import here ($why)"; not_run=$((not_run + 1)); }; done
-    else
-      for id in "${ids[@]}"; do [[ $id == "$f::"* ]] && keep+=("$id"); done
-    fi
+  declare -A missing; keep=()
+  for id in "${ids[@]}"; do
+    f=${id%%::*}; [ -v "missing[$f]" ] || missing[$f]=$(missing_module "$f")
+    if [ -z "${missing[$f]}" ]; then keep+=("$id")
+    else echo "NOT RUN $id: its module does not import here (${missing[$f]})"; not_run=$((not_run + 1)); fi
   done
   ids=(${keep[@]+"${keep[@]}"})
 fi

@@ -16,7 +16,8 @@ for name in rsl-rl-lib tensordict pyvers GitPython gitdb smmap; do
 done
 rm -rf "$out"; mkdir -p "$out"
 "$py" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
-  --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d "$out" "${pkgs[@]}" 2>&1 | grep -v '^WARNING' || true
+  --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d "$out" "${pkgs[@]}" 2>&1 \
+  | grep -v '^WARNING' || true
 n=$(ls "$out"/*.whl 2>/dev/null | wc -l)
 [ "$n" = ${#pkgs[@]} ] || { echo "torch_wheels.sh: got $n of ${#pkgs[@]} wheels in $out (${pkgs[*]})" >&2; exit 1; }
 echo "torch_wheels.sh: ${pkgs[*]} -> $out ($(du -sh "$out" | cut -f1))"

@@ -84,8 +84,8 @@ def test_static_update_trains_like_rsl_rls_update(desired_kl, moves):
     # The device learning rate is float32, rsl-rl's a Python float: Adam amplifies that rounding where gradients are
     # near zero (update direction m / sqrt(v)). After the first update's 20 steps at lr 1e-2 the twins' parameters
     # differ by 1.3e-5, after the second's by 1.2e-3 and its surrogate loss by 1.1e-3 relative (torch 2.13 on a
-    # 2-core VM, 2026-12-17; earlier CI machines stayed under 1e-3: it depends on the CPU's kernels). Real faults are far
-    # larger: session 15's rebound normaliser moved the captured update's value loss from 52 to 3033.
+    # 2-core VM, 2026-12-17; earlier CI machines stayed under 1e-3: it depends on the CPU's kernels). Real faults
+    # are far larger: session 15's rebound normaliser moved the captured update's value loss from 52 to 3033.
     rates = _train_twins(eager, graphed, updates=2, rel=5e-3 if moves == "up" else 1e-5)
     # The device-side schedule follows rsl-rl's: /1.5 per mini-batch down to 1e-5, x1.5 up to 1e-2.
     if moves == "down":
