@@ -8,11 +8,20 @@
 # ONLY_IMPORTABLE=1: only the tests whose module imports here (the others are listed as not run, with the missing
 # module): on a GPU machine given just rsl-rl's wheels (benchmarks/torch_wheels.sh, 1.3 MB, one call instead of
 # the four that carry Warp and Newton), the eight that need torch + rsl-rl alone. DRY_RUN=1: print the tests it
-# would run and exit (no GPU needed).
+# would run and exit (no GPU needed). TESTS="file::test ...": only these, in this order (an id that is not a CUDA test
+# is refused, exit 2), e.g. the fix's two tests first as a gate. BUDGET=s: the whole run's seconds; a test is not
+# started with less than 30 s left (listed as not run, counted as failed).
 set -u
 export PYTHONUNBUFFERED=1
 mapfile -t ids < <(grep -n "^def test_.*_on_cuda(" tests/test_*.py | sed -E 's/^([^:]+):[0-9]+:def ([a-z0-9_]+)\(.*/\1::\2/')
 [ ${#ids[@]} -gt 0 ] || { echo "gpu_cuda_tests.sh: no *_on_cuda tests found under tests/" >&2; exit 2; }
+[[ "${BUDGET:-0}" =~ ^[0-9]+$ ]] || { echo "gpu_cuda_tests.sh: BUDGET=$BUDGET is not a whole number of seconds" >&2; exit 2; }
+if [ -n "${TESTS:-}" ]; then
+  for id in $TESTS; do
+    [[ " ${ids[*]} " == *" $id "* ]] || { echo "gpu_cuda_tests.sh: TESTS names $id, not a CUDA test (tests/*::*_on_cuda)" >&2; exit 2; }
+  done
+  mapfile -t ids < <(printf '%s\n' $TESTS)
+fi
 missing_module() {  # tests/test_x.py -> "No module named '...'" where it does not import (after conftest), else ""
   python3 -c "import importlib, sys; sys.path[:0] = ['.', 'tests']; import conftest
 importlib.import_module(sys.argv[1])" "$(basename "$1" .py)" 2>&1 | tail -1 | grep -oE "No module named '[^']+'"
@@ -31,10 +40,15 @@ if [ "${DRY_RUN:-0}" = 1 ]; then printf 'would run %s\n' ${ids[@]+"${ids[@]}"}; 
 python3 -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)" \
   || { echo "gpu_cuda_tests.sh: torch sees no CUDA device here; these tests only run on a GPU machine" >&2; exit 2; }
 out=${OUT:-/tmp/out}/cuda_tests; mkdir -p "$out"
-failed=0
+failed=0; start=$(date +%s)
 for id in "${ids[@]}"; do
-  name=${id##*::}; t0=$(date +%s)
-  timeout "${TIMEOUT:-120}" python3 -m pytest -q -p no:cacheprovider --tb=short "$id" > "$out/$name.log" 2>&1
+  name=${id##*::}; t0=$(date +%s); limit=${TIMEOUT:-120}
+  if [ -n "${BUDGET:-}" ]; then
+    left=$(( BUDGET - (t0 - start) ))
+    if [ $left -lt 30 ]; then failed=$((failed + 1)); echo "not run (BUDGET=$BUDGET s spent) $id"; continue; fi
+    [ $left -lt "$limit" ] && limit=$left
+  fi
+  timeout "$limit" python3 -m pytest -q -p no:cacheprovider --tb=short "$id" > "$out/$name.log" 2>&1
   rc=$?
   if [ $rc = 0 ] && grep -q " skipped" "$out/$name.log"; then failed=$((failed + 1)); echo "SKIPPED $id: $(grep -m1 SKIPPED "$out/$name.log")"
   elif [ $rc = 0 ]; then echo "passed  $id ($(( $(date +%s) - t0 )) s)"

@@ -57,3 +57,32 @@ def test_only_importable_leaves_out_the_tests_that_need_warp(tmp_path):
     assert "tests/test_graphed_call.py::test_captured_policy_step_follows_the_training_on_cuda" in run
     assert not_run and all("(No module named 'warp')" in line and "test_estimator_overlap.py" in line
                            for line in not_run)
+
+
+GATE = ["tests/test_graphed_call.py::test_captured_policy_step_follows_the_training_on_cuda",
+        "tests/test_graphed_ppo_update.py::test_captured_update_trains_like_rsl_rls_update_on_cuda"]
+
+
+def test_tests_runs_the_named_tests_in_their_order_and_refuses_any_other(tmp_path):
+    assert _dry_run(tmp_path, TESTS="\n".join(GATE)) == [f"would run {t}" for t in GATE]
+    assert _dry_run(tmp_path, TESTS=" ".join(reversed(GATE))) == [f"would run {t}" for t in reversed(GATE)]
+    for bad, named in ((dict(TESTS=f"{GATE[0]} tests/test_graphed_call.py::test_no_such_test_on_cuda"),
+                        "TESTS names tests/test_graphed_call.py::test_no_such_test_on_cuda"),
+                       (dict(BUDGET="5m"), "BUDGET=5m is not a whole number")):
+        run = subprocess.run(["bash", "benchmarks/gpu_cuda_tests.sh"], cwd=ROOT, capture_output=True, text=True,
+                             env={**os.environ, "OUT": str(tmp_path), "DRY_RUN": "1", **bad}, timeout=120)
+        assert run.returncode == 2 and named in run.stderr and "would run" not in run.stdout
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the gate on a machine without CUDA")
+def test_fix_then_train_does_not_train_unless_the_fix_tests_pass(tmp_path):
+    """Without CUDA the fix's tests cannot pass, so the one-call script must stop before training (exit 1)."""
+    run = subprocess.run(["bash", "benchmarks/gpu_fix_then_train.sh"], cwd=ROOT, capture_output=True, text=True,
+                         env={**os.environ, "OUT": str(tmp_path), "MINUTES": "1", "TOTAL": "120"}, timeout=300)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "the fix's CUDA tests did not pass" in run.stdout and "no training" in run.stdout
+    assert "training done" not in run.stdout and not (tmp_path / "kivi.pt").exists()
+    assert "torch sees no CUDA device" in run.stderr
+    bad = subprocess.run(["bash", "benchmarks/gpu_fix_then_train.sh"], cwd=ROOT, capture_output=True, text=True,
+                         env={**os.environ, "OUT": str(tmp_path), "MINUTES": "7.5"}, timeout=60)
+    assert bad.returncode == 2 and "MINUTES must be whole numbers" in bad.stderr
