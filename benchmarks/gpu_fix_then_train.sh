@@ -5,8 +5,9 @@
 # 1. installs the packed wheels (.gpu/install.sh) unless Warp and Newton already import from /tmp/site;
 # 2. runs the two CUDA tests of the captured-graph normaliser fix (session 15) as a gate;
 # 3. only if both passed and MINUTES > 0: trains kivi for MINUTES (fewer where they would not fit in TOTAL) with
-#    the fastest settings (every graph, 1 x 4 estimator update overlapped on a priority stream, no benchmark), through benchmarks/gpu_train_session.sh (which
-#    restores .gpu/warp_cuda_cache.tgz and leaves kivi.pt, the curves and the TensorBoard files in $OUT);
+#    the fastest settings (every graph, 1 x 4 estimator update overlapped on a priority stream, no benchmark),
+#    through benchmarks/gpu_train_session.sh (which restores .gpu/warp_cuda_cache.tgz and leaves kivi.pt, the curves
+#    and the TensorBoard files in $OUT);
 # 4. the other CUDA tests while they fit in TOTAL seconds (from the start of this script).
 # More training on the same warm machine afterwards: SKIP_BENCH=1 ... MINUTES=8 bash benchmarks/gpu_train_session.sh
 # with the settings of step 3 (it resumes from the checkpoint this call left in /tmp/gl/kivi).
@@ -30,10 +31,11 @@ gate_ok=${PIPESTATUS[0]}
 status=1
 if [ "$gate_ok" = 0 ]; then
   status=0
-  fit=$(( ($(left) - 150) / 60 ))  # gpu_train_session.sh needs ~2.5 min besides its MINUTES (env build, outputs)
-  if [ "$minutes" -gt "$fit" ]; then
-    echo "gpu_fix_then_train.sh: MINUTES=$minutes does not fit in the $(left) s left of TOTAL=$total; training $(( fit > 0 ? fit : 0 ))"
-    minutes=$(( fit > 0 ? fit : 0 ))
+  s_left=$(left); fit=$(( (s_left - 150) / 60 ))  # gpu_train_session.sh needs ~2.5 min besides MINUTES (env, outputs)
+  [ $fit -lt 0 ] && fit=0
+  if [ "$minutes" -gt $fit ]; then
+    echo "gpu_fix_then_train.sh: MINUTES=$minutes does not fit in the $s_left s left of TOTAL=$total; training $fit"
+    minutes=$fit
   fi
   if [ "$minutes" -gt 0 ]; then
     EST_GRAPH=1 EST_EPOCHS=1 EST_MINI_BATCHES=4 PPO_GRAPH=1 ACT_GRAPH=1 EST_OVERLAP=priority SKIP_BENCH=1 \
