@@ -17,7 +17,7 @@ export PYTHONUNBUFFERED=1
 t0=$(date +%s); total=${TOTAL:-570}; minutes=${MINUTES:-0}
 [[ "$total" =~ ^[0-9]+$ && "$minutes" =~ ^[0-9]+$ ]] || { echo "gpu_fix_then_train.sh: TOTAL and MINUTES must be whole numbers" >&2; exit 2; }
 out=${OUT:-/tmp/out}; mkdir -p "$out"
-left() { echo $(( total - ($(date +%s) - t0) )); }
+left() { local s=$(( total - ($(date +%s) - t0) )); echo $(( s > 0 ? s : 0 )); }  # seconds of TOTAL left, >= 0
 if ! PYTHONPATH=/tmp/site python3 -c "import warp, newton" 2>/dev/null; then
   bash .gpu/install.sh || { echo "gpu_fix_then_train.sh: .gpu/install.sh failed" >&2; exit 3; }
 fi

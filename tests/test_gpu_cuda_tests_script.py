@@ -76,13 +76,15 @@ def test_tests_runs_the_named_tests_in_their_order_and_refuses_any_other(tmp_pat
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the gate on a machine without CUDA")
 def test_fix_then_train_does_not_train_unless_the_fix_tests_pass(tmp_path):
-    """Without CUDA the fix's tests cannot pass, so the one-call script must stop before training (exit 1)."""
+    """Without CUDA the fix's tests cannot pass, so the one-call script must stop before training (exit 1).
+
+    TOTAL=0 is spent before the gate: the tests get BUDGET=0 (not a negative one they would refuse as malformed)."""
     run = subprocess.run(["bash", "benchmarks/gpu_fix_then_train.sh"], cwd=ROOT, capture_output=True, text=True,
-                         env={**os.environ, "OUT": str(tmp_path), "MINUTES": "1", "TOTAL": "120"}, timeout=300)
+                         env={**os.environ, "OUT": str(tmp_path), "MINUTES": "1", "TOTAL": "0"}, timeout=300)
     assert run.returncode == 1, run.stdout + run.stderr
     assert "the fix's CUDA tests did not pass" in run.stdout and "no training" in run.stdout
     assert "training done" not in run.stdout and not (tmp_path / "kivi.pt").exists()
-    assert "torch sees no CUDA device" in run.stderr
+    assert "torch sees no CUDA device" in run.stderr and "not a whole number" not in run.stderr
     bad = subprocess.run(["bash", "benchmarks/gpu_fix_then_train.sh"], cwd=ROOT, capture_output=True, text=True,
                          env={**os.environ, "OUT": str(tmp_path), "MINUTES": "7.5"}, timeout=60)
     assert bad.returncode == 2 and "MINUTES must be whole numbers" in bad.stderr
