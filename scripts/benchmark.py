@@ -11,7 +11,7 @@ captured physics graph alone, same model), ``peak_memory_mb``, ``terrain``, ``te
 ``--train-iterations`` ``rollout_env_steps_per_s``, ``train_env_steps_per_s`` (the timed iterations and the rest of
 the last background estimator update, which ``--estimator-overlap`` leaves in flight) and
 ``train_steady_env_steps_per_s`` (the timed iterations alone: that rest is waited for once per run, so this is the
-rate of a long run), and with ``--physics-breakdown``
+rate of a long run), ``train_timed_s`` (the timed span, s, that rest included), and with ``--physics-breakdown``
 ``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels), and with
 ``--policy-checkpoint`` ``policy_env_steps_per_s`` and ``policy_physics_breakdown`` (stepping with a trained
 policy's actions, the state training collects from).
@@ -177,7 +177,7 @@ def time_training(env, args) -> dict:
     if overlap is not None:
         per_it["estimator_tail_s"] = round(tail, 4)
     return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
-            "train_steady_env_steps_per_s": round(steps / (dt - tail), 1),
+            "train_steady_env_steps_per_s": round(steps / (dt - tail), 1), "train_timed_s": round(dt, 4),
             "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
             "estimator_overlap": overlap is not None,
             "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
