@@ -50,12 +50,13 @@ def test_benchmark_json_keys(tmp_path, capsys):
     # The steady rate leaves out that wait, which a run pays once. Rates are rounded to 0.1 steps/s, times to 0.1 ms:
     # the bounds carry that rounding (a slow machine's tail can be most of the span, which magnifies it).
     iteration_steps = result["train_iterations"] * 24 * result["num_envs"]
-    timed, tail, half_unit = result["train_timed_s"], split["estimator_tail_s"], 0.5e-4  # s: a time's rounding
-    assert (iteration_steps / (timed + half_unit) - 0.05 <= result["train_env_steps_per_s"]
-            <= iteration_steps / (timed - half_unit) + 0.05)
+    timed, tail = result["train_timed_s"], split["estimator_tail_s"]
+    half_unit, rate_half_unit = 0.5e-4, 0.05  # a time's rounding (s), a rate's (env-steps/s)
+    assert (iteration_steps / (timed + half_unit) - rate_half_unit <= result["train_env_steps_per_s"]
+            <= iteration_steps / (timed - half_unit) + rate_half_unit)
     assert 0 < tail < timed
-    assert (iteration_steps / (timed - tail + 2 * half_unit) - 0.05 <= result["train_steady_env_steps_per_s"]
-            <= iteration_steps / (timed - tail - 2 * half_unit) + 0.05)
+    assert (iteration_steps / (timed - tail + 2 * half_unit) - rate_half_unit <= result["train_steady_env_steps_per_s"]
+            <= iteration_steps / (timed - tail - 2 * half_unit) + rate_half_unit)
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
     assert result["ppo_cuda_graph"] is True and result["act_cuda_graph"] is True  # static buffers, eager on a CPU
