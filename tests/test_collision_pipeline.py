@@ -149,7 +149,8 @@ def test_newton_detects_a_pair_within_the_sum_of_its_shapes_gaps(separation, con
 def test_physics_breakdown_measures_the_state_it_is_given():
     """``profiling.physics_breakdown`` replays the physics with the last actions held; it restores the state after,
     and its triangle pairs are those of one pass at the state (the legs through Newton's pipeline here, so standing
-    feet give some)."""
+    feet give some). Each time is the best of three runs, so a preempted run (the other test worker on a 2-core CI
+    machine) does not put a part above the whole."""
     import numpy as np
 
     from sim.newton_env.profiling import physics_breakdown
@@ -174,3 +175,5 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     analytic.step(actions)
     split = physics_breakdown(analytic, steps=5)
     assert 0 < split["leg_contacts_ms"] <= split["collision_ms"] < split["physics_ms"]
+    with pytest.raises(ValueError, match="repeats >= 1"):
+        physics_breakdown(analytic, steps=5, repeats=0)

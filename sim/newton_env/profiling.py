@@ -75,11 +75,13 @@ def triangle_pair_buffer(env):
     return narrow.triangle_pairs_count, narrow.triangle_pairs
 
 
-def physics_breakdown(env, steps: int, top: int = 25) -> dict:
+def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
     """Where the captured physics step's time goes at the env's current state: Newton's collision passes apart from
     the rest, and on CUDA the heaviest kernels. ``env`` is a ``KiViEnv``; the timed replays hold the last actions, so
     its state is saved first and restored before each part and at the end (the collision passes alone do not move
-    it: their time and triangle pairs are the state's).
+    it: their time and triangle pairs are the state's). Each time is the best of ``repeats`` runs of ``steps`` replays
+    (each physics run from the saved state), so that a run the OS preempts (another process on the cores, as with
+    parallel tests on a small CPU) does not make a part look longer than the whole.
 
     Returns ``physics_ms`` (the env's physics graph: collision passes, PD law, solver substeps, contact sensor;
     ms per policy step), ``collision_ms`` (the collision passes of one policy step, captured alone; 0 with
@@ -94,6 +96,8 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
     import warp as wp
 
     device = str(env.device)
+    if steps < 1 or repeats < 1:
+        raise ValueError(f"physics_breakdown needs steps >= 1 and repeats >= 1 (got steps={steps}, repeats={repeats})")
     if env.graph is None:
         raise ValueError("physics_breakdown needs the captured physics graph (SimCfg.use_graph = True)")
     state = env.state
@@ -104,13 +108,18 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             wp.copy(live, copy)
 
     with wp.ScopedDevice(env.wp_device):
-        def timed(launch) -> float:
-            synchronize(device)
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                launch()
-            synchronize(device)
-            return 1e3 * (time.perf_counter() - t0) / steps
+        def timed(launch, before=None) -> float:
+            best = float("inf")
+            for _ in range(repeats):
+                if before is not None:
+                    before()
+                synchronize(device)
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    launch()
+                synchronize(device)
+                best = min(best, time.perf_counter() - t0)
+            return 1e3 * best / steps
 
         out = {"physics_ms": 0.0, "collision_ms": 0.0}
         collision_graph = capture_collision_passes(env)
@@ -133,8 +142,7 @@ def physics_breakdown(env, steps: int, top: int = 25) -> dict:
             capacity = int(pairs.shape[0])
             out.update(triangle_pairs_per_world=round(count / env.num_envs, 1), triangle_pairs_max=count,
                        triangle_pair_capacity=capacity, triangle_pairs_overflow=count > capacity)
-        restore()
-        out["physics_ms"] = round(timed(lambda: wp.capture_launch(env.graph)), 4)
+        out["physics_ms"] = round(timed(lambda: wp.capture_launch(env.graph), before=restore), 4)
         out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
         restore()
         if device.startswith("cuda"):
