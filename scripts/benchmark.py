@@ -30,7 +30,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
-from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
+from sim.runtime import device_name, emit_json, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
 import torch  # noqa: E402
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
@@ -89,12 +89,7 @@ def time_env_steps(env, steps: int, device: str) -> float:
 
 
 def time_physics_only(env, steps: int, device: str) -> float:
-    sync(device)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env._run_physics()
-    sync(device)
-    return time.perf_counter() - t0
+    return steps * seconds_per_call(env._run_physics, steps, device)
 
 
 def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:

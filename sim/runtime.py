@@ -31,9 +31,35 @@ def synchronize(device: str) -> None:
     import torch
     import warp as wp
 
+    wp.init()  # no-op once Warp is up; a timer may run before any Warp work
     wp.synchronize_device(device)
     if str(device).startswith("cuda"):
         torch.cuda.synchronize(device)
+
+
+def seconds_per_call(fn, calls: int, device: str, repeats: int = 1, before=None) -> float:
+    """Wall seconds per call of ``fn()``: the best of ``repeats`` runs of ``calls`` calls, each run bracketed by
+    ``synchronize(device)`` and preceded by ``before()`` when given (untimed; e.g. restoring a state the calls move).
+    With ``repeats > 1`` a run the OS preempted (another process on a small CPU) does not count.
+
+    Raises:
+        ValueError: ``calls`` or ``repeats`` below 1.
+    """
+    import time
+
+    if calls < 1 or repeats < 1:
+        raise ValueError(f"seconds_per_call needs calls >= 1 and repeats >= 1 (got calls={calls}, repeats={repeats})")
+    best = float("inf")
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        synchronize(device)
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        synchronize(device)
+        best = min(best, time.perf_counter() - t0)
+    return best / calls
 
 
 def device_name(device: str) -> str:

@@ -175,5 +175,5 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     analytic.step(actions)
     split = physics_breakdown(analytic, steps=5)
     assert 0 < split["leg_contacts_ms"] <= split["collision_ms"] < split["physics_ms"]
-    with pytest.raises(ValueError, match="repeats >= 1"):
+    with pytest.raises(ValueError, match="repeats=0"):
         physics_breakdown(analytic, steps=5, repeats=0)

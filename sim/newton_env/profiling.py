@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-from sim.runtime import synchronize
+from sim.runtime import seconds_per_call, synchronize
 
 
 class StepProfiler:
@@ -97,7 +97,7 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
 
     device = str(env.device)
     if steps < 1 or repeats < 1:
-        raise ValueError(f"physics_breakdown needs steps >= 1 and repeats >= 1 (got steps={steps}, repeats={repeats})")
+        raise ValueError(f"physics_breakdown needs steps and repeats >= 1 (got steps={steps}, repeats={repeats})")
     if env.graph is None:
         raise ValueError("physics_breakdown needs the captured physics graph (SimCfg.use_graph = True)")
     state = env.state
@@ -109,17 +109,7 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
 
     with wp.ScopedDevice(env.wp_device):
         def timed(launch, before=None) -> float:
-            best = float("inf")
-            for _ in range(repeats):
-                if before is not None:
-                    before()
-                synchronize(device)
-                t0 = time.perf_counter()
-                for _ in range(steps):
-                    launch()
-                synchronize(device)
-                best = min(best, time.perf_counter() - t0)
-            return 1e3 * best / steps
+            return 1e3 * seconds_per_call(launch, steps, device, repeats, before)
 
         out = {"physics_ms": 0.0, "collision_ms": 0.0}
         collision_graph = capture_collision_passes(env)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import torch
@@ -36,16 +35,11 @@ def random_base_poses(
 
 
 def _time(fn, iters: int, device: str) -> float:
-    from sim.runtime import synchronize
+    from sim.runtime import seconds_per_call
 
     fn()  # warm-up (kernel compile / load, BVH build)
     fn()
-    synchronize(device)
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        fn()
-    synchronize(device)
-    return (time.perf_counter() - t0) / iters
+    return seconds_per_call(fn, iters, device)
 
 
 def measure_sensor_throughput(
