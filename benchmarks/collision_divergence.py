@@ -140,14 +140,12 @@ class CollisionPassTimer:
     def sample(self) -> None:
         import warp as wp
 
+        from sim.runtime import seconds_per_call
+
         if self.graph is None:
             return
-        wp.synchronize_device(self.env.wp_device)
-        t0 = time.perf_counter()
-        for _ in range(self.repeats):
-            wp.capture_launch(self.graph)
-        wp.synchronize_device(self.env.wp_device)
-        self.samples.append((time.perf_counter() - t0) / self.repeats)
+        self.samples.append(seconds_per_call(lambda: wp.capture_launch(self.graph), self.repeats,
+                                             str(self.env.wp_device)))
 
     def summary(self) -> dict:
         if not self.samples:

@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -24,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 import sim  # noqa: E402,F401  (thread policy before torch)
 import torch  # noqa: E402
 
-from sim.runtime import device_name, quiet_warp, resolve_device, synchronize  # noqa: E402
+from sim.runtime import device_name, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
 
 CAPS = ((10, 10), (4, 6), (2, 4))  # the default first
 REFERENCE = (50, 50)
@@ -52,12 +51,7 @@ def physics_rate(env, device: str) -> float:
     gen = torch.Generator(device=env.device).manual_seed(0)
     for _ in range(50):
         env.step(torch.randn(env.num_envs, 12, generator=gen, device=env.device) * 0.5)
-    synchronize(device)
-    t0 = time.perf_counter()
-    for _ in range(100):
-        env._run_physics()
-    synchronize(device)
-    return 100 * env.num_envs / (time.perf_counter() - t0)
+    return env.num_envs / seconds_per_call(env._run_physics, 100, device)
 
 
 def main(argv=None) -> int:

@@ -77,15 +77,28 @@ def build_env(args):
     return KiViEnv(cfg, terrain=terrain), terrain_info
 
 
-def time_env_steps(env, steps: int, device: str) -> float:
+def time_env_steps(env, steps: int, device: str, warmup: int = 0) -> float:
+    """Wall seconds of ``steps`` env steps with random actions, after ``warmup`` untimed ones."""
     gen = torch.Generator(device=env.device).manual_seed(0)
-    actions = torch.randn(steps, env.num_envs, 12, generator=gen, device=env.device) * 0.5
-    sync(device)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        env.step(actions[k])
-    sync(device)
-    return time.perf_counter() - t0
+    actions = iter(torch.randn(warmup + steps, env.num_envs, 12, generator=gen, device=env.device) * 0.5)
+    for _ in range(warmup):
+        env.step(next(actions))
+    return steps * seconds_per_call(lambda: env.step(next(actions)), steps, device)
+
+
+def time_policy_rollout(env, policy, obs, steps: int, device: str, warmup: int = 0) -> float:
+    """Wall seconds of ``steps`` env steps driven by ``policy`` from observations ``obs`` (inference and the
+    policy's per-env resets included), after ``warmup`` untimed ones."""
+
+    def policy_step() -> None:
+        nonlocal obs
+        obs, _, dones, _ = env.step(policy(obs))
+        policy.reset(dones)
+
+    with torch.inference_mode():
+        for _ in range(warmup):
+            policy_step()
+        return steps * seconds_per_call(policy_step, steps, device)
 
 
 def time_physics_only(env, steps: int, device: str) -> float:
@@ -106,20 +119,7 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
         raise SystemExit(f"benchmark.py: --policy-checkpoint: {err}") from None
     obs, _ = env.reset()
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool, device=env.device))
-
-    def run(n: int) -> float:
-        nonlocal obs
-        sync(device)
-        t0 = time.perf_counter()
-        with torch.inference_mode():
-            for _ in range(n):
-                obs, _, dones, _ = env.step(policy(obs))
-                policy.reset(dones)
-        sync(device)
-        return time.perf_counter() - t0
-
-    run(steps)
-    dt = run(steps)
+    dt = time_policy_rollout(env, policy, obs, steps, device, warmup=steps)
     breakdown = physics_breakdown(env, max(5, steps // 4))
     return dict(policy_iteration=policy.iteration, policy_env_steps_per_s=round(steps * env.num_envs / dt, 1),
                 policy_physics_breakdown=breakdown)
@@ -135,18 +135,8 @@ def time_training(env, args) -> dict:
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
     # Rollout: env stepping with policy inference (estimator + actor), no learning.
     policy = runner.get_inference_policy()
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            obs, _, dones, _ = env.step(policy(obs))
-            policy.reset(dones)
-        sync(args.device)
-        t0 = time.perf_counter()
-        for _ in range(args.steps):
-            obs, _, dones, _ = env.step(policy(obs))
-            policy.reset(dones)
-        sync(args.device)
-    rollout = args.steps * env.num_envs / (time.perf_counter() - t0)
+    dt = time_policy_rollout(env, policy, env.get_observations(), args.steps, args.device, warmup=args.warmup)
+    rollout = args.steps * env.num_envs / dt
     runner.learn(num_learning_iterations=1, init_at_random_ep_len=True)  # warm-up
     spent = time_update_parts(runner.alg, args.device)
     # With EstimatorTrainCfg.overlap the timed span starts and ends with no update in flight: it holds the timed
@@ -255,6 +245,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
         p.error("--num-envs and --steps must be > 0")
+    if args.warmup < 0:
+        p.error(f"--warmup must be >= 0 (got {args.warmup})")
     if args.policy_checkpoint is not None and not args.policy_checkpoint.is_file():
         p.error(f"--policy-checkpoint {args.policy_checkpoint} does not exist")
     try:
@@ -270,8 +262,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     env, result = build_env(args)
     build_s = time.perf_counter() - t0
-    time_env_steps(env, args.warmup, args.device)
-    env_dt = time_env_steps(env, args.steps, args.device)
+    env_dt = time_env_steps(env, args.steps, args.device, warmup=args.warmup)
     phys_dt = time_physics_only(env, args.steps, args.device)
     n = env.num_envs
     result.update(

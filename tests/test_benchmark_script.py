@@ -74,6 +74,13 @@ def test_missing_policy_checkpoint_is_named(tmp_path, capsys):
     assert "--policy-checkpoint" in err and "none.pt does not exist" in err
 
 
+def test_negative_warmup_is_named(capsys):
+    bench = load_script("benchmark")
+    with pytest.raises(SystemExit):
+        bench.main(["--device", "cpu", "--warmup", "-1"])
+    assert "--warmup must be >= 0 (got -1)" in capsys.readouterr().err
+
+
 def test_solver_iteration_caps_benchmark(tmp_path, capsys):
     """benchmarks/solver_iterations.py: the default caps reproduce the converged reference; lower caps drift."""
     mod = load_script("solver_iterations", "benchmarks")
