@@ -48,7 +48,7 @@ for id in "${ids[@]}"; do
     if [ $left -lt 30 ]; then failed=$((failed + 1)); echo "not run (BUDGET=$BUDGET s spent) $id"; continue; fi
     [ $left -lt "$limit" ] && limit=$left
   fi
-  timeout "$limit" python3 -m pytest -q -p no:cacheprovider --tb=short "$id" > "$out/$name.log" 2>&1
+  timeout "$limit" python3 -m pytest -q -rs -p no:cacheprovider --tb=short "$id" > "$out/$name.log" 2>&1
   rc=$?
   if [ $rc = 0 ] && grep -q " skipped" "$out/$name.log"; then failed=$((failed + 1)); echo "SKIPPED $id: $(grep -m1 SKIPPED "$out/$name.log")"
   elif [ $rc = 0 ]; then echo "passed  $id ($(( $(date +%s) - t0 )) s)"

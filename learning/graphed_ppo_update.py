@@ -12,8 +12,12 @@ index and one captured graph replays the gather, the forward pass, the losses, t
 Adam. The adaptive schedule's rule runs on the device: the learning rate is a device tensor that Adam reads and the
 graph updates from the mini-batch's KL (``/1.5`` above ``2 x desired_kl``, ``x1.5`` below ``desired_kl / 2``,
 clamped to ``[1e-5, 1e-2]``). The loss sums stay on the device and are read once per update. The action sample that
-rsl-rl draws in the actor's forward pass (and does not use) is not drawn. On a CPU device nothing is captured: the
-same buffers run eagerly, which is what the CPU tests compare with rsl-rl's update.
+rsl-rl draws in the actor's forward pass (and does not use) is not drawn. Each step ends by detaching the action
+distribution from its forward pass, so no autograd graph outlives the step: a graph kept alive into the capture would
+have torch reuse the warm-up's gradient-accumulation nodes, on the warm-up's stream, inside the capture (torch 2.11
+warns "The AccumulateGrad node's stream does not match ..."). On a CPU device nothing is captured: the same buffers
+run eagerly, which is what the CPU tests compare with rsl-rl's update; on CUDA, ``capture = False`` runs them eagerly
+too (the CUDA test's reference for the replayed graph).
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ class GraphedPPOUpdate:
     Attributes:
         optimizer: Adam over ``params`` with the device learning rate :attr:`lr` (capturable on CUDA).
         lr: ``()`` float32 device tensor, the learning rate the graph's schedule updates.
+        capture: whether the step is captured and replayed (True on CUDA; False runs the same buffers and the same
+            capturable Adam eagerly, step by step).
         captures: CUDA graphs captured so far.
 
     Raises:
@@ -53,6 +59,8 @@ class GraphedPPOUpdate:
             "several processes (multi_gpu_cfg)": ppo.is_multi_gpu,
             "use_mixed_precision": ppo.use_mixed_precision,
             f"optimizer {optimizer!r} (only 'adam')": optimizer.lower() != "adam",
+            "an action distribution without detach_graph() (learning.action_distribution)":
+                not callable(getattr(ppo.actor.distribution, "detach_graph", None)),
         }
         bad = [name for name, on in unsupported.items() if on]
         if bad:
@@ -61,6 +69,7 @@ class GraphedPPOUpdate:
         st = ppo.storage
         self.device = torch.device(ppo.device)
         self.use_graph = self.device.type == "cuda"
+        self.capture = self.use_graph
         self.warmup_steps = warmup_steps
         self.n = st.num_envs * st.num_transitions_per_env
         self.mb = self.n // ppo.num_mini_batches
@@ -83,7 +92,7 @@ class GraphedPPOUpdate:
     def will_capture(self) -> bool:
         """Whether the next update captures the graph (nothing may draw from torch's default CUDA generator on
         another thread meanwhile: a capture flags it for the whole process)."""
-        return self.use_graph and self._graph is None
+        return self.capture and self._graph is None
 
     def reset(self) -> None:
         """Drop the captured graph (after the optimizer's state was replaced); the next update captures again."""
@@ -173,6 +182,7 @@ class GraphedPPOUpdate:
         self.optimizer.step()
         with torch.no_grad():
             self.sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy.mean().detach()])
+        actor.distribution.detach_graph()  # no autograd graph outlives the step (module docstring)
 
     def _capture(self) -> None:
         self.optimizer.zero_grad(set_to_none=True)  # the backward pass allocates the gradients in the graph's pool
@@ -182,7 +192,7 @@ class GraphedPPOUpdate:
     def _step(self) -> None:
         if self.steps >= self.warmup_steps:
             self.reads.check(NAME)  # (on a CPU too: the graph's contract, though the step runs eagerly)
-        if not self.use_graph or self.steps < self.warmup_steps:
+        if not self.capture or self.steps < self.warmup_steps:
             with off_the_legacy_stream(self.device):
                 self.optimizer.zero_grad(set_to_none=True)
                 self._body()

@@ -55,6 +55,7 @@ def test_only_importable_leaves_out_the_tests_that_need_warp(tmp_path):
     assert sorted(run + [line.split()[2].rstrip(":") for line in not_run]) == sorted(every)
     assert "tests/test_graphed_ppo_update.py::test_captured_update_trains_like_rsl_rls_update_on_cuda" in run
     assert "tests/test_graphed_call.py::test_captured_policy_step_follows_the_training_on_cuda" in run
+    assert "tests/test_graphed_ppo_update.py::test_captured_update_replays_the_uncaptured_update_on_cuda" in run
     assert not_run and all("(No module named 'warp')" in line and "test_estimator_overlap.py" in line
                            for line in not_run)
 

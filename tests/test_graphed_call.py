@@ -154,6 +154,7 @@ def test_captured_policy_step_follows_the_training_on_cuda():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")
 def test_captured_policy_step_beside_the_overlapped_graphed_updates_on_cuda():
     """The policy step's capture waits for no background update, its replays hold the capture lock."""
+    pytest.importorskip("warp", reason="the overlapped estimator update's priority stream is made through Warp")
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device="cuda")
     runner = make_runner(env, "kivi", log_dir=None, device="cuda",

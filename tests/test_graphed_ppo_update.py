@@ -5,6 +5,7 @@ not support is refused by name."""
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -64,11 +65,12 @@ def _train_twins(eager, graphed, updates: int, rel: float) -> list[float]:
         got = graphed.alg._ppo_update()
         assert got.keys() == ref.keys() == {"value", "surrogate", "entropy"}
         for k in ref:
-            assert got[k] == pytest.approx(ref[k], rel=rel, abs=1e-7), k
-        assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=rel)
+            assert got[k] == pytest.approx(ref[k], rel=rel, abs=1e-7), f"{k} loss, update {u + 1} of {updates}"
+        assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=rel), f"update {u + 1}"
         assert isinstance(graphed.alg.learning_rate, float)
         for a, b in zip(_ppo_params(eager), _ppo_params(graphed)):
-            torch.testing.assert_close(b, a, rtol=rel, atol=rel)  # float32 vs float64 learning rate
+            torch.testing.assert_close(b, a, rtol=rel, atol=rel,  # float32 vs float64 learning rate
+                                       msg=lambda m, u=u: f"parameters after update {u + 1}: {m}")
         assert graphed.alg.storage.step == 0  # cleared, as rsl-rl's update leaves it
         rates.append(eager.alg.learning_rate)
     return rates
@@ -121,6 +123,21 @@ def test_checkpoints_move_between_eager_and_graphed_updates(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(_ppo_params(eager), _ppo_params(again)))
 
 
+def test_no_autograd_graph_outlives_a_step():
+    """A graph kept alive into the capture (rsl-rl's distribution holds the last forward pass) would make torch reuse
+    the warm-up's gradient-accumulation nodes, on the warm-up's stream, inside the capture."""
+    graphed, eager = _runner(True), _runner(False)
+    for runner in (graphed, eager):
+        _rollout(runner)
+        runner.alg._ppo_update()
+    dist = graphed.alg.actor.distribution
+    assert dist.mean.grad_fn is None and dist.std.grad_fn is None and not dist.mean.requires_grad
+    # what it replaces: rsl-rl's update leaves the last mini-batch's graph in the distribution
+    assert eager.alg.actor.distribution.mean.grad_fn is not None
+    # the values are kept: the entropy of the last mini-batch's distribution is still there to read
+    assert torch.isfinite(dist.entropy).all()
+
+
 def test_graphed_update_refuses_what_it_does_not_implement():
     with pytest.raises(ValueError, match="cuda_graph_update must be a bool"):
         _runner("yes")
@@ -128,6 +145,14 @@ def test_graphed_update_refuses_what_it_does_not_implement():
         _runner(True, optimizer="sgd")
     with pytest.raises(ValueError, match="use_mixed_precision"):
         _runner(True, use_mixed_precision=True)
+    torch.manual_seed(0)
+    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
+    from learning.runner_cfg import make_train_cfg
+
+    cfg = make_train_cfg("kivi", algorithm_overrides={"cuda_graph_update": True})
+    cfg["actor"]["distribution_cfg"]["class_name"] = "GaussianDistribution"  # rsl-rl's: no detach_graph()
+    with pytest.raises(ValueError, match=r"without detach_graph\(\)"):
+        make_runner(env, "kivi", log_dir=None, train_cfg=cfg)
 
 
 def test_ppo_cuda_graph_flag_sets_the_algorithm_option():
@@ -145,9 +170,29 @@ def test_ppo_cuda_graph_flag_sets_the_algorithm_option():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing PPO's mini-batch step needs CUDA")
 def test_captured_update_trains_like_rsl_rls_update_on_cuda():
+    """One update (3 eager warm-up steps, the capture, 17 replays) against rsl-rl's. Its Adam is not capturable, so
+    the twins' kernels differ. The second update amplifies that: the adaptive rate climbs from 1e-5 to 3.8e-4 and
+    back as the KL crosses its thresholds, where a flipped comparison changes the rate by 1.5x (on an H100 in
+    session 34 the second update's surrogate loss differed by 6 %; on a CPU a 1e-4 relative noise in the gradients
+    moves it by 9 % and the value loss by 0.2 %, while the first update's losses stay within 2e-7).
+    ``test_captured_update_replays_the_uncaptured_update_on_cuda`` checks two updates of the same kernels."""
     eager, graphed = _runner(False, device="cuda"), _runner(True, device="cuda")
-    # 3 eager warm-up steps, then the capture and 17 + 20 replays; TF32 / kernel choices differ slightly
-    _train_twins(eager, graphed, updates=2, rel=2e-3)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _train_twins(eager, graphed, updates=1, rel=2e-3)
+    assert graphed.alg.graphed_update.captures == 1 and graphed.alg.graphed_update.steps == 20
+    assert not [w for w in caught if "AccumulateGrad" in str(w.message)], "an autograd graph outlived a step"
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing PPO's mini-batch step needs CUDA")
+def test_captured_update_replays_the_uncaptured_update_on_cuda():
+    """The replayed graph computes what the same static-buffer step with the same capturable Adam computes eagerly,
+    over two updates (40 mini-batch steps, the adaptive rate moving): what the capture could get wrong (a tensor read
+    at a stale address, a gradient not recorded) moves the twins far apart."""
+    eager, graphed = _runner(True, device="cuda"), _runner(True, device="cuda")
+    eager.alg.graphed_update.capture = False
+    _train_twins(eager, graphed, updates=2, rel=1e-4)
+    assert eager.alg.graphed_update.captures == 0
     assert graphed.alg.graphed_update.captures == 1 and graphed.alg.graphed_update.steps == 40
 
 
@@ -155,6 +200,7 @@ def test_captured_update_trains_like_rsl_rls_update_on_cuda():
 def test_captured_update_beside_an_overlapped_graphed_estimator_on_cuda():
     """PPO's capture runs with no background estimator update beside it, the estimator's capture with no PPO
     update or action sample beside it (one torch default generator for the process)."""
+    pytest.importorskip("warp", reason="the overlapped estimator update's priority stream is made through Warp")
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device="cuda")
     runner = make_runner(env, "kivi", log_dir=None, device="cuda", algorithm_overrides={"cuda_graph_update": True},
