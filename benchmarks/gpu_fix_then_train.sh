@@ -3,8 +3,8 @@
 # .gpu/install.sh and .gpu/warp_cuda_cache.tgz with it), in the repo root:
 #   TOTAL=570 MINUTES=7 bash benchmarks/gpu_fix_then_train.sh
 # 1. installs the packed wheels (.gpu/install.sh) unless Warp and Newton already import from /tmp/site;
-# 2. runs three CUDA tests as a gate: the two of the captured-graph normaliser fix (session 15) and PPO's replayed
-#    graph against the same step run uncaptured (session 34);
+# 2. runs four CUDA tests as a gate: the two of the captured-graph normaliser fix (session 15), PPO's replayed
+#    graph against the same step run uncaptured (session 34) and PPO's graph across a checkpoint save (session 35);
 # 3. only if all passed and MINUTES > 0: trains kivi for MINUTES (fewer where they would not fit in TOTAL) with
 #    the fastest settings (every graph, 1 x 4 estimator update overlapped on a priority stream, no benchmark),
 #    through benchmarks/gpu_train_session.sh (which restores .gpu/warp_cuda_cache.tgz and leaves kivi.pt, the curves
@@ -27,7 +27,8 @@ command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.total --
 echo "installed at $(( $(date +%s) - t0 )) s"
 gate="tests/test_graphed_ppo_update.py::test_captured_update_trains_like_rsl_rls_update_on_cuda
 tests/test_graphed_call.py::test_captured_policy_step_follows_the_training_on_cuda
-tests/test_graphed_ppo_update.py::test_captured_update_replays_the_uncaptured_update_on_cuda"
+tests/test_graphed_ppo_update.py::test_captured_update_replays_the_uncaptured_update_on_cuda
+tests/test_graphed_ppo_update.py::test_captured_update_goes_on_after_a_checkpoint_save_on_cuda"
 TESTS="$gate" BUDGET=$(left) bash benchmarks/gpu_cuda_tests.sh | tee "$out/cuda_tests_gate.txt"
 gate_ok=${PIPESTATUS[0]}
 status=1

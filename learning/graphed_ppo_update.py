@@ -85,8 +85,9 @@ class GraphedPPOUpdate:
         self.steps = 0
         self.captures = 0
         self._graph: torch.cuda.CUDAGraph | None = None
-        self.reads = GraphReads(actor=ppo._raw_actor, critic=ppo._raw_critic)
-        """The actor's and critic's tensors the step reads in place, checked before each step past the warm-up."""
+        self.reads = GraphReads({"optimizer": self.optimizer}, actor=ppo._raw_actor, critic=ppo._raw_critic)
+        """The actor's, the critic's and Adam's tensors the step uses in place, checked before each step past the
+        warm-up."""
 
     @property
     def will_capture(self) -> bool:
@@ -116,8 +117,12 @@ class GraphedPPOUpdate:
 
     def portable_state_dict(self) -> dict:
         """The optimizer's state as an eager rsl-rl Adam saves it (float ``lr``, not capturable, CPU step counters),
-        so any trainer loads the checkpoint."""
+        so any trainer loads the checkpoint; the live optimizer is left as it is. ``Optimizer.state_dict()`` returns
+        the live per-parameter state dicts: setting their ``step`` would rebind the live Adam's step counters while
+        the captured graph went on adding 1 per replay at the old, freed addresses (session 35, README Known
+        issues). So they are copied first."""
         state = self.optimizer.state_dict()
+        state["state"] = {k: dict(v) for k, v in state["state"].items()}
         for group in state["param_groups"]:
             group["lr"] = float(group["lr"])
             group["capturable"] = False

@@ -123,6 +123,26 @@ def test_checkpoints_move_between_eager_and_graphed_updates(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(_ppo_params(eager), _ppo_params(again)))
 
 
+def test_saving_a_checkpoint_leaves_the_graphed_updates_optimizer_bound(tmp_path):
+    """The checkpoint's portable optimizer state (CPU step counters) is a copy: saving does not rebind the live
+    Adam's step counters, which a captured update goes on incrementing by address (session 35: on an H100 the first
+    save did, and each replay then added 1 at the old, freed addresses)."""
+    runner = _runner(True)
+    runner.learn(num_learning_iterations=1)  # past the warm-up: the bindings are recorded
+    opt = runner.alg.graphed_update.optimizer
+    live = {id(p): dict(opt.state[p]) for g in opt.param_groups for p in g["params"]}
+    steps = {k: float(v["step"]) for k, v in live.items()}
+    runner.save(str(tmp_path / "model.pt"))
+    for g in opt.param_groups:
+        for p in g["params"]:
+            for key, t in live[id(p)].items():
+                assert opt.state[p][key] is t, f"saving rebound the live Adam's {key}"
+    saved = torch.load(tmp_path / "model.pt", map_location="cpu", weights_only=False)["optimizer_state_dict"]
+    assert all(s["step"].device.type == "cpu" for s in saved["state"].values())
+    runner.learn(num_learning_iterations=1)  # the static step checks its bindings before each of its 20 steps
+    assert all(float(opt.state[p]["step"]) == steps[id(p)] + 20 for g in opt.param_groups for p in g["params"])
+
+
 def test_no_autograd_graph_outlives_a_step():
     """A graph kept alive into the capture (rsl-rl's distribution holds the last forward pass) would make torch reuse
     the warm-up's gradient-accumulation nodes, on the warm-up's stream, inside the capture."""
@@ -194,6 +214,19 @@ def test_captured_update_replays_the_uncaptured_update_on_cuda():
     _train_twins(eager, graphed, updates=2, rel=1e-4)
     assert eager.alg.graphed_update.captures == 0
     assert graphed.alg.graphed_update.captures == 1 and graphed.alg.graphed_update.steps == 40
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing PPO's mini-batch step needs CUDA")
+def test_captured_update_goes_on_after_a_checkpoint_save_on_cuda(tmp_path):
+    """A save between two captured updates changes nothing: the graph's Adam keeps its step counters (session 35's
+    saves rebound them to CPU copies; the replays then incremented freed memory and Adam read stale counts)."""
+    eager, graphed = _runner(True, device="cuda"), _runner(True, device="cuda")
+    eager.alg.graphed_update.capture = False
+    _train_twins(eager, graphed, updates=1, rel=1e-4)
+    for i, runner in enumerate((eager, graphed)):
+        runner.save(str(tmp_path / f"model_{i}.pt"))
+    _train_twins(eager, graphed, updates=1, rel=1e-4)  # (a rebound tensor would also fail the binding check)
+    assert graphed.alg.graphed_update.captures == 1
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing PPO's mini-batch step needs CUDA")

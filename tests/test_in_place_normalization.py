@@ -6,6 +6,7 @@ checks it before every static-buffer call (policy step, PPO step, estimator step
 
 from __future__ import annotations
 
+import copy
 import sys
 from pathlib import Path
 
@@ -94,6 +95,31 @@ def test_graph_reads_name_what_was_rebound():
     reads.clear()  # a new capture records the new bindings
     reads.check("the test graph")
     assert reads.moved() == []
+
+
+def test_graph_reads_name_a_rebound_optimizer_tensor():
+    """Adam's moments, step counters and a tensor learning rate are used by address by a captured ``step()`` too."""
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters(), lr=torch.tensor(1e-3))
+    net(torch.randn(4, 3)).sum().backward()
+    opt.step()  # Adam makes its state at the first step
+    reads = GraphReads({"adam": opt}, model=net)
+    reads.check("the test graph")  # records
+    opt.step()  # in place: fine
+    reads.check("the test graph")
+    weight, bias = net.weight, net.bias
+    opt.state[bias]["step"] = opt.state[bias]["step"].clone()  # what session 35's checkpoint save did
+    opt.param_groups[0]["lr"] = torch.tensor(2e-3)
+    assert reads.moved() == ["adam.param_groups[0].lr", "adam.state[1].step"]
+    with pytest.raises(RuntimeError, match=r"2 tensor\(s\) it reads were rebound.*adam\.param_groups\[0\]\.lr, "
+                                           r"adam\.state\[1\]\.step\)"):
+        reads.check("the test graph")
+    reads.clear()
+    reads.check("the test graph")
+    opt.load_state_dict(copy.deepcopy(opt.state_dict()))  # new state dicts holding new tensors: all are seen to move
+    assert {"adam.state[0].exp_avg", "adam.state[0].exp_avg_sq", "adam.state[1].step"} <= set(reads.moved())
+    assert not any(name.startswith("model.") for name in reads.moved())
+    assert opt.state[weight]  # (the state is still there, in new tensors)
 
 
 def _rebind_a_normalizer_std(alg) -> None:

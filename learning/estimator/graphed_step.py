@@ -79,8 +79,8 @@ class GraphedGradStep:
         self._outputs: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
         self._graph_grads: list[torch.Tensor] = []
         self._new: torch.Tensor | None = None
-        self.reads = GraphReads(estimator=est)
-        """The estimator's tensors the step reads in place, checked before each step past the warm-up."""
+        self.reads = GraphReads({"optimizer": trainer.optimizer}, estimator=est)
+        """The estimator's and its Adam's tensors the step uses in place, checked before each step past the warm-up."""
 
     # --- staging (eager, outside the graph) ----------------------------------------------------------------------
     def begin_update(self, rollout: EstimatorRollout) -> None:
