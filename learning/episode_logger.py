@@ -4,6 +4,10 @@ rsl-rl's ``Logger.process_env_step`` moves the returns and lengths of the episod
 every step (``nonzero()`` and ``.cpu()``), which makes the CPU wait for the GPU to finish that step before it can
 queue the next one. :class:`DeferredEpisodeLogger` keeps them on the device for the rollout and moves them in one
 transfer per iteration, at :meth:`log`; the logged statistics are the same.
+
+It also checks, at :meth:`log`, the env's log entries that have a known range (:func:`check_log_ranges`): a value no
+env can produce (a count of worlds above the number of envs) means that memory was written by something else, as a
+captured CUDA graph writing at a stale address did in session 35, and the run stops instead of training on.
 """
 
 from __future__ import annotations
@@ -12,13 +16,46 @@ import torch
 from rsl_rl.utils.logger import Logger
 
 
+class LoggedValueOutOfRange(RuntimeError):
+    """A logged env value lies outside the range the env guarantees for it."""
+
+
+def check_log_ranges(ep_extras: list[dict], ranges: dict[str, tuple[float, float]]) -> None:
+    """Raise :class:`LoggedValueOutOfRange` naming the first entry of the steps' log dicts ``ep_extras`` (scalars or
+    tensors, one dict per rollout step) whose name is in ``ranges`` and whose value is outside ``[lo, hi]`` (or NaN).
+    One host transfer for all of them."""
+    found = [(key, step, value) for step, ep in enumerate(ep_extras) for key, value in ep.items() if key in ranges]
+    if not found:
+        return
+    device = next((v.device for _, _, v in found if isinstance(v, torch.Tensor)), torch.device("cpu"))
+    flat = [torch.as_tensor(v, device=device).float().reshape(-1) for _, _, v in found]
+    values = torch.cat(flat).tolist()
+    start = 0
+    for (key, step, _), part in zip(found, flat):
+        lo, hi = ranges[key]
+        for value in values[start:start + part.numel()]:
+            if not lo <= value <= hi:
+                raise LoggedValueOutOfRange(
+                    f"the env logged {key} = {value:.6g} at rollout step {step}, outside [{lo:g}, {hi:g}] where every "
+                    "value it can produce lies: that tensor's memory was written by something else (a captured CUDA "
+                    "graph writing at a stale address did it in session 35, README Known issues); stopping rather "
+                    "than training on")
+        start += part.numel()
+
+
 class DeferredEpisodeLogger(Logger):
     """rsl-rl's logger; ``rewbuffer`` / ``lenbuffer`` (the last 100 finished episodes' returns and lengths) get the
     same values in the same order (step by step, envs in index order), filled at :meth:`flush_episodes` (called by
-    :meth:`log`) instead of at every step."""
+    :meth:`log`) instead of at every step.
 
-    def __init__(self, *args, **kwargs) -> None:
+    Args:
+        log_ranges: ``{log key: (lo, hi)}`` checked at :meth:`log` (:func:`check_log_ranges`; e.g. the env's
+            ``log_value_ranges()``); the other arguments are rsl-rl's ``Logger``'s.
+    """
+
+    def __init__(self, *args, log_ranges: dict[str, tuple[float, float]] | None = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.log_ranges = dict(log_ranges or {})
         self._steps: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         """Per rollout step: ``(done (N,) bool, return (N,), length (N,))`` before the finished envs were zeroed."""
 
@@ -49,4 +86,6 @@ class DeferredEpisodeLogger(Logger):
 
     def log(self, *args, **kwargs) -> None:
         self.flush_episodes()
+        if self.writer is not None and self.log_ranges:
+            check_log_ranges(self.ep_extras, self.log_ranges)
         super().log(*args, **kwargs)

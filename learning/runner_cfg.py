@@ -207,11 +207,13 @@ class KiViRunner(OnPolicyRunner):
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         super().__init__(env, train_cfg, log_dir, device)
-        # Same logger, plus the all-reduced Curriculum/* means in a distributed run (see ReducingLogger).
+        # Same logger, plus the all-reduced Curriculum/* means in a distributed run (see ReducingLogger) and the check
+        # of the env's log entries that have a known range (learning/episode_logger.py).
         self.logger = ReducingLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
             is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
             gpu_global_rank=self.gpu_global_rank, device=self.device,
+            log_ranges=self.env.log_value_ranges() if hasattr(self.env, "log_value_ranges") else None,
         )
         self.saved_checkpoints: list[str] = []
         """Paths this process saved (in a distributed run only rank 0 saves)."""

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from learning.episode_logger import check_log_ranges
 from sim import lite3
 from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerrainSceneCfg
 from sim.newton_env.sensors import SensorsCfg
@@ -60,6 +61,11 @@ def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
         assert f"Curriculum/terrain_level_{name}" in log
     assert "Curriculum/terrain_level" in log
     assert int(log["Sensors/depth_reset_overflow"]) == 0, "a few resets fit the depth refill capacity"
+    ranges = env.log_value_ranges()  # what the logger checks every iteration
+    assert set(ranges) <= set(log) and len(ranges) == 6 + 1 + len(set(env.curriculum.type_names)) + 1
+    assert ranges["Curriculum/terrain_level"] == (0.0, env.curriculum.num_rows - 1)
+    assert ranges["Episode_Termination/diverged"] == (0.0, env.num_envs)
+    check_log_ranges([log], ranges)
 
 
 def test_curriculum_state_round_trips(terrain_env):

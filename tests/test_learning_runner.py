@@ -154,3 +154,30 @@ def test_inference_and_export_match_actor(tmp_path):
     outs = sess.run(None, {name: x.numpy() for name, x in zip(graph.input_names, inputs)})
     for got, want in zip(outs, expected):
         assert torch.allclose(torch.from_numpy(got), want, atol=1e-4)
+
+
+class _RangedEnv(SyntheticVecEnv):
+    """The synthetic env with a guaranteed range for its one log entry (as ``KiViEnv.log_value_ranges`` gives)."""
+
+    def __init__(self, hi: float, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.hi = hi
+
+    def log_value_ranges(self) -> dict[str, tuple[float, float]]:
+        return {"/synthetic/terrain_abs": (0.0, self.hi)}
+
+
+def test_a_logged_value_outside_the_envs_range_stops_the_run(tmp_path):
+    """Each iteration's log checks the env's entries against the ranges it guarantees (session 35: a captured graph
+    incrementing freed memory made a count of worlds 1e8); outside, the run stops and names the entry."""
+    from learning.episode_logger import LoggedValueOutOfRange
+
+    ok = make_runner(_RangedEnv(1e6, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0), "kivi",
+                     log_dir=str(tmp_path / "ok"), device="cpu", **FAST)
+    assert ok.logger.log_ranges == {"/synthetic/terrain_abs": (0.0, 1e6)}
+    ok.learn(num_learning_iterations=1)
+    bad = make_runner(_RangedEnv(-1.0, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0), "kivi",
+                      log_dir=str(tmp_path / "bad"), device="cpu", **FAST)
+    with pytest.raises(LoggedValueOutOfRange, match=r"the env logged /synthetic/terrain_abs = [0-9.e+-]+ at rollout "
+                                                     r"step 0, outside \[0, -1\]"):
+        bad.learn(num_learning_iterations=1)

@@ -124,3 +124,21 @@ def test_nan_flags_name_each_source_and_ignore_infinities():
     with pytest.raises(ValueError, match=r"in its observation group 'depth', rewards during"):
         alg._raise_on_nan()
     alg._raise_on_nan()  # reset after the report
+
+
+def test_log_range_check_names_the_entry_and_step():
+    from learning.episode_logger import LoggedValueOutOfRange, check_log_ranges
+
+    counts = torch.tensor([0.0, 3.0, 1.0])
+    ranges = {"Count/a": (0.0, 4.0), "Count/b": (0.0, 4.0), "Level": (0.0, 9.0)}
+    steps = [{"Count/a": counts[0], "Count/b": counts[1], "Level": torch.tensor(2.5), "Other": torch.tensor(1e9)},
+             {"Count/a": counts[2], "Count/b": torch.tensor(4, dtype=torch.long), "Level": 9.0}]
+    check_log_ranges(steps, ranges)  # in range (unranged entries are not checked)
+    check_log_ranges([], ranges)
+    overflow = torch.tensor(1101004800, dtype=torch.long)  # float 20.0's bits read as int64 (session 35)
+    with pytest.raises(LoggedValueOutOfRange, match=r"Count/b = 1\.101e\+09 at rollout step 2, outside \[0, 4\]"):
+        check_log_ranges(steps + [{"Count/b": overflow}], ranges)
+    with pytest.raises(LoggedValueOutOfRange, match=r"Level = nan at rollout step 0"):
+        check_log_ranges([{"Level": torch.tensor(float("nan"))}], ranges)
+    with pytest.raises(LoggedValueOutOfRange, match=r"Level = -0\.5 at rollout step 1"):
+        check_log_ranges([{"Level": 1.0}, {"Level": torch.tensor([1.0, -0.5])}], ranges)

@@ -427,6 +427,21 @@ class KiViEnv(VecEnv):
             log["Curriculum/terrain_level"] = self.curriculum.levels.float().mean()
         return log
 
+    def log_value_ranges(self) -> dict[str, tuple[float, float]]:
+        """The closed range every step's value of some ``extras["log"]`` entries lies in, whatever the policy does:
+        counts of worlds ``[0, num_envs]``, curriculum levels ``[0, num_rows - 1]``. A value outside means the
+        logged tensor's memory was written by something else (:func:`learning.episode_logger.check_log_ranges`)."""
+        n = float(self.num_envs)
+        ranges = {name: (0.0, n) for name in END_COUNT_NAMES}
+        if self.sensors is not None:
+            ranges["Sensors/depth_reset_overflow"] = (0.0, n)
+        if self.curriculum is not None:
+            top = float(self.curriculum.num_rows - 1)
+            for name in dict.fromkeys(self.curriculum.type_names):
+                ranges[f"Curriculum/terrain_level_{name}"] = (0.0, top)
+            ranges["Curriculum/terrain_level"] = (0.0, top)
+        return ranges
+
     def _update_curriculum(self, done: torch.Tensor) -> None:
         distance = torch.norm(self.base_pos[:, :2] - self.spawn_pos[:, :2], dim=1)
         commanded = torch.norm(self.commands[:, :2], dim=1) * self.cfg.termination.episode_length_s
