@@ -29,18 +29,15 @@ def check_log_ranges(ep_extras: list[dict], ranges: dict[str, tuple[float, float
         return
     device = next((v.device for _, _, v in found if isinstance(v, torch.Tensor)), torch.device("cpu"))
     flat = [torch.as_tensor(v, device=device).float().reshape(-1) for _, _, v in found]
-    values = torch.cat(flat).tolist()
-    start = 0
-    for (key, step, _), part in zip(found, flat):
+    owners = [(key, step) for (key, step, _), part in zip(found, flat) for _ in range(part.numel())]
+    for (key, step), value in zip(owners, torch.cat(flat).tolist()):
         lo, hi = ranges[key]
-        for value in values[start:start + part.numel()]:
-            if not lo <= value <= hi:
-                raise LoggedValueOutOfRange(
-                    f"the env logged {key} = {value:.6g} at rollout step {step}, outside [{lo:g}, {hi:g}] where every "
-                    "value it can produce lies: that tensor's memory was written by something else (a captured CUDA "
-                    "graph writing at a stale address did it in session 35, README Known issues); stopping rather "
-                    "than training on")
-        start += part.numel()
+        if not lo <= value <= hi:
+            raise LoggedValueOutOfRange(
+                f"the env logged {key} = {value:.6g} at rollout step {step}, outside [{lo:g}, {hi:g}] where every "
+                "value it can produce lies: that tensor's memory was written by something else (a captured CUDA "
+                "graph writing at a stale address did it in session 35, README Known issues); stopping rather than "
+                "training on")
 
 
 class DeferredEpisodeLogger(Logger):
