@@ -38,3 +38,11 @@ def test_derived_state_matches_torch_and_zeroes_unhealthy_worlds():
     env._qd[4, 7] = 3.0 * t.max_joint_speed
     env._refresh_derived()
     assert env._qd[4, 7] == 3.0 * t.max_joint_speed
+
+
+def test_roll_pitch_yaw_does_not_change_when_the_quaternion_is_scaled():
+    gen = torch.Generator().manual_seed(3)
+    q = torch.nn.functional.normalize(torch.randn(64, 4, generator=gen), dim=1)
+    unit = torch.stack(roll_pitch_yaw(q), dim=1)
+    for scale in (2.0, 0.5, 1.05):
+        torch.testing.assert_close(torch.stack(roll_pitch_yaw(scale * q), dim=1), unit, atol=2e-6, rtol=0)

@@ -112,3 +112,41 @@ def test_foot_scan_yaw_alignment_and_validation():
         HeightScanCfg(base_clip=(1.0, -1.0))
     with pytest.raises(ValueError, match="foot_ring_points"):
         HeightScanCfg(foot_ring_points=-1)
+
+
+def slope_scene(angle_deg=15.0):
+    """A plane rising in +x at ``angle_deg``: a scan rotated by the wrong yaw reads other heights."""
+    nx, ny = 121, 121
+    x = -3.0 + HS * np.arange(nx)
+    h = np.repeat((math.tan(math.radians(angle_deg)) * (x + 3.0))[:, None], ny, axis=1).astype(np.float32)
+    return RaycastScene.from_heightfield(h, HS, (-3.0, -3.0), DEV)
+
+
+@pytest.mark.parametrize("scale", [2.0, 0.5, 1.3])
+def test_scans_do_not_change_when_the_base_quaternion_is_scaled(scale):
+    # A quaternion whose norm drifted from 1 (integration error, a state read from a file) has the same rotation;
+    # both scans must give what the unit quaternion gives (yaw 0.7 rad on a 15 degree slope).
+    scene = slope_scene()
+    sc = HeightScanner(HeightScanCfg(), scene, 2, DEV)
+    yaw, roll = 0.7, 0.1
+    unit = torch.tensor(
+        [
+            [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+            # yaw then a small roll: a tilted base (q = q_yaw * q_roll)
+            [
+                math.cos(yaw / 2) * math.sin(roll / 2),
+                math.sin(yaw / 2) * math.sin(roll / 2),
+                math.sin(yaw / 2) * math.cos(roll / 2),
+                math.cos(yaw / 2) * math.cos(roll / 2),
+            ],
+        ]
+    )
+    pos = torch.tensor([[0.2, 0.1, 1.4], [-0.3, 0.4, 1.3]])
+    feet = pos[:, None, :] + torch.tensor([[0.2, 0.1, -0.3], [0.2, -0.1, -0.3], [-0.2, 0.1, -0.3], [-0.2, -0.1, -0.3]])
+    base_ref = sc.base_scan(pos, unit).clone()
+    foot_ref = sc.foot_scan(feet, unit).clone()
+    base_scaled = sc.base_scan(pos, scale * unit).clone()
+    foot_scaled = sc.foot_scan(feet, scale * unit).clone()
+    assert base_ref.abs().max() > 0.05  # the slope is seen (heights vary with the pattern's rotation)
+    torch.testing.assert_close(base_scaled, base_ref, atol=1e-5, rtol=0)
+    torch.testing.assert_close(foot_scaled, foot_ref, atol=1e-5, rtol=0)

@@ -22,10 +22,19 @@ def rotate_inverse(xyz: wp.vec3, w: float, v: wp.vec3) -> wp.vec3:
 
 @wp.func
 def roll_pitch_yaw(x: float, y: float, z: float, w: float) -> wp.vec3:
-    """ZYX Euler angles (rad) of the quaternion ``(x, y, z, w)`` (the torch helper's formula)."""
-    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = wp.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    """ZYX Euler angles (rad) of the quaternion ``(x, y, z, w)`` of any non-zero norm (the torch helper's formula).
+
+    The atan2 arguments are written as squares (``w^2 + x^2 - y^2 - z^2``, not ``1 - 2(y^2 + z^2)``) and the
+    pitch sine is divided by the squared norm, so ``s q`` gives the angles of ``q`` for every ``s > 0``.
+    """
+    ww = w * w
+    xx = x * x
+    yy = y * y
+    zz = z * z
+    n2 = wp.max(ww + xx + yy + zz, 1.0e-30)
+    roll = wp.atan2(2.0 * (w * x + y * z), ww - xx - yy + zz)
+    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x) / n2, -1.0, 1.0))
+    yaw = wp.atan2(2.0 * (w * z + x * y), ww + xx - yy - zz)
     return wp.vec3(roll, pitch, yaw)
 
 

@@ -27,9 +27,11 @@ def quat_from_yaw(yaw: torch.Tensor) -> torch.Tensor:
 
 
 def roll_pitch_yaw(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """ZYX Euler angles (rad) of quaternions ``(..., 4)``."""
+    """ZYX Euler angles (rad) of quaternions ``(..., 4)`` xyzw of any non-zero norm (``s q`` gives the angles of ``q``)."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = torch.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = torch.asin(torch.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    n2 = (ww + xx + yy + zz).clamp_min(1.0e-30)
+    roll = torch.atan2(2.0 * (w * x + y * z), ww - xx - yy + zz)
+    pitch = torch.asin(torch.clamp(2.0 * (w * y - z * x) / n2, -1.0, 1.0))
+    yaw = torch.atan2(2.0 * (w * z + x * y), ww + xx - yy - zz)
     return roll, pitch, yaw

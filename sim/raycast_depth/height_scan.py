@@ -52,11 +52,12 @@ def height_scan_kernel(
     hi: float,
     out: wp.array3d(dtype=float),
 ):
-    """out (N, G, K) m; centres (N*G,) m, quats (N,) xyzw (only yaw used), offsets (K,) m; launch (N, G, K)."""
+    """out (N, G, K) m; centres (N*G,) m, quats (N,) xyzw of any norm (only yaw used), offsets (K,) m; launch (N, G, K)."""
     n, g, k = wp.tid()
     c = centres[n * groups + g]
     q = quats[n]
-    yaw = wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+    # yaw of q at any norm: atan2(2(wz + xy), w^2 + x^2 - y^2 - z^2) does not change when q is scaled
+    yaw = wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), q[3] * q[3] + q[0] * q[0] - q[1] * q[1] - q[2] * q[2])
     cs = wp.cos(yaw)
     sn = wp.sin(yaw)
     off = offsets[k]

@@ -302,7 +302,7 @@ class ChaseCamera:
         base = self.env.base_pos[env_id].detach().cpu().numpy().astype(np.float64)
         q = self.env.base_quat[env_id].detach().cpu().numpy().astype(np.float64)
         x, y, z, w = q
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        yaw = math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)  # any norm
         heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         pos = base - c.distance * heading + np.array([0.0, 0.0, c.height_above])
         target = base + c.look_ahead * heading
