@@ -30,12 +30,14 @@ def make(directional=None, spread=0.3, seed=0, **overrides):
         commands=torch.full((N, 3), 5.0),
         rpy=torch.zeros(N, 3),
         reset_mask=torch.zeros(N, dtype=torch.bool),
+        heading=torch.full((N,), 9.0),
+        commanded_disp=torch.zeros(N, 2),
     )
     kw = dict(
         generator=g, directional=directional, default_q=DEFAULT_Q, lower=LOWER, upper=UPPER,
         bodies_per_world=BODIES, spread=spread, yaw_range=(-1.0, 2.0), directional_yaw_range=(-0.3, 0.3),
         lift=0.05, thigh=lite3.THIGH_LENGTH, shank=lite3.SHANK_LENGTH, command_low=(-1.0, -0.5, -0.8),
-        command_high=(1.5, 0.5, 0.8), small_threshold=0.2, directional_vx=(0.3, 1.0), heading_gain=0.5,
+        command_high=(1.5, 0.5, 0.8), small_threshold=0.2, forward_vx=(0.3, 1.0), heading_gain=0.5, dt=0.02,
     )
     kw.update(bufs)
     kw.update(overrides)
@@ -123,10 +125,59 @@ def test_directional_commands_are_forward_and_steer_the_heading():
     c = b["commands"]
     dm = directional & mask
     assert (c[dm, 0] >= 0.3).all() and (c[dm, 0] <= 1.0).all() and (c[dm, 1] == 0).all()
-    # Heading steering for every directional env, resampled or not; the others keep their yaw rate.
-    expected = torch.clamp(-0.5 * b["rpy"][:, 2], -0.8, 0.8)
+    assert (b["heading"][dm] == 0).all()
+    # Heading steering for every directional env, resampled or not (their target stays where it was: 9 rad for the
+    # ones not resampled); the others keep their yaw rate without heading_command.
+    wrap = lambda a: torch.atan2(torch.sin(a), torch.cos(a))  # noqa: E731
+    expected = torch.clamp(0.5 * wrap(b["heading"] - b["rpy"][:, 2]), -0.8, 0.8)
     torch.testing.assert_close(c[directional, 2], expected[directional])
     assert (c[~directional & ~mask] == 5.0).all()
+
+
+def _draw_many(start, b, rounds=40):
+    out, headings = [], []
+    for _ in range(rounds):
+        start.resample_commands(torch.ones(N, dtype=torch.bool))
+        out.append(b["commands"].clone())
+        headings.append(b["heading"].clone())
+    return torch.cat(out), torch.cat(headings)
+
+
+def test_heading_commands_forward_and_standing_shares():
+    start, b = make(heading_command=True, forward_share=0.6, standing_share=0.1, heading_range=(-math.pi, math.pi))
+    b["rpy"][:, 2] = torch.linspace(-3.0, 3.0, N)
+    cmd, heading = _draw_many(start, b)
+    yaw = b["rpy"][:, 2].repeat(40)
+    standing = cmd[:, :2].norm(dim=1) == 0
+    forward = (cmd[:, 1] == 0) & (cmd[:, 0] >= 0.3) & (cmd[:, 0] <= 1.0)
+    # standing_share of the draws (plus uniform ones below small_threshold), forward_share forward, the rest uniform
+    assert 0.1 <= standing.float().mean() <= 0.2, standing.float().mean()
+    assert 0.5 <= forward.float().mean() <= 0.75, forward.float().mean()
+    assert (cmd[:, 0] < 0).float().mean() > 0.05  # the uniform share keeps backward commands
+    # standing draws hold the current heading; the others are uniform over the circle
+    held = standing & (heading == yaw)
+    assert held.float().mean() >= 0.09
+    assert heading[~standing].min() < -2.5 and heading[~standing].max() > 2.5
+    # the yaw rate steers to the target heading (standing ones: error 0)
+    wrap = torch.atan2(torch.sin(heading - yaw), torch.cos(heading - yaw))
+    torch.testing.assert_close(cmd[:, 2], (0.5 * wrap).clamp(-0.8, 0.8))
+    assert (cmd[held, 2].abs() < 1e-6).all()
+
+
+def test_commanded_displacement_integrates_the_commands_in_the_world_frame():
+    start, b = make()
+    b["rpy"][:, 2] = torch.linspace(-3.0, 3.0, N)
+    b["commands"][:] = torch.tensor([0.8, -0.3, 0.0])
+    none = torch.zeros(N, dtype=torch.bool)
+    for _ in range(5):
+        start.resample_commands(none)  # no new command: only the integration runs
+    yaw = b["rpy"][:, 2]
+    world = torch.stack([0.8 * torch.cos(yaw) + 0.3 * torch.sin(yaw), 0.8 * torch.sin(yaw) - 0.3 * torch.cos(yaw)], 1)
+    torch.testing.assert_close(b["commanded_disp"], 5 * 0.02 * world)
+    # an env that just started an episode (its reset mask set) starts from zero
+    b["reset_mask"][:3] = True
+    start.resample_commands(none)
+    assert (b["commanded_disp"][:3] == 0).all() and (b["commanded_disp"][3:] != 0).all()
 
 
 def test_bad_buffer_shape_is_refused():

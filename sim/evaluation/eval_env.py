@@ -142,7 +142,8 @@ def make_eval_env(
                    **({"collision": collision} if collision else {}),
                    **({"leg_collider": leg_collider} if leg_collider else {})),
         commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
-                             small_command_threshold=0.0),
+                             small_command_threshold=0.0, heading_command=False, forward_share=0.0,
+                             standing_share=0.0),  # the constant command, never steered
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
         terrain=TerrainSceneCfg(kind="flat", spawn_yaw_range=(-yaw_jitter, yaw_jitter)) if terrain is None else TerrainSceneCfg(
             kind="generated", curriculum=curriculum, spawn_spread=spawn_spread, spawn_yaw_range=(-yaw_jitter, yaw_jitter),

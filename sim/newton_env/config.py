@@ -149,25 +149,52 @@ class RobotCfg:
 
 @dataclass
 class CommandsCfg:
-    """Velocity commands (vx, vy in m/s, yaw rate in rad/s in the base frame), resampled per env."""
+    """Velocity commands (vx, vy in m/s, yaw rate in rad/s in the base frame), resampled per env every
+    ``resample_time_s``: the distribution ``sim.newton_env.episode_start.resample_commands_kernel`` draws from.
+
+    The paper gives no command distribution for training (on hardware every test runs the constant command
+    ``[1.0, 0, 0]``); the defaults are legged_gym's / Isaac Lab's rough-terrain recipe, biased forward so that a
+    robot that tracks its commands crosses a tile and the curriculum can promote it on every terrain type:
+
+    - ``standing_share`` of the draws: zero velocity, the current heading held (Isaac Lab's ``rel_standing_envs``);
+    - ``forward_share``: ``(vx, 0)``, ``vx`` uniform in ``forward_lin_vel_x`` (always so on directional tiles);
+    - the rest: ``(vx, vy)`` uniform in ``lin_vel_x`` x ``lin_vel_y`` (zeroed below ``small_command_threshold``).
+
+    ``heading_command`` (legged_gym's ``heading_command``): each draw also picks a target heading uniform in
+    ``heading_range`` (world frame; +x on directional tiles) and at every step the yaw-rate command is
+    ``heading_gain * wrap(heading - yaw)`` clipped to ``ang_vel_yaw``. A robot that meets an obstacle may leave its
+    heading to pass it and the command steers it back. Off: the yaw rate is uniform in ``ang_vel_yaw`` (and
+    directional tiles still steer to +x). Before these options the defaults were ``heading_command=False``,
+    ``forward_share=standing_share=0``: on stairs, platforms, rough and slope a robot that tracked random commands
+    perfectly ended fewer than half of its episodes beyond ``tile_size / 2`` from its spawn point and the
+    curriculum demoted it there.
+    """
 
     lin_vel_x: tuple[float, float] = (-1.0, 1.0)
     lin_vel_y: tuple[float, float] = (-0.5, 0.5)
     ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
     resample_time_s: float = 10.0
     small_command_threshold: float = 0.2  # |v_xy| below this is set to zero (stand still)
-    # Envs on directional tiles (TerrainSceneCfg.directional_types): forward commands towards the tile's goal
-    # direction (+x), no lateral command, and a yaw-rate command that steers the heading back to +x every step.
-    directional_lin_vel_x: tuple[float, float] = (0.3, 1.0)  # m/s
+    heading_command: bool = True
+    heading_range: tuple[float, float] = (-math.pi, math.pi)  # rad, world frame
     heading_gain: float = 0.5  # yaw-rate command (rad/s) per rad of heading error, clipped to ang_vel_yaw
+    forward_share: float = 0.7  # share of draws with a forward command (vx in forward_lin_vel_x, vy = 0)
+    standing_share: float = 0.05  # share of draws with a zero command
+    # Forward speeds of the forward draws, and of every draw on directional tiles
+    # (TerrainSceneCfg.directional_types: gaps, walls), whose heading is +x (the tile's goal direction).
+    forward_lin_vel_x: tuple[float, float] = (0.3, 1.0)  # m/s
 
     def __post_init__(self) -> None:
-        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw", "directional_lin_vel_x"):
+        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw", "forward_lin_vel_x", "heading_range"):
             _check_range(self, name, getattr(self, name))
-        _require(self.directional_lin_vel_x[0] > 0, self, "directional_lin_vel_x", "must be forward (low > 0)",
-                 self.directional_lin_vel_x)
+        _require(self.forward_lin_vel_x[0] > 0, self, "forward_lin_vel_x", "must be forward (low > 0)",
+                 self.forward_lin_vel_x)
         _require(self.heading_gain >= 0, self, "heading_gain", "must be >= 0", self.heading_gain)
         _require(self.resample_time_s > 0, self, "resample_time_s", "must be > 0", self.resample_time_s)
+        for name in ("forward_share", "standing_share"):
+            _require(0.0 <= getattr(self, name) <= 1.0, self, name, "must be in [0, 1]", getattr(self, name))
+        _require(self.forward_share + self.standing_share <= 1.0, self, "forward_share + standing_share",
+                 "must be <= 1", self.forward_share + self.standing_share)
 
 
 @dataclass
@@ -227,7 +254,7 @@ class TerrainSceneCfg:
     directional_types: tuple[str, ...] = ("gaps", "walls")
     """Terrain types whose tiles are laid out along their goal direction (+x: trenches across it, a corridor along
     it). With the curriculum, envs on them spawn heading along +x (``directional_yaw_range``) and get the forward
-    commands of ``CommandsCfg.directional_lin_vel_x`` with heading control; a uniform heading would point most
+    commands of ``CommandsCfg.forward_lin_vel_x`` with heading control towards +x; a uniform heading would point most
     commands across the trenches' direction or into a corridor's side wall, a distance the curriculum then reads as
     failure."""
     directional_yaw_range: tuple[float, float] = (-0.3, 0.3)  # rad, heading at reset on directional tiles

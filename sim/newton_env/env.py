@@ -203,7 +203,9 @@ class KiViEnv(VecEnv):
             self._fixed_spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
         else:
             self._fixed_spawn = torch.zeros(n, 3, device=dev)
-        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
+        self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
+        self.heading_target = torch.zeros(n, device=dev)  # rad, world: the heading commands' targets
+        self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self._terminated = torch.zeros(n, dtype=torch.bool, device=dev)
         self._in_contact = torch.zeros(n, L.bodies_per_world, dtype=torch.bool, device=dev)
@@ -259,20 +261,22 @@ class KiViEnv(VecEnv):
             generator=self.generator, directional=self._directional, default_q=self.default_joint_pos,
             lower=self.joint_lower, upper=self.joint_upper, joint_q=self.state.joint_q, joint_qd=self.state.joint_qd,
             zeroed=self._step_buffers, contact_force=self.contact_sensor.total_force,
-            bodies_per_world=L.bodies_per_world, episode_length=self.episode_length_buf, spawn_pos=self.spawn_pos,
+            bodies_per_world=L.bodies_per_world, episode_length=self._episode_length, spawn_pos=self.spawn_pos,
             commands=self.commands, rpy=self.base_rpy, reset_mask=self._reset_mask_ext[: self.num_envs],
             spread=t.spawn_spread, yaw_range=t.spawn_yaw_range, directional_yaw_range=t.directional_yaw_range,
             lift=lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin, thigh=lite3.THIGH_LENGTH,
             shank=lite3.SHANK_LENGTH, command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
             command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]), small_threshold=c.small_command_threshold,
-            directional_vx=c.directional_lin_vel_x, heading_gain=c.heading_gain,
+            forward_vx=c.forward_lin_vel_x, heading_gain=c.heading_gain, heading=self.heading_target,
+            commanded_disp=self.commanded_disp, dt=self.dt, heading_range=c.heading_range,
+            forward_share=c.forward_share, standing_share=c.standing_share, heading_command=c.heading_command,
         )
 
     def _make_episode_end(self) -> EpisodeEnd:
         t = self.cfg.termination
         return EpisodeEnd(
             healthy=self.healthy, contact_force=self.contact_sensor.total_force, rpy=self.base_rpy,
-            episode_length=self.episode_length_buf, overflow=self._overflow, in_contact=self._in_contact,
+            episode_length=self._episode_length, overflow=self._overflow, in_contact=self._in_contact,
             terminated=self._terminated, time_out=self.time_out_buf, reset=self.reset_buf,
             contact_threshold=t.contact_force_threshold, base_body=self.layout.base_body,
             terminate_on_base=t.terminate_on_base_contact,
@@ -409,6 +413,17 @@ class KiViEnv(VecEnv):
         return obs, rewards, self.reset_buf.clone(), extras
 
     @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """``(N,) long`` policy steps since each env's episode started (the Warp kernels hold views of it)."""
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # In place: rsl-rl's ``learn(init_at_random_ep_len=True)`` assigns a new tensor, which would leave the
+        # kernels' views on the old one (every episode would then still end on the same step).
+        self._episode_length.copy_(torch.as_tensor(value, device=self.device).to(torch.long).expand_as(self._episode_length))
+
+    @property
     def _resample_steps(self) -> int:
         return max(1, int(round(self.cfg.commands.resample_time_s / self.dt)))
 
@@ -443,9 +458,10 @@ class KiViEnv(VecEnv):
         return ranges
 
     def _update_curriculum(self, done: torch.Tensor) -> None:
+        """Move the envs of ``done`` between levels: the distance walked from the spawn point against the length
+        of the displacement their commands asked for this episode (``commanded_disp``, integrated every step)."""
         distance = torch.norm(self.base_pos[:, :2] - self.spawn_pos[:, :2], dim=1)
-        commanded = torch.norm(self.commands[:, :2], dim=1) * self.cfg.termination.episode_length_s
-        self.curriculum.update_masked(done, distance, commanded)
+        self.curriculum.update_masked(done, distance, torch.norm(self.commanded_disp, dim=1))
 
     # ------------------------------------------------------------------ resets
     def reset(self) -> tuple[TensorDict, dict]:

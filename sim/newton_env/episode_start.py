@@ -1,8 +1,8 @@
 """Starting an episode in one Warp launch each: the robot's spawn pose and step buffers (``reset_pose_kernel``) and
 the velocity commands (``resample_commands_kernel``), instead of ~55 torch ops per env step.
 
-One thread per env; the envs outside the mask are not touched (the heading steering of ``resample_commands_kernel``
-excepted, which runs for every directional env). Random draws come from Warp's per-thread RNG, seeded by one draw
+One thread per env; the envs outside the mask are not touched (the heading steering and the commanded displacement
+of ``resample_commands_kernel`` excepted, which run for every env). Random draws come from Warp's per-thread RNG, seeded by one draw
 from the env's torch generator per launch, so the env seed still fixes every episode.
 """
 
@@ -86,44 +86,83 @@ def reset_pose_kernel(
     episode_length[i] = wp.int64(0)
 
 
+@wp.func
+def wrap_to_pi(angle: float) -> float:
+    """``angle`` (rad) wrapped to ``(-pi, pi]``."""
+    return wp.atan2(wp.sin(angle), wp.cos(angle))
+
+
 @wp.kernel
 def resample_commands_kernel(
     mask: wp.array(dtype=wp.bool),
     directional: wp.array(dtype=wp.bool),
+    reset_mask: wp.array(dtype=wp.bool),
     low: wp.vec3,
     high: wp.vec3,
     small_threshold: float,
-    directional_vx: wp.vec2,
+    forward_vx: wp.vec2,
+    heading_range: wp.vec2,
+    forward_share: float,
+    standing_share: float,
+    heading_command: int,
     heading_gain: float,
-    yaw: wp.array2d(dtype=float),
+    dt: float,
+    rpy: wp.array2d(dtype=float),
     seed: wp.array(dtype=wp.int32),
     commands: wp.array(dtype=wp.vec3),
+    heading: wp.array(dtype=float),
+    commanded_disp: wp.array(dtype=wp.vec2),
 ):
-    """Env ``i`` in ``mask``: ``(vx, vy, yaw rate)`` uniform in ``[low, high]``, ``(vx, vy) = 0`` when
-    ``|(vx, vy)| < small_threshold``; on directional tiles ``(vx, 0, .)`` with ``vx`` uniform in ``directional_vx``.
-    Every directional env then gets the yaw rate ``-heading_gain * yaw`` (``yaw = yaw[i, 2]``, the base's heading
-    error to +x) clipped to ``[low[2], high[2]]`` (legged_gym's heading command)."""
+    """Every env ``i``, once per policy step, after the resets (``CommandsCfg`` documents the distribution):
+
+    1. ``commanded_disp[i]`` (m, world xy) += the step's commanded planar velocity rotated by the base yaw, times
+       ``dt``: the displacement a robot that tracked its commands exactly would have made this episode (zeroed
+       where ``reset_mask[i]``, the envs that just started one).
+    2. ``mask[i]``: a new command. With probability ``standing_share`` zero velocity (the heading held); else with
+       probability ``forward_share`` (always on directional tiles) ``(vx, 0)``, ``vx`` uniform in ``forward_vx``;
+       else ``(vx, vy)`` uniform in ``[low, high]``, zeroed when ``|(vx, vy)| < small_threshold``. The target
+       heading ``heading[i]`` (rad, world) is uniform in ``heading_range`` (0, i.e. +x, on directional tiles).
+       Without ``heading_command`` (and off directional tiles) the yaw rate is uniform in ``[low[2], high[2]]``.
+    3. Heading envs (``heading_command``, or directional tiles): yaw rate ``heading_gain * wrap(heading - yaw)``
+       clipped to ``[low[2], high[2]]`` (legged_gym's and Isaac Lab's heading command).
+    """
     i = wp.tid()
+    yaw = rpy[i, 2]
+    cmd = commands[i]
+    if reset_mask[i]:
+        commanded_disp[i] = wp.vec2(0.0, 0.0)
+    else:
+        cs = wp.cos(yaw)
+        sn = wp.sin(yaw)
+        commanded_disp[i] = commanded_disp[i] + dt * wp.vec2(cs * cmd[0] - sn * cmd[1], sn * cmd[0] + cs * cmd[1])
     is_dir = False
     if directional.shape[0] > 0:
         is_dir = directional[i]
-    cmd = commands[i]
     if mask[i]:
         rng = wp.rand_init(seed[0], i)
+        u = wp.randf(rng)
         vx = wp.randf(rng, low[0], high[0])
         vy = wp.randf(rng, low[1], high[1])
         wz = wp.randf(rng, low[2], high[2])
-        fwd = wp.randf(rng, directional_vx[0], directional_vx[1])
+        fwd = wp.randf(rng, forward_vx[0], forward_vx[1])
+        target = wp.randf(rng, heading_range[0], heading_range[1])
         if wp.sqrt(vx * vx + vy * vy) < small_threshold:
             vx = 0.0
             vy = 0.0
-        if is_dir:
+        if is_dir or u < forward_share:
             vx = fwd
             vy = 0.0
+        if is_dir:
+            target = 0.0
+        if u >= 1.0 - standing_share:
+            vx = 0.0
+            vy = 0.0
             wz = 0.0
+            target = yaw
         cmd = wp.vec3(vx, vy, wz)
-    if is_dir:
-        cmd = wp.vec3(cmd[0], cmd[1], wp.clamp(-heading_gain * yaw[i, 2], low[2], high[2]))
+        heading[i] = target
+    if heading_command != 0 or is_dir:
+        cmd = wp.vec3(cmd[0], cmd[1], wp.clamp(heading_gain * wrap_to_pi(heading[i] - yaw), low[2], high[2]))
     commands[i] = cmd
 
 
@@ -140,11 +179,14 @@ class EpisodeStart:
         contact_force: Newton's flat ``(N * bodies_per_world)`` vec3 contact forces (N).
         episode_length: ``(N,) int64``; spawn_pos ``(N, 3)`` m (written); commands ``(N, 3)`` (written);
             rpy ``(N, 3)`` rad (read: the heading); reset_mask ``(N,) bool`` (receives each reset's mask).
+        heading: ``(N,)`` target headings (rad, world; written); commanded_disp: ``(N, 2)`` m, the commanded
+            displacement of the current episode (written every step, see ``resample_commands_kernel``).
         spread, yaw_range, directional_yaw_range: spawn xy half-width (m) and heading ranges (rad).
         lift: height (m) of the lowest foot centre above the spawn point (foot radius + margin).
         thigh, shank: leg segment lengths (m) of ``sim.lite3.leg_drop``.
-        command_low, command_high: ``(vx, vy, yaw rate)`` ranges; small_threshold, directional_vx, heading_gain:
-            as in ``CommandsCfg``.
+        command_low, command_high: ``(vx, vy, yaw rate)`` ranges; small_threshold, forward_vx, heading_range,
+            forward_share, standing_share, heading_command, heading_gain: as in ``CommandsCfg``.
+        dt: policy step (s), for ``commanded_disp``.
     """
 
     def __init__(self, *, generator: torch.Generator, directional: torch.Tensor | None, default_q: torch.Tensor,
@@ -154,7 +196,9 @@ class EpisodeStart:
                  spread: float, yaw_range: tuple[float, float], directional_yaw_range: tuple[float, float],
                  lift: float, thigh: float, shank: float, command_low: tuple[float, float, float],
                  command_high: tuple[float, float, float], small_threshold: float,
-                 directional_vx: tuple[float, float], heading_gain: float) -> None:
+                 forward_vx: tuple[float, float], heading_gain: float, heading: torch.Tensor,
+                 commanded_disp: torch.Tensor, dt: float, heading_range: tuple[float, float] = (-3.14159265, 3.14159265),
+                 forward_share: float = 0.0, standing_share: float = 0.0, heading_command: bool = False) -> None:
         n = spawn_pos.shape[0]
         self.device, self.generator, self.num_envs = spawn_pos.device, generator, n
         if zeroed.dim() != 3 or zeroed.shape[1:] != (n, 12) or not zeroed.is_contiguous():
@@ -175,9 +219,15 @@ class EpisodeStart:
             wp.from_torch(episode_length, dtype=wp.int64),
             wp.from_torch(reset_mask, dtype=wp.bool),
         ]
+        if heading.shape != (n,) or commanded_disp.shape != (n, 2):
+            raise ValueError(f"EpisodeStart: heading must be ({n},) and commanded_disp ({n}, 2), got "
+                             f"{tuple(heading.shape)} and {tuple(commanded_disp.shape)}")
         self.command_params = [wp.vec3(*command_low), wp.vec3(*command_high), float(small_threshold),
-                               wp.vec2(*directional_vx), float(heading_gain), wp.from_torch(rpy)]
+                               wp.vec2(*forward_vx), wp.vec2(*heading_range), float(forward_share),
+                               float(standing_share), int(bool(heading_command)), float(heading_gain), float(dt),
+                               wp.from_torch(rpy)]
         self.commands = wp.from_torch(commands, dtype=wp.vec3)
+        self.command_out = [self.commands, wp.from_torch(heading), wp.from_torch(commanded_disp, dtype=wp.vec2)]
 
     def reset_pose(self, mask: torch.Tensor, spawn: torch.Tensor, joint_factor: torch.Tensor) -> None:
         """Reset the envs of ``mask (N,) bool`` to ``spawn (N, 3)`` surface points (m) with joints
@@ -191,10 +241,11 @@ class EpisodeStart:
         )
 
     def resample_commands(self, mask: torch.Tensor) -> None:
-        """New commands for the envs of ``mask (N,) bool``; heading steering for every directional env."""
+        """New commands for the envs of ``mask (N,) bool``; heading steering and the commanded displacement of every
+        env (call once per policy step, after the resets: it reads their ``reset_mask``)."""
         wp.launch(
             resample_commands_kernel, dim=self.num_envs,
-            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), self.directional, *self.command_params,
-                    warp_seed(self.device, self.generator), self.commands],
+            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), self.directional, self.pose_out[6],
+                    *self.command_params, warp_seed(self.device, self.generator), *self.command_out],
             device=self.commands.device, stream=warp_stream(self.device),
         )
