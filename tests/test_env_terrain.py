@@ -62,7 +62,8 @@ def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
     assert "Curriculum/terrain_level" in log
     assert int(log["Sensors/depth_reset_overflow"]) == 0, "a few resets fit the depth refill capacity"
     ranges = env.log_value_ranges()  # what the logger checks every iteration
-    assert set(ranges) <= set(log) and len(ranges) == 6 + 1 + len(set(env.curriculum.type_names)) + 1
+    obstacles = 2 if env.terrain.obstacle_mask.any() else 0  # Obstacles/met_share, Obstacles/collided_share
+    assert set(ranges) <= set(log) and len(ranges) == 6 + 1 + len(set(env.curriculum.type_names)) + 1 + obstacles
     assert ranges["Curriculum/terrain_level"] == (0.0, env.curriculum.num_rows - 1)
     assert ranges["Episode_Termination/diverged"] == (0.0, env.num_envs)
     check_log_ranges([log], ranges)
@@ -94,7 +95,7 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
         _, _, yaw = roll_pitch_yaw(env.base_quat)
         cmd = env.commands
         assert (yaw[directional].abs() <= t.directional_yaw_range[1] + 1e-5).all(), yaw
-        assert ((cmd[directional, 0] >= c.directional_lin_vel_x[0]) & (cmd[directional, 0] <= c.directional_lin_vel_x[1])).all()
+        assert ((cmd[directional, 0] >= c.forward_lin_vel_x[0]) & (cmd[directional, 0] <= c.forward_lin_vel_x[1])).all()
         assert (cmd[directional, 1] == 0).all()
         assert torch.allclose(cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5)
         other_yaw.append(yaw[~directional])
@@ -128,3 +129,50 @@ def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():
     for _ in range(3):
         env.step(torch.zeros(env.num_envs, 12))
         assert torch.equal(env.commands, torch.tensor([[0.6, 0.0, 0.0]]).expand(env.num_envs, 3))
+
+
+def test_random_initial_episode_lengths_reach_the_episode_kernels(terrain_env):
+    """rsl-rl's ``learn(init_at_random_ep_len=True)`` assigns a new ``episode_length_buf``: the env copies it into
+    the buffer its kernels read, so the time-outs of the first episodes are spread over the episode length (they
+    all landed on the same step when the assignment replaced the tensor)."""
+    env = terrain_env
+    env.reset_all()
+    buf = env.episode_length_buf
+    top = env.max_episode_length
+    lengths = torch.tensor([top - 1, top - 1, top - 3, 5, 0, 100][: env.num_envs])
+    env.episode_length_buf = lengths  # what rsl-rl does (torch.randint_like(..., high=max_episode_length))
+    assert env.episode_length_buf is buf and torch.equal(buf, lengths)
+    env.reset_buf[:] = False
+    _, _, _, extras = env.step(torch.zeros(env.num_envs, 12))
+    assert extras["time_outs"].tolist() == [True, True, False, False, False, False][: env.num_envs]
+    assert env.episode_length_buf[:2].tolist() == [0, 0] and env.episode_length_buf[2] == top - 2
+    env.reset_all()
+
+
+def test_obstacle_encounters_and_collisions_are_logged(terrain_env):
+    """An episode whose base came within ``OBSTACLE_NEAR_M`` of an obstacle counts as having met one, and as having
+    collided when a non-foot body touched something there; the shares are logged for the finished episodes."""
+    env = terrain_env
+    t = env.terrain
+    assert env._near_obstacle is not None, "the top level of the test terrain has obstacles"
+    env.reset_all()
+    i, j = np.argwhere(t.obstacle_mask)[0]
+    near_xy = torch.tensor([t.origin[0] + i * t.horizontal_scale, t.origin[1] + j * t.horizontal_scale])
+    far_xy = torch.tensor(t.origin, dtype=torch.float32) + 0.01  # the border corner: no obstacle there
+    assert not env._near_obstacle[0, 0]
+    # env 0 stands at an obstacle with its base body touching; env 1 at it without contact; the others far away
+    env.base_pos[:, :2] = far_xy
+    env.base_pos[:2, :2] = near_xy
+    env._in_contact[:] = False
+    env._in_contact[0, env._non_feet[0]] = True
+    env._track_obstacles()
+    assert env.met_obstacle[:2].all() and not env.met_obstacle[2:].any()
+    assert env.hit_obstacle.tolist() == [True] + [False] * (env.num_envs - 1)
+    env.reset_buf[:] = False
+    env.reset_buf[:4] = True  # four episodes end: two met an obstacle, one collided
+    from sim.newton_env.episode_end import COUNT_NAMES
+
+    log = env._episode_log(torch.zeros(len(COUNT_NAMES), dtype=torch.int32))
+    assert float(log["Obstacles/met_share"]) == 0.5 and float(log["Obstacles/collided_share"]) == 0.25
+    env.reset_all()
+    assert not env.met_obstacle.any() and not env.hit_obstacle.any()

@@ -7,6 +7,7 @@ torch on zero-copy views of Newton's arrays; resets are masked (no ``nonzero``/`
 
 from __future__ import annotations
 
+import math
 from contextlib import nullcontext
 
 import numpy as np
@@ -69,6 +70,7 @@ class KiViEnv(VecEnv):
         self.curriculum = self._make_curriculum()
         self._directional = self._make_directional_envs()
         self._episode_start = self._make_episode_start()
+        self._near_obstacle = self._make_obstacle_proximity()
         self._episode_end = self._make_episode_end()
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
@@ -206,6 +208,8 @@ class KiViEnv(VecEnv):
         self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
         self.heading_target = torch.zeros(n, device=dev)  # rad, world: the heading commands' targets
         self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
+        self.met_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode came near an obstacle
+        self.hit_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... and touched it with a non-foot body
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self._terminated = torch.zeros(n, dtype=torch.bool, device=dev)
         self._in_contact = torch.zeros(n, L.bodies_per_world, dtype=torch.bool, device=dev)
@@ -254,6 +258,39 @@ class KiViEnv(VecEnv):
             return None
         ids = torch.tensor([TERRAIN_TYPES.index(t) for t in names], dtype=torch.long, device=self.device)
         return torch.isin(self.curriculum.env_type_ids, ids)
+
+    OBSTACLE_NEAR_M = 0.5
+    """An episode *met* an obstacle when the base came within this distance (m, in x and in y) of one's footprint."""
+
+    def _make_obstacle_proximity(self) -> torch.Tensor | None:
+        """``(nx, ny) bool`` on the terrain's samples: within ``OBSTACLE_NEAR_M`` of an obstacle footprint
+        (``Terrain.obstacle_mask`` dilated by a square); None without obstacles."""
+        mask = getattr(self.terrain, "obstacle_mask", None)
+        if mask is None or not mask.any():
+            return None
+        k = int(math.ceil(self.OBSTACLE_NEAR_M / self.terrain.horizontal_scale))
+        near = np.asarray(mask, dtype=bool)
+        for axis in (0, 1):  # separable max filter of half-width k
+            grown = near.copy()
+            for shift in range(1, k + 1):
+                lo = [slice(None)] * 2
+                hi = [slice(None)] * 2
+                lo[axis], hi[axis] = slice(shift, None), slice(None, -shift)
+                grown[tuple(lo)] |= near[tuple(hi)]
+                grown[tuple(hi)] |= near[tuple(lo)]
+            near = grown
+        return torch.as_tensor(near, device=self.device)
+
+    def _track_obstacles(self) -> None:
+        """Mark the envs whose base is near an obstacle this step (``met_obstacle``), and those near one with a
+        non-foot body in contact (``hit_obstacle``: a collision with it)."""
+        t = self.terrain
+        nx, ny = self._near_obstacle.shape
+        i = ((self.base_pos[:, 0] - t.origin[0]) / t.horizontal_scale).round().long().clamp(0, nx - 1)
+        j = ((self.base_pos[:, 1] - t.origin[1]) / t.horizontal_scale).round().long().clamp(0, ny - 1)
+        near = self._near_obstacle[i, j]
+        self.met_obstacle |= near
+        self.hit_obstacle |= near & self._in_contact[:, self._non_feet].any(dim=1)
 
     def _make_episode_start(self) -> EpisodeStart:
         t, c, L = self.cfg.terrain, self.cfg.commands, self.layout
@@ -399,6 +436,8 @@ class KiViEnv(VecEnv):
             )
             rewards = torch.where(finite, rewards, 0.0)
         with section("curriculum_and_log"):
+            if self._near_obstacle is not None:
+                self._track_obstacles()
             if self.curriculum is not None:
                 self._update_curriculum(self.reset_buf)
             extras = {"time_outs": self.time_out_buf.clone(), "log": self._episode_log(counts)}
@@ -440,6 +479,11 @@ class KiViEnv(VecEnv):
             for name, level in self.curriculum.mean_level_per_type().items():
                 log[f"Curriculum/terrain_level_{name}"] = level
             log["Curriculum/terrain_level"] = self.curriculum.levels.float().mean()
+        if self._near_obstacle is not None:  # shares of this step's finished episodes (their flags restart at reset)
+            done = self.reset_buf
+            finished = done.sum().clamp(min=1).float()
+            log["Obstacles/met_share"] = (self.met_obstacle & done).sum() / finished
+            log["Obstacles/collided_share"] = (self.hit_obstacle & done).sum() / finished
         return log
 
     def log_value_ranges(self) -> dict[str, tuple[float, float]]:
@@ -455,6 +499,9 @@ class KiViEnv(VecEnv):
             for name in dict.fromkeys(self.curriculum.type_names):
                 ranges[f"Curriculum/terrain_level_{name}"] = (0.0, top)
             ranges["Curriculum/terrain_level"] = (0.0, top)
+        if self._near_obstacle is not None:
+            ranges["Obstacles/met_share"] = (0.0, 1.0)
+            ranges["Obstacles/collided_share"] = (0.0, 1.0)
         return ranges
 
     def _update_curriculum(self, done: torch.Tensor) -> None:
@@ -492,6 +539,8 @@ class KiViEnv(VecEnv):
         ``in_step``: the per-step resets of ``step()`` (few envs): depth is refilled for at most
         ``DepthSensor.reset_capacity`` of them (the rest are counted in ``Sensors/depth_reset_overflow``)."""
         section = self._section
+        self.met_obstacle &= ~mask
+        self.hit_obstacle &= ~mask
         with section("resets/randomize"):
             self.randomizer.sample(mask)
             self._apply_randomization(mask)
