@@ -13,6 +13,11 @@ from dataclasses import dataclass, field
 TERRAIN_TYPES: tuple[str, ...] = ("stairs", "platforms", "rough", "slope", "gaps", "walls")
 """Sub-terrain type names; ``Terrain.tile_type_ids`` index into this tuple."""
 
+DIRECTIONAL_TYPES: tuple[str, ...] = ("gaps", "walls")
+"""Types whose tile is laid out along +x (trenches across it, a corridor along it): the robot walks along x from
+the centre, so their obstacles lie in a band along the centre line, ahead and behind (the other types: in a ring
+around the spawn point, any direction). Matches the env's ``TerrainSceneCfg.directional_types`` default."""
+
 
 @dataclass(frozen=True)
 class ParamRange:
@@ -30,7 +35,8 @@ class ParamRange:
 
 
 # The single parameter table. ``obstacles`` is an overlay applied on top of every tile type
-# (see TerrainCfg.obstacle_types); ``spawn`` holds the clear areas shared by all types.
+# (see TerrainCfg.obstacle_types and terrains.tiles.add_obstacles for the placement rule); ``spawn`` holds the
+# clear area shared by all types.
 PARAM_TABLE: dict[str, dict[str, ParamRange]] = {
     "stairs": {
         "step_height": ParamRange(0.04, 0.16, "m", "riser height (pyramid, up or down from the centre)"),
@@ -67,15 +73,24 @@ PARAM_TABLE: dict[str, dict[str, ParamRange]] = {
         "side_wall_thickness": ParamRange(0.20, 0.20, "m", "side wall extent along y"),
     },
     "obstacles": {
-        "count": ParamRange(0, 5, "count", "boxes/cylinders per tile (rounded)"),
+        "count": ParamRange(0, 5, "count", "boxes/cylinders per tile (rounded; fewer where no free spot is left)"),
+        "low_share": ParamRange(0.5, 0.4, "share", "chance an obstacle is low (stepped on), else tall (walked around)"),
         "size_min": ParamRange(0.2, 0.2, "m", "smallest box side / cylinder diameter"),
         "size_max": ParamRange(0.6, 0.6, "m", "largest box side / cylinder diameter"),
-        "height_min": ParamRange(0.5, 0.5, "m", "lowest obstacle top above its footprint's highest ground"),
-        "height_max": ParamRange(1.0, 1.0, "m", "highest obstacle top above its footprint's highest ground"),
+        "tall_height_min": ParamRange(0.5, 0.5, "m", "lowest tall obstacle top above its footprint's highest ground"),
+        "tall_height_max": ParamRange(1.0, 1.0, "m", "highest tall obstacle top above its footprint's highest ground"),
+        "low_height_min": ParamRange(0.05, 0.10, "m", "thinnest low obstacle (a slab following the ground)"),
+        "low_height_max": ParamRange(0.10, 0.20, "m", "thickest low obstacle (a slab following the ground)"),
+        "low_edge_step": ParamRange(0.10, 0.25, "m", "largest rise from the ground beside a low obstacle to its top"),
+        "inner_radius": ParamRange(1.0, 1.0, "m", "nearest obstacle centre to the spawn point (directional: along x)"),
+        "outer_radius": ParamRange(3.5, 3.5, "m", "farthest obstacle centre from the spawn point (ditto)"),
+        "lane_width": ParamRange(1.5, 1.5, "m", "gaps: obstacle centres within lane_width / 2 of the centre line"),
+        "min_gap": ParamRange(0.6, 0.6, "m", "smallest clear distance between two obstacle footprints"),
+        "passage_width": ParamRange(0.6, 0.6, "m", "walls: free corridor width kept beside a tall obstacle"),
+        "margin": ParamRange(0.1, 0.1, "m", "clearance of a footprint from the spawn square, tile edge, trenches"),
     },
     "spawn": {
         "clear_size": ParamRange(1.0, 1.0, "m", "side of the flat square kept clear around the spawn point"),
-        "lane_width": ParamRange(1.0, 1.0, "m", "width of the obstacle-free lane along x through the centre"),
     },
 }
 

@@ -38,6 +38,7 @@ def generate_terrain(cfg: TerrainCfg | None = None) -> Terrain:
     rows, cols = cfg.num_rows, cfg.num_cols
     nx, ny = rows * n + 2 * b + 1, cols * n + 2 * b + 1
     heights = np.zeros((nx, ny), dtype=np.float32)
+    obstacle_mask = np.zeros((nx, ny), dtype=bool)
     col_types = cfg.column_types()
     if len(col_types) != cols:  # cannot happen with the allocator; guard the contract
         raise ValueError(f"column allocation gave {len(col_types)} columns, expected {cols}")
@@ -53,8 +54,13 @@ def generate_terrain(cfg: TerrainCfg | None = None) -> Terrain:
             t = col_types[c]
             rng = np.random.default_rng(seeds[r * cols + c])
             h, params = TILE_FUNCTIONS[t](n, hs, vs, d, cfg, rng, variants[c])
-            obstacles = add_obstacles(h, n, hs, vs, d, cfg, rng) if t in obstacle_types else []
             i0, j0 = b + r * n, b + c * n
+            obstacles = []
+            if t in obstacle_types:
+                obstacles, mask = add_obstacles(h, n, hs, vs, d, cfg, rng, t, params)
+                obstacle_mask[i0:i0 + n, j0:j0 + n] = mask
+                for o in obstacles:  # world centre: the tile's local frame starts at (r, c) x tile_size
+                    o["world_x"], o["world_y"] = r * n * hs + o["x"], c * n * hs + o["y"]
             heights[i0:i0 + n, j0:j0 + n] = quantize(h, vs)
             params = dict(type=t, level=r, difficulty=d, **params, obstacles=obstacles)
             tile_params[r][c] = _clean(params)
@@ -75,6 +81,7 @@ def generate_terrain(cfg: TerrainCfg | None = None) -> Terrain:
         tile_difficulty=difficulty,
         tile_params=tile_params,
         cfg=cfg,
+        obstacle_mask=obstacle_mask,
     )
 
 

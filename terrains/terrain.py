@@ -29,8 +29,13 @@ class Terrain:
         tile_origins: ``np.float32 (num_rows, num_cols, 3)`` spawn point (tile centre, z on the surface).
         tile_type_names: ``list[str]`` per column. tile_type_ids: ``np.int64 (num_cols,)`` into TERRAIN_TYPES.
         tile_difficulty: ``np.float32 (num_rows,)``.
-        tile_params: ``tile_params[r][c]`` dict of the realised parameters of that tile (plus ``obstacles``).
+        tile_params: ``tile_params[r][c]`` dict of the realised parameters of that tile, plus ``obstacles``: one
+            dict per obstacle (``kind`` box / cylinder, ``tall`` bool, tile-local centre ``x``, ``y`` and world
+            centre ``world_x``, ``world_y`` in m, ``size_x``, ``size_y``, ``top``, ``height``; see
+            ``terrains.tiles.add_obstacles``).
         cfg: the generating config.
+        obstacle_mask: ``np.bool_ (nx, ny)``, indexed like ``heights``: True on the samples of an obstacle's
+            footprint (tall or low). Defaults to all False (terrains built by hand, e.g. the evaluation scenes).
     """
 
     heights: np.ndarray
@@ -47,6 +52,16 @@ class Terrain:
     tile_difficulty: np.ndarray
     tile_params: list[list[dict]]
     cfg: TerrainCfg = field(repr=False)
+    obstacle_mask: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.obstacle_mask is None:
+            self.obstacle_mask = np.zeros(self.heights.shape, dtype=bool)
+        self.obstacle_mask = np.asarray(self.obstacle_mask, dtype=bool)
+        if self.obstacle_mask.shape != self.heights.shape:
+            raise ValueError(
+                f"Terrain.obstacle_mask has shape {self.obstacle_mask.shape}, heights {self.heights.shape}"
+            )
 
     @property
     def size(self) -> tuple[float, float]:
@@ -115,6 +130,11 @@ class Terrain:
         """``(n, n)`` view of the tile's own samples (without the shared far boundary)."""
         i0, i1, j0, j1 = self.tile_index_range(row, col)
         return self.heights[i0:i1, j0:j1]
+
+    def tile_obstacle_mask(self, row: int, col: int) -> np.ndarray:
+        """``(n, n)`` view of ``obstacle_mask`` on the tile's own samples (like ``tile_heights``)."""
+        i0, i1, j0, j1 = self.tile_index_range(row, col)
+        return self.obstacle_mask[i0:i1, j0:j1]
 
     @staticmethod
     def type_id(name: str) -> int:

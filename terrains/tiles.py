@@ -13,16 +13,20 @@ Every tile function has the signature ``fn(n, hs, vs, d, cfg, rng, variant) -> (
 Edges are sharp: a riser, wall or gap edge changes height between two neighbouring samples. The spawn square
 (``spawn.clear_size``) around the centre is flat. Tiles end at height 0 on their outer ring unless a feature
 (gap trench, corridor wall) is meant to run through the tile.
+
+``add_obstacles`` then bakes the obstacle overlay (tall boxes / cylinders to walk around, low slabs to step onto)
+into the tile where the robot walks: a ring around the spawn point, or the band along the centre line on the
+directional types (see its docstring).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
-from .config import TerrainCfg
+from .config import DIRECTIONAL_TYPES, TerrainCfg
 
 
 def quantize(h: float | np.ndarray, vs: float) -> float | np.ndarray:
@@ -204,53 +208,169 @@ def walls_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
                    cross_wall_faces=faces)
 
 
-def add_obstacles(h, n, hs, vs, d, cfg: TerrainCfg, rng):
-    """Bake 0..count boxes/cylinders into ``h`` (in place), outside the spawn square and the x lane.
+def _footprint(x: np.ndarray, kind: str, cx: float, cy: float, sx: float, sy: float) -> np.ndarray:
+    """``(n, n) bool``: the tile samples ``(x[a], x[b])`` inside a box (``sx`` by ``sy``) or a cylinder
+    (diameter ``sx``) centred at tile-local ``(cx, cy)``."""
+    if kind == "box":
+        return (np.abs(x - cx) <= sx / 2)[:, None] & (np.abs(x - cy) <= sy / 2)[None, :]
+    return (x[:, None] - cx) ** 2 + (x[None, :] - cy) ** 2 <= (sx / 2) ** 2
 
-    Obstacle top = highest ground in its footprint + a height in [height_min, height_max].
-    Returns the list of obstacle dicts (tile-local centre x, y in metres, size, top height).
+
+def footprint_clear_distance(a: dict, b: dict) -> float:
+    """Clear distance (m) between the footprints of obstacles ``a`` and ``b`` (dicts with ``kind``, ``x``,
+    ``y``, ``size_x``, ``size_y``; boxes axis-aligned, cylinders of diameter ``size_x``); 0 where they touch."""
+    dx, dy = abs(a["x"] - b["x"]), abs(a["y"] - b["y"])
+    if a["kind"] == "box" and b["kind"] == "box":
+        return math.hypot(max(0.0, dx - (a["size_x"] + b["size_x"]) / 2),
+                          max(0.0, dy - (a["size_y"] + b["size_y"]) / 2))
+    if a["kind"] == "cylinder" and b["kind"] == "cylinder":
+        return max(0.0, math.hypot(dx, dy) - (a["size_x"] + b["size_x"]) / 2)
+    box, cyl = (a, b) if a["kind"] == "box" else (b, a)
+    return max(0.0, math.hypot(max(0.0, dx - box["size_x"] / 2), max(0.0, dy - box["size_y"] / 2)) - cyl["size_x"] / 2)
+
+
+def edge_rise(top: np.ndarray, ground: np.ndarray, fp: np.ndarray) -> float:
+    """Largest rise (m) from a sample outside the footprint ``fp`` (its ``ground``) up to a neighbour inside it
+    along x or y (its ``top``); 0 where there is none. ``fp`` must not touch the array's border."""
+    rise = 0.0
+    for axis in (0, 1):
+        lo = [slice(None), slice(None)]
+        hi = [slice(None), slice(None)]
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        a, b = fp[tuple(lo)], fp[tuple(hi)]
+        for inside, outside, sel in ((tuple(hi), tuple(lo), b & ~a), (tuple(lo), tuple(hi), a & ~b)):
+            if sel.any():
+                rise = max(rise, float((top[inside][sel] - ground[outside][sel]).max()))
+    return rise
+
+
+def add_obstacles(h, n, hs, vs, d, cfg: TerrainCfg, rng, tile_type: str, tile_params: dict):
+    """Bake up to ``obstacles.count`` boxes / cylinders into ``h`` (in place) where the robot walks.
+
+    Placement (every number from the ``obstacles`` table at difficulty ``d``; centres are offsets from the tile
+    centre, the spawn point):
+
+    - Non-directional types (stairs, platforms, rough, slope; the robot walks out in any direction): centres in
+      the ring ``inner_radius <= r <= outer_radius`` around the centre, uniform in ``r`` and in the angle.
+    - Directional types (``DIRECTIONAL_TYPES``: gaps, walls; the robot walks along x): centres at
+      ``inner_radius <= |x| <= outer_radius``, the first obstacle ahead (+x) and the second behind (-x) crossing
+      the centre line (``y = 0``), the others on either side within ``lane_width / 2`` of it (gaps) or inside
+      the corridor (walls). Gaps obstacles stand on land (``margin`` from a trench). Walls obstacles lie on
+      the corridor floor; a tall one leaves ``passage_width`` free beside it (its width is capped to the
+      corridor minus that), and where the corridor cannot (its floor, the clear width less one cell, narrower
+      than ``size_min + passage_width``: d > 0.82 with the defaults) every obstacle there is low.
+    - Everywhere: ``outer_radius`` shrinks to keep the footprint ``margin`` inside the tile (so small tiles
+      get fewer or none), footprints keep ``margin`` from the spawn square and ``min_gap`` clear from each
+      other. An obstacle that does not fit is redrawn (100 tries per obstacle in all), so a crowded tile may
+      get fewer than ``count``.
+
+    Kinds: with probability ``low_share`` an obstacle is *low*, a slab following the ground (every footprint
+    sample raised by the same ``low_height_min..max``, so each edge is a step of about that height, also on
+    slopes and rough ground), redrawn where its edge would lie on a riser top, a block or a cross wall (a rise
+    from a sample beside it to its top above ``low_edge_step``); else *tall*, a flat top
+    ``tall_height_min..max`` above the footprint's highest ground (to be walked around). Footprints are the
+    samples within the box / cylinder.
+
+    Returns:
+        ``(obstacles, mask)``: a list of dicts (``kind`` box / cylinder, ``tall`` bool, tile-local centre ``x``,
+        ``y`` in metres, ``size_x``, ``size_y`` (cylinder: both the diameter), ``top`` (highest surface point),
+        ``height`` (tall: top above the footprint's highest ground; low: slab thickness)) and the ``(n, n)
+        bool`` footprint samples of all of them.
     """
-    count = int(round(cfg.param("obstacles", "count", d)))
+    def p(name):
+        return cfg.param("obstacles", name, d)
+
+    mask = np.zeros((n, n), dtype=bool)
+    count = int(round(p("count")))
     if count == 0:
-        return []
-    smin, smax = cfg.param("obstacles", "size_min", d), cfg.param("obstacles", "size_max", d)
-    hmin, hmax = cfg.param("obstacles", "height_min", d), cfg.param("obstacles", "height_max", d)
+        return [], mask
+    smin, smax = p("size_min"), p("size_max")
+    low_share, margin, min_gap = p("low_share"), p("margin"), p("min_gap")
+    inner, outer = p("inner_radius"), p("outer_radius")
     clear = cfg.param("spawn", "clear_size", d) / 2.0
-    lane = cfg.param("spawn", "lane_width", d) / 2.0
-    half = n * hs / 2.0
-    margin = 0.1
+    half = n * hs / 2.0  # tile-local coordinate of the centre
     x = np.arange(n) * hs
     ground = h.copy()  # obstacles stand on the ground, not on each other
-    out = []
-    tries = 0
+    directional = tile_type in DIRECTIONAL_TYPES
+    keep_out = np.zeros((n, n), dtype=bool)
+    if tile_type == "gaps":
+        keep_out = _dilate(ground < -vs / 2, int(math.ceil(margin / hs - 1e-9)))
+    if tile_type == "walls":
+        hw = int(round(tile_params["corridor_width"] / 2 / hs))
+        b_lo, b_hi = n // 2 - hw, n // 2 + hw - 1  # floor columns of the corridor (cross walls included)
+        floor = (b_hi - b_lo) * hs  # span of the floor samples (the clear width at half wall height less a cell)
+        passage = p("passage_width")
+    out: list[dict] = []
+    tries = slot_tries = 0
     while len(out) < count and tries < 100 * count:
         tries += 1
+        slot_tries += 1
+        slot = len(out)
+        if slot_tries == 1:  # the kind is drawn once per obstacle, so redraws of its spot keep the share
+            slot_tall = bool(rng.random() >= low_share)
+        on_line = directional and slot < 2 and slot_tries <= 50
+        tall = slot_tall and not (on_line and slot_tries > 25)  # an on-line spot may only fit a low one
         kind = "box" if rng.random() < 0.5 else "cylinder"
+        y_max = smax
+        if tile_type == "walls":
+            if tall and floor - passage < smin:
+                tall = False
+            y_max = min(smax, floor - passage if tall else floor)
         if kind == "box":
-            sx, sy = rng.uniform(smin, smax, size=2)
+            sx, sy = rng.uniform(smin, smax), rng.uniform(smin, max(smin, y_max))
         else:
-            sx = sy = rng.uniform(smin, smax)
-        cx = rng.uniform(sx / 2 + margin, n * hs - sx / 2 - margin)
-        cy = rng.uniform(sy / 2 + margin, n * hs - sy / 2 - margin)
-        # Footprint bounds relative to the centre, with a margin, must avoid the lane and the spawn square.
-        ylo, yhi = cy - sy / 2 - margin - half, cy + sy / 2 + margin - half
-        xlo, xhi = cx - sx / 2 - margin - half, cx + sx / 2 + margin - half
-        if ylo < lane and yhi > -lane:
+            sx = sy = rng.uniform(smin, max(smin, y_max))
+        r_hi = min(outer, half - margin - hs - max(sx, sy) / 2)
+        if r_hi < inner:
             continue
-        if xlo < clear and xhi > -clear and ylo < clear and yhi > -clear:
-            continue
-        if kind == "box":
-            fx = np.abs(x - cx) <= sx / 2
-            fy = np.abs(x - cy) <= sy / 2
-            mask = fx[:, None] & fy[None, :]
+        if directional:
+            sign = 1.0 if slot == 0 else -1.0 if slot == 1 else (1.0 if rng.random() < 0.5 else -1.0)
+            ox = sign * rng.uniform(inner, r_hi)
+            if on_line:  # the footprint covers the centre line's samples
+                oy = rng.uniform(-1.0, 1.0) * max(0.0, sy / 2 - hs)
+            elif tile_type == "walls":  # inside the corridor; a tall one leaves the passage on a random side
+                lo, hi = (b_lo - n / 2) * hs + sy / 2, (b_hi - n / 2) * hs - sy / 2
+                if tall:
+                    lo, hi = (lo + passage, hi) if rng.random() < 0.5 else (lo, hi - passage)
+                oy = rng.uniform(lo, max(lo, hi))
+            else:
+                lane = p("lane_width") / 2.0
+                oy = rng.uniform(-lane, lane)
         else:
-            mask = (x[:, None] - cx) ** 2 + (x[None, :] - cy) ** 2 <= (sx / 2) ** 2
-        if not mask.any():
+            rad, ang = rng.uniform(inner, r_hi), rng.uniform(-math.pi, math.pi)
+            ox, oy = rad * math.cos(ang), rad * math.sin(ang)
+        # The footprint's bounding box, widened by the margin, stays off the spawn square.
+        if abs(ox) < clear + margin + sx / 2 and abs(oy) < clear + margin + sy / 2:
             continue
-        top = _q(float(ground[mask].max()) + rng.uniform(hmin, hmax), vs)
-        h[mask] = np.maximum(h[mask], top)
-        out.append(dict(kind=kind, x=float(cx), y=float(cy), size_x=float(sx), size_y=float(sy), top=top))
-    return out
+        new = dict(kind=kind, tall=tall, x=float(half + ox), y=float(half + oy), size_x=float(sx), size_y=float(sy))
+        if any(footprint_clear_distance(new, o) < min_gap for o in out):
+            continue
+        fp = _footprint(x, kind, new["x"], new["y"], sx, sy)
+        if not fp.any() or (fp & keep_out).any():
+            continue
+        if tile_type == "walls":
+            cols = np.flatnonzero(fp.any(axis=0))
+            if cols[0] < b_lo or cols[-1] > b_hi:
+                continue
+            if tall and max(cols[0] - b_lo, b_hi - cols[-1]) * hs < passage - 1e-9:
+                continue
+        if tall:
+            base = float(ground[fp].max())
+            top = _q(base + rng.uniform(p("tall_height_min"), p("tall_height_max")), vs)
+            h[fp] = top
+            height = top - base
+        else:
+            height = _q(rng.uniform(p("low_height_min"), p("low_height_max")), vs)
+            slab = np.where(fp, ground + height, ground)
+            if edge_rise(slab, ground, fp) > p("low_edge_step") + 1e-9:  # its edge lies on a riser top
+                continue
+            h[fp] = slab[fp]
+            top = float(h[fp].max())
+        mask |= fp
+        new.update(top=float(top), height=float(height))
+        out.append(new)
+        slot_tries = 0
+    return out, mask
 
 
 TILE_FUNCTIONS: dict[str, Callable] = {

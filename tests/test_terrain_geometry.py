@@ -1,5 +1,5 @@
 """Terrain geometry measured from the heightfield against the parameter table; mesh/heightfield agreement;
-determinism; obstacles and spawn areas; bad input."""
+determinism; obstacles (more in test_terrain_obstacles.py) and spawn areas; bad input."""
 
 import numpy as np
 import pytest
@@ -221,6 +221,7 @@ def test_same_seed_identical_different_seed_differs(flat_cfg):
     cfg = TerrainCfg(num_rows=2, num_cols=6, tile_size=TILE, border_size=0.5, seed=11)
     a, b = generate_terrain(cfg), generate_terrain(cfg)
     np.testing.assert_array_equal(a.heights, b.heights)
+    np.testing.assert_array_equal(a.obstacle_mask, b.obstacle_mask)
     assert a.tile_params == b.tile_params
     c = generate_terrain(TerrainCfg(num_rows=2, num_cols=6, tile_size=TILE, border_size=0.5, seed=12))
     (col,) = _cols(a, "rough")
@@ -228,39 +229,46 @@ def test_same_seed_identical_different_seed_differs(flat_cfg):
         assert not np.array_equal(a.tile_heights(r, col), c.tile_heights(r, col))
 
 
-def test_obstacles_count_clearance_and_height():
+def test_obstacles_in_the_path_spawn_clear_and_height():
+    """Obstacles lie where the robot walks (ring around the spawn point; gaps / walls: the band along x), never on
+    the spawn square; tall ones 0.5-1.0 m above their ground (details: test_terrain_obstacles.py)."""
     cfg = TerrainCfg(num_rows=3, num_cols=6, tile_size=TILE, border_size=0.5, seed=5)
     t = generate_terrain(cfg)
     ref = generate_terrain(TerrainCfg(num_rows=3, num_cols=6, tile_size=TILE, border_size=0.5, seed=5,
                                       obstacle_types=()))
     n = t.tile_cells
-    lane = int(round(PARAM_TABLE["spawn"]["lane_width"].easy / 2 / HS))
     clear = int(round(PARAM_TABLE["spawn"]["clear_size"].easy / 2 / HS))
+    inner = PARAM_TABLE["obstacles"]["inner_radius"].easy
     for r, d in enumerate(LEVELS):
         for c in range(6):
             obs = t.tile_params[r][c]["obstacles"]
-            assert len(obs) == round(PARAM_TABLE["obstacles"]["count"].at(d))
+            assert len(obs) <= round(PARAM_TABLE["obstacles"]["count"].at(d))
             diff = t.tile_heights(r, c) - ref.tile_heights(r, c)
+            np.testing.assert_array_equal(diff != 0, t.tile_obstacle_mask(r, c))
+            if d == 0:
+                assert not obs
+            if d == 1:
+                assert obs, t.tile_type_names[c]
             if not obs:
                 assert np.all(diff == 0)
                 continue
-            raised = diff > 0
-            assert raised.any()
-            # Lane along x through the centre and the spawn square stay untouched.
-            assert not raised[:, n // 2 - lane:n // 2 + lane + 1].any()
-            assert not raised[n // 2 - clear:n // 2 + clear + 1, n // 2 - clear:n // 2 + clear + 1].any()
-            x = np.arange(n) * HS
+            # The spawn square stays untouched; centres at least inner_radius out (along x on gaps / walls).
+            assert not diff[n // 2 - clear:n // 2 + clear + 1, n // 2 - clear:n // 2 + clear + 1].any()
             for o in obs:
-                assert 0.2 - 1e-9 <= min(o["size_x"], o["size_y"]) and max(o["size_x"], o["size_y"]) <= 0.6 + 1e-9
-                if o["kind"] == "box":
-                    fp = (np.abs(x - o["x"]) <= o["size_x"] / 2)[:, None] & (np.abs(x - o["y"]) <= o["size_y"] / 2)
+                dx, dy = o["x"] - TILE / 2, o["y"] - TILE / 2
+                if t.tile_type_names[c] in ("gaps", "walls"):
+                    assert abs(dx) >= inner - 1e-9
                 else:
-                    assert o["size_x"] == o["size_y"]
-                    fp = (x[:, None] - o["x"]) ** 2 + (x[None, :] - o["y"]) ** 2 <= (o["size_x"] / 2) ** 2
-                # Top: 0.5-1.0 m above the highest ground of the footprint, flat over it (or a taller neighbour).
-                ground = float(ref.tile_heights(r, c)[fp].max())
-                assert 0.5 - VS <= o["top"] - ground <= 1.0 + VS
-                assert np.all(t.tile_heights(r, c)[fp] >= o["top"] - 1e-6)
+                    assert np.hypot(dx, dy) >= inner - 1e-9
+                if o["tall"]:
+                    x = np.arange(n) * HS
+                    if o["kind"] == "box":
+                        fp = (np.abs(x - o["x"]) <= o["size_x"] / 2)[:, None] & (np.abs(x - o["y"]) <= o["size_y"] / 2)
+                    else:
+                        fp = (x[:, None] - o["x"]) ** 2 + (x[None, :] - o["y"]) ** 2 <= (o["size_x"] / 2) ** 2
+                    ground = float(ref.tile_heights(r, c)[fp].max())
+                    assert 0.5 - VS <= o["top"] - ground <= 1.0 + VS
+                    assert np.allclose(t.tile_heights(r, c)[fp], o["top"], atol=1e-6)
 
 
 def test_bad_input_names_the_field():
