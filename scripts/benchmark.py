@@ -266,6 +266,7 @@ def main(argv=None) -> int:
     phys_dt = time_physics_only(env, args.steps, args.device)
     n = env.num_envs
     result.update(
+        argv=["scripts/benchmark.py", *(sys.argv[1:] if argv is None else list(argv))],  # the exact command line
         device=device_name(args.device),
         num_envs=n,
         steps=args.steps,

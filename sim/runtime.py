@@ -81,12 +81,42 @@ def device_name(device: str) -> str:
     return f"CPU: {platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
 
 
+def source_commit() -> str:
+    """The commit the code runs at: ``git rev-parse --short HEAD`` (with ``+dirty`` for a modified tree), else the
+    ``KIVI_COMMIT`` environment variable (a copy of the tree without ``.git``, e.g. on an offline GPU host), else
+    ``"unknown"``."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return os.environ.get("KIVI_COMMIT", "unknown")
+
+
+def provenance() -> dict:
+    """What every results JSON records beside its numbers: ``argv`` (the exact command line, a list), ``commit``
+    (:func:`source_commit`) and ``date`` (UTC, ISO 8601)."""
+    import datetime
+    import sys
+
+    return {"argv": list(sys.argv), "commit": source_commit(),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
 def emit_json(result: dict, out=None) -> None:
-    """Print ``result`` as one JSON line (a benchmark's last stdout line) and write it to ``out`` (a path) too."""
+    """Print ``result`` with :func:`provenance` (keys the result sets itself win) as one JSON line (a benchmark's
+    last stdout line) and write it to ``out`` (a path) too."""
     import json
     from pathlib import Path
 
-    line = json.dumps(result)
+    line = json.dumps({**provenance(), **result})
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -22,6 +22,8 @@ def test_benchmark_json_keys(tmp_path, capsys):
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
     assert result == json.loads(out.read_text())
+    assert result["argv"][:3] == ["scripts/benchmark.py", "--device", "cpu"] and result["argv"][-1] == str(out)
+    assert result["commit"] and result["date"].startswith("20")
     for key in ("device", "num_envs", "env_steps_per_s", "physics_steps_per_s", "physics_only_env_steps_per_s",
                 "peak_memory_mb", "terrain", "terrain_generation_s", "terrain_triangles", "depth_rays_per_s",
                 "scan_rays_per_s", "depth_resolution", "rollout_env_steps_per_s", "train_env_steps_per_s",
