@@ -1,4 +1,4 @@
-"""Build Warp's CUDA kernels ahead of time, on a machine without a GPU, for the GPU session.
+"""Build Warp's CUDA kernels ahead of time, on a machine without a GPU, for a GPU host (docs/OFFLINE_GPU_HOST.md).
 
     python benchmarks/warp_cuda_cache.py [--arch 90] [--out .gpu/warp_cuda_cache.tgz]
         [--collision mujoco,newton,newton-noreduce]
@@ -8,13 +8,13 @@ A fresh GPU machine spends 3-4 minutes of its device time compiling the env's Wa
 our ray-casters). This script steps a small CPU env (generated terrain, sensors on) so that every module the env
 uses is loaded, then compiles each of them with NVRTC for ``sm_<arch>`` (``wp.compile_aot_module``; 90 = H100 and
 H200) at the module's default block size, and packs the results in the layout of Warp's kernel cache
-(``wp_<module>_<hash>/wp_<module>_<hash>.sm<arch>.cubin`` + ``.meta``), the archive
-``benchmarks/gpu_train_session.sh`` restores before anything compiles. Modules that a CUDA run builds
+(``wp_<module>_<hash>/wp_<module>_<hash>.sm<arch>.cubin`` + ``.meta``): extracted into the GPU host's kernel
+cache (``WARP_CACHE_PATH``, or ``wp.config.kernel_cache_dir``) before anything compiles. Modules that a CUDA run builds
 differently (another block size, CUDA-only code paths) are simply compiled there as before; Warp's load lines on
 the GPU ("(cached)" / "(compiled)") show the hit rate. ``--collision``: one env per ``SimCfg.collision`` value (and
 ``newton-noreduce``: Newton's pipeline without contact reduction), so every pipeline's modules are built;
-``--merge-with``: also pack the files of an earlier archive (e.g. the one a GPU call returned, which holds the
-CUDA-only modules) that this build does not replace. One JSON line (modules,
+``--merge-with``: also pack the files of an earlier archive (e.g. one packed from a GPU host's own cache, which
+holds the CUDA-only modules) that this build does not replace. One JSON line (modules,
 failures, seconds) to stdout.
 """
 

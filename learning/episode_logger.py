@@ -7,7 +7,7 @@ transfer per iteration, at :meth:`log`; the logged statistics are the same.
 
 It also checks, at :meth:`log`, the env's log entries that have a known range (:func:`check_log_ranges`): a value no
 env can produce (a count of worlds above the number of envs) means that memory was written by something else, as a
-captured CUDA graph writing at a stale address did in session 35, and the run stops instead of training on.
+captured CUDA graph writing at a stale (freed and reused) address does, and the run stops instead of training on.
 """
 
 from __future__ import annotations
@@ -35,9 +35,8 @@ def check_log_ranges(ep_extras: list[dict], ranges: dict[str, tuple[float, float
         if not lo <= value <= hi:
             raise LoggedValueOutOfRange(
                 f"the env logged {key} = {value:.6g} at rollout step {step}, outside [{lo:g}, {hi:g}] where every "
-                "value it can produce lies: that tensor's memory was written by something else (a captured CUDA "
-                "graph writing at a stale address did it in session 35, README Known issues); stopping rather than "
-                "training on")
+                "value it can produce lies: that tensor's memory was written by something else (e.g. a captured "
+                "CUDA graph writing at a stale, freed address); stopping rather than training on")
 
 
 class DeferredEpisodeLogger(Logger):

@@ -3,7 +3,7 @@
 rsl-rl's ``PPO.update`` is bound by Python dispatch at 4096 envs, not by arithmetic: every mini-batch is about 345
 ATen ops (the actor's and critic's forward, the clipped losses, backward, two gradient clips, Adam), each launched
 from Python, and five host synchronisations (the adaptive learning-rate test reads the KL twice, three ``.item()``
-loss reads); 5 epochs x 4 mini-batches took 0.18 s on an H100 beside a 0.36 s rollout (session 12).
+loss reads); 5 epochs x 4 mini-batches took 0.18 s on an H100 beside a 0.36 s rollout (2026-12-15).
 
 :class:`GraphedPPOUpdate` computes the same update as rsl-rl 5.5's ``PPO.update`` for a feed-forward actor and
 critic (no RND, no symmetry, one process, float32) on static buffers: per update the rollout storage is copied into
@@ -119,8 +119,8 @@ class GraphedPPOUpdate:
         """The optimizer's state as an eager rsl-rl Adam saves it (float ``lr``, not capturable, CPU step counters),
         so any trainer loads the checkpoint; the live optimizer is left as it is. ``Optimizer.state_dict()`` returns
         the live per-parameter state dicts: setting their ``step`` would rebind the live Adam's step counters while
-        the captured graph went on adding 1 per replay at the old, freed addresses (session 35, README Known
-        issues). So they are copied first."""
+        the captured graph went on adding 1 per replay at the old, freed addresses (an H100 run of 2026-12-21,
+        CHANGELOG.md). So they are copied first."""
         state = self.optimizer.state_dict()
         state["state"] = {k: dict(v) for k, v in state["state"].items()}
         for group in state["param_groups"]:

@@ -4,7 +4,7 @@ A captured CUDA graph reads every tensor by the address it had at the capture. r
 ``EmpiricalNormalization.update`` updates ``_mean`` and ``_var`` in place but rebinds ``_std`` to a new tensor
 (``self._std = torch.sqrt(self._var)``). A graph that holds the model's forward pass (``--act-cuda-graph``'s policy
 step, ``--ppo-cuda-graph``'s mini-batch step) then keeps reading the memory of the first ``_std``, which the caching
-allocator hands out again once it is freed: the graph normalises with garbage. On an H100 in session 15, a
+allocator hands out again once it is freed: the graph normalises with garbage. On an H100 on 2026-12-15, a
 training run resumed with ``--act-cuda-graph`` had its learning rate pinned at the 1e-5 floor and its value loss at
 1e7 within 200 iterations, and rsl-rl's own update no longer matched the graphed twin (value loss 3033 vs 52).
 :class:`InPlaceEmpiricalNormalization` runs rsl-rl's update unchanged and then writes the new ``_std`` into the

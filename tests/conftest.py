@@ -16,7 +16,7 @@ if str(ROOT) not in sys.path:
 try:
     import warp as wp  # noqa: E402
 except ModuleNotFoundError:
-    # A GPU machine given only torch + rsl-rl (benchmarks/gpu_cuda_tests.sh ONLY_IMPORTABLE=1) runs the tests that
+    # A GPU machine given only torch + rsl-rl (benchmarks/run_cuda_tests.sh ONLY_IMPORTABLE=1) runs the tests that
     # need no Warp; every other test module fails at its own `import warp` / `import sim...`, naming it.
     wp = None
 if wp is not None:

@@ -27,7 +27,7 @@ def _standing(collision: str, interval: int = 1, reduction: bool = True, feet: s
     assert sorted(set(gaps.round(6).tolist())) == pytest.approx(sorted({sim.contact_gap, sim.foot_contact_gap}))
     env.reset_all()
     zeros = torch.zeros(env.num_envs, 12)
-    for _ in range(2 * STEPS_PER_S):  # settle into the soft stance (Known issues: ~0.235 m)
+    for _ in range(2 * STEPS_PER_S):  # settle into the soft stance (README, Known limitations: ~0.235 m)
         _, _, done, _ = env.step(zeros)
         assert not done.any(), f"{collision}: a standing robot must not terminate"
     if env.collision_pipeline is not None:

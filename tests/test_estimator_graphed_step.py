@@ -112,7 +112,7 @@ def test_captured_step_trains_like_the_plain_update_on_cuda():
     initial = {k: v.clone() for k, v in plain.estimator.state_dict().items()}
     # 3 eager warm-up steps, then the capture and 2 + 6 replays. A replayed graph draws the decoder's
     # reparameterised sample at other Philox offsets than the eager steps do (and TF32 / kernel choices differ), so
-    # the parameters are compared with how far training moved them (H100, session 12: up to 5e-3 of an element).
+    # the parameters are compared with how far training moved them (H100, 2026-12-15: up to 5e-3 of an element).
     _assert_same_training(plain, graphed, rollout, updates=2, rel=2e-3, atol=float("inf"))
     for (name, a), b in zip(plain.estimator.state_dict().items(), graphed.estimator.state_dict().values()):
         moved = (a - initial[name]).float().norm()

@@ -87,7 +87,7 @@ def test_static_update_trains_like_rsl_rls_update(desired_kl, moves):
     # near zero (update direction m / sqrt(v)). After the first update's 20 steps at lr 1e-2 the twins' parameters
     # differ by 1.3e-5, after the second's by 1.2e-3 and its surrogate loss by 1.1e-3 relative (torch 2.13 on a
     # 2-core VM, 2026-12-17; earlier CI machines stayed under 1e-3: it depends on the CPU's kernels). Real faults
-    # are far larger: session 15's rebound normaliser moved the captured update's value loss from 52 to 3033.
+    # are far larger: a rebound normaliser (before 000249f) moved the captured update's value loss from 52 to 3033.
     rates = _train_twins(eager, graphed, updates=2, rel=5e-3 if moves == "up" else 1e-5)
     # The device-side schedule follows rsl-rl's: /1.5 per mini-batch down to 1e-5, x1.5 up to 1e-2.
     if moves == "down":
@@ -125,7 +125,7 @@ def test_checkpoints_move_between_eager_and_graphed_updates(tmp_path):
 
 def test_saving_a_checkpoint_leaves_the_graphed_updates_optimizer_bound(tmp_path):
     """The checkpoint's portable optimizer state (CPU step counters) is a copy: saving does not rebind the live
-    Adam's step counters, which a captured update goes on incrementing by address (session 35: on an H100 the first
+    Adam's step counters, which a captured update goes on incrementing by address (before a202fe6, on an H100, the first
     save did, and each replay then added 1 at the old, freed addresses)."""
     runner = _runner(True)
     runner.learn(num_learning_iterations=1)  # past the warm-up: the bindings are recorded
@@ -192,8 +192,8 @@ def test_ppo_cuda_graph_flag_sets_the_algorithm_option():
 def test_captured_update_trains_like_rsl_rls_update_on_cuda():
     """One update (3 eager warm-up steps, the capture, 17 replays) against rsl-rl's. Its Adam is not capturable, so
     the twins' kernels differ. The second update amplifies that: the adaptive rate climbs from 1e-5 to 3.8e-4 and
-    back as the KL crosses its thresholds, where a flipped comparison changes the rate by 1.5x (on an H100 in
-    session 34 the second update's surrogate loss differed by 6 %; on a CPU a 1e-4 relative noise in the gradients
+    back as the KL crosses its thresholds, where a flipped comparison changes the rate by 1.5x (on an H100 at
+    0a0264c the second update's surrogate loss differed by 6 %; on a CPU a 1e-4 relative noise in the gradients
     moves it by 9 % and the value loss by 0.2 %, while the first update's losses stay within 2e-7).
     ``test_captured_update_replays_the_uncaptured_update_on_cuda`` checks two updates of the same kernels."""
     eager, graphed = _runner(False, device="cuda"), _runner(True, device="cuda")
@@ -218,7 +218,7 @@ def test_captured_update_replays_the_uncaptured_update_on_cuda():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing PPO's mini-batch step needs CUDA")
 def test_captured_update_goes_on_after_a_checkpoint_save_on_cuda(tmp_path):
-    """A save between two captured updates changes nothing: the graph's Adam keeps its step counters (session 35's
+    """A save between two captured updates changes nothing: the graph's Adam keeps its step counters (before a202fe6
     saves rebound them to CPU copies; the replays then incremented freed memory and Adam read stale counts)."""
     eager, graphed = _runner(True, device="cuda"), _runner(True, device="cuda")
     eager.alg.graphed_update.capture = False

@@ -108,7 +108,7 @@ def test_graph_reads_name_a_rebound_optimizer_tensor():
     opt.step()  # in place: fine
     reads.check("the test graph")
     weight, bias = net.weight, net.bias
-    opt.state[bias]["step"] = opt.state[bias]["step"].clone()  # what session 35's checkpoint save did
+    opt.state[bias]["step"] = opt.state[bias]["step"].clone()  # what a checkpoint save did before a202fe6
     opt.param_groups[0]["lr"] = torch.tensor(2e-3)
     assert reads.moved() == ["adam.param_groups[0].lr", "adam.state[1].step"]
     with pytest.raises(RuntimeError, match=r"2 tensor\(s\) it reads were rebound.*adam\.param_groups\[0\]\.lr, "

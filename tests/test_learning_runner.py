@@ -168,8 +168,8 @@ class _RangedEnv(SyntheticVecEnv):
 
 
 def test_a_logged_value_outside_the_envs_range_stops_the_run(tmp_path):
-    """Each iteration's log checks the env's entries against the ranges it guarantees (session 35: a captured graph
-    incrementing freed memory made a count of worlds 1e8); outside, the run stops and names the entry."""
+    """Each iteration's log checks the env's entries against the ranges it guarantees (on an H100 before a202fe6, a
+    captured graph incrementing freed memory made a count of worlds 1e8); outside, the run stops and names the entry."""
     from learning.episode_logger import LoggedValueOutOfRange
 
     ok = make_runner(_RangedEnv(1e6, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0), "kivi",

@@ -135,7 +135,7 @@ def test_log_range_check_names_the_entry_and_step():
              {"Count/a": counts[2], "Count/b": torch.tensor(4, dtype=torch.long), "Level": 9.0}]
     check_log_ranges(steps, ranges)  # in range (unranged entries are not checked)
     check_log_ranges([], ranges)
-    overflow = torch.tensor(1101004800, dtype=torch.long)  # float 20.0's bits read as int64 (session 35)
+    overflow = torch.tensor(1101004800, dtype=torch.long)  # float 20.0's bits read as int64 (an H100 run's log)
     with pytest.raises(LoggedValueOutOfRange, match=r"Count/b = 1\.101e\+09 at rollout step 2, outside \[0, 4\]"):
         check_log_ranges(steps + [{"Count/b": overflow}], ranges)
     with pytest.raises(LoggedValueOutOfRange, match=r"Level = nan at rollout step 0"):

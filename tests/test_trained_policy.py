@@ -18,7 +18,7 @@ def _env_and_policy():
 
 
 def test_committed_checkpoint_matches_the_model():
-    assert CHECKPOINT.is_file(), f"{CHECKPOINT} is missing: train on the GPU (benchmarks/gpu_train_session.sh)"
+    assert CHECKPOINT.is_file(), f"{CHECKPOINT} is missing: train on a GPU (python scripts/train.py --num-envs 4096)"
     assert CHECKPOINT.stat().st_size < 10 * 2**20, "checkpoints stay < 10 MB"
     assert read_meta(CHECKPOINT)["variant"] == "kivi"
     env, policy = _env_and_policy()  # refuses a checkpoint whose shapes no longer match the model
