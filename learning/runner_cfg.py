@@ -6,14 +6,17 @@ Usage::
     runner = make_runner(env, "kivi", log_dir="logs/kivi", device="cuda:0")
     runner.learn(num_learning_iterations=10000)
     runner = make_runner(env, "kivi", log_dir=..., device=..., resume="logs/kivi/model_500.pt")
+
+Stopping early (e.g. on Ctrl-C, see ``scripts/train.py``): ``runner.request_stop()`` from a signal handler makes
+``learn`` stop at the end of the current iteration and save ``model_<it>.pt`` (atomic) in the log dir; its path is
+``runner.stop_checkpoint``.
 """
 
 from __future__ import annotations
 
 import copy
+import os
 from itertools import chain
-
-import torch
 
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
@@ -21,9 +24,11 @@ from rsl_rl.runners import OnPolicyRunner
 from learning.checkpoint import (
     ENV_STATE_KEY,
     META_KEY,
+    CheckpointMismatchError,
     build_meta,
     check_compatible,
     env_state_dict,
+    load_checkpoint,
     load_env_state,
     save_atomic,
 )
@@ -191,6 +196,22 @@ def ppo_update_overrides(args) -> dict:
     return out
 
 
+class _StopRequested(Exception):
+    """Raised at the end of an iteration after :meth:`KiViRunner.request_stop` (caught by ``KiViRunner.learn``)."""
+
+
+class _IterationEndLogger(ReducingLogger):
+    """:class:`ReducingLogger` that calls ``on_iteration_end()`` after logging each iteration (rsl-rl logs once per
+    iteration, after the update and before the periodic save)."""
+
+    on_iteration_end = None
+
+    def log(self, *args, **kwargs) -> None:
+        super().log(*args, **kwargs)
+        if self.on_iteration_end is not None:
+            self.on_iteration_end()
+
+
 class KiViRunner(OnPolicyRunner):
     """rsl-rl ``OnPolicyRunner`` with KiVi checkpoints.
 
@@ -203,28 +224,54 @@ class KiViRunner(OnPolicyRunner):
       (:mod:`learning.distributed`); rsl-rl broadcasts rank 0's parameters at the start of ``learn``, averages the
       PPO gradients (KiViPPO: also the estimator's), logs and saves on rank 0 only; the ``Curriculum/*`` env log
       entries are all-reduced means over ranks (:class:`learning.distributed.ReducingLogger`).
+    - ``request_stop()`` (e.g. from a SIGINT handler; one process): ``learn`` returns at the end of the current
+      iteration, after saving ``model_<it>.pt`` (``stop_checkpoint``; None without a log dir).
     """
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         super().__init__(env, train_cfg, log_dir, device)
         # Same logger, plus the all-reduced Curriculum/* means in a distributed run (see ReducingLogger) and the check
         # of the env's log entries that have a known range (learning/episode_logger.py).
-        self.logger = ReducingLogger(
+        self.logger = _IterationEndLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
             is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
             gpu_global_rank=self.gpu_global_rank, device=self.device,
             log_ranges=self.env.log_value_ranges() if hasattr(self.env, "log_value_ranges") else None,
         )
+        self.logger.on_iteration_end = self._check_stop
         self.saved_checkpoints: list[str] = []
         """Paths this process saved (in a distributed run only rank 0 saves)."""
+        self.stop_requested = False
+        """Set by :meth:`request_stop`; ``learn`` then ends after the current iteration."""
+        self.stop_checkpoint: str | None = None
+        """The checkpoint saved when ``learn`` stopped early (None if it did not, or without a log dir)."""
         self.variant: str = self.cfg["actor"]["variant"]
         obs = self.env.get_observations()
         used = dict.fromkeys(chain.from_iterable(self.cfg["obs_groups"].values()))
         self.obs_shapes = {g: tuple(obs[g].shape[1:]) for g in used}
 
+    def request_stop(self) -> None:
+        """End ``learn`` after the current iteration (safe to call from a signal handler: it only sets a flag)."""
+        self.stop_requested = True
+
+    def _check_stop(self) -> None:
+        if self.stop_requested:
+            raise _StopRequested
+
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        """rsl-rl's ``learn``; after :meth:`request_stop` it returns at the end of the current iteration, having saved
+        ``model_<it>.pt`` (``self.stop_checkpoint``) like rsl-rl's final save."""
         self.current_learning_iteration = self.alg.completed_iterations
-        super().learn(num_learning_iterations, init_at_random_ep_len)
+        if self.stop_requested:
+            return
+        try:
+            super().learn(num_learning_iterations, init_at_random_ep_len)
+        except _StopRequested:
+            if self.logger.writer is not None:
+                path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
+                self.save(path)
+                self.stop_checkpoint = path
+                self.logger.stop_logging_writer()
 
     def checkpoint_dict(self, infos: dict | None = None) -> dict:
         saved = self.alg.save()
@@ -267,10 +314,27 @@ class KiViRunner(OnPolicyRunner):
         strict: bool = True,
         map_location: str | None = None,
         load_env_state_dict: bool = True,
+        trust: bool | None = None,
     ) -> dict:
-        loaded = torch.load(path, weights_only=False, map_location=map_location or self.device)
+        """Load a checkpoint (:func:`learning.checkpoint.load_checkpoint`: weights only unless ``trust``).
+
+        Raises:
+            CheckpointLoadError / UnsafeCheckpointError: the file cannot be read (safely).
+            CheckpointMismatchError: another variant, other obs shapes, or weights / state that do not fit.
+        """
+        loaded = load_checkpoint(path, map_location or self.device, trust=trust)
         check_compatible(loaded, self.variant, self.obs_shapes, path)
-        if self.alg.load(loaded, load_cfg, strict):
+        try:
+            restored = self.alg.load(loaded, load_cfg, strict)
+        except KeyError as e:
+            raise CheckpointMismatchError(f"checkpoint {path} lacks {e} (not a complete training checkpoint)") from e
+        except (RuntimeError, ValueError) as e:  # load_state_dict (shapes, keys), optimizer groups
+            if isinstance(e, RuntimeError) and "state_dict" not in str(e):
+                raise
+            detail = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:300] or type(e).__name__
+            raise CheckpointMismatchError(
+                f"checkpoint {path} does not fit the {self.variant} model built for this env: {detail}") from e
+        if restored:
             self.current_learning_iteration = loaded["iter"]
         if load_env_state_dict:
             load_env_state(self.env, loaded.get(ENV_STATE_KEY))
@@ -284,14 +348,16 @@ def make_runner(
     device: str = "cpu",
     train_cfg: dict | None = None,
     resume: str | None = None,
+    trust_checkpoint: bool | None = None,
     **cfg_kwargs,
 ) -> KiViRunner:
     """Build a :class:`KiViRunner` for ``variant`` (config from :func:`make_train_cfg` with ``cfg_kwargs`` unless
-    ``train_cfg`` is given); ``resume``: checkpoint path to load (refused if incompatible)."""
+    ``train_cfg`` is given); ``resume``: checkpoint path to load (refused if incompatible; ``trust_checkpoint``:
+    load it with full pickle, see :func:`learning.checkpoint.load_checkpoint`)."""
     cfg = copy.deepcopy(train_cfg) if train_cfg is not None else make_train_cfg(variant, **cfg_kwargs)
     if cfg["actor"].get("variant") != variant:
         raise ValueError(f"train_cfg actor variant '{cfg['actor'].get('variant')}' != requested '{variant}'")
     runner = KiViRunner(env, cfg, log_dir=log_dir, device=device)
     if resume is not None:
-        runner.load(resume)
+        runner.load(resume, trust=trust_checkpoint)
     return runner

@@ -8,6 +8,10 @@
 (searched for ``model_<iter>.pt``). Requested variants without a checkpoint are reported as "not trained".
 Outputs go to ``--out`` (default ``logs/eval/<command>``): power -> power.png, power_summary.csv, power.json;
 scenarios -> scenarios.md (successes/trials table + criteria) and scenarios.json.
+
+Checkpoints are read with ``torch.load(weights_only=True)`` (``--trust-checkpoint``: full pickle, runs code in the
+files). Bad input (a missing, unreadable or foreign checkpoint, an unknown variant or scenario, a value out of range,
+an ``--out`` that cannot be created) is one line on stderr and exit 2, before any env is built (docs/ERRORS.md).
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ import sim  # noqa: E402,F401  (thread policy before torch)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
+
+    p = OneLineArgumentParser(prog="evaluate.py", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, envs: int, seconds: float, vx: float):
@@ -39,6 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         sp.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
         sp.add_argument("--seed", type=int, default=0)
         sp.add_argument("--out", type=Path, default=None, help="output directory (default logs/eval/<command>)")
+        sp.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
 
     pw = sub.add_parser("power", help="joint power under corrupted vision on rough terrain")
     common(pw, envs=16, seconds=10.0, vx=0.8)
@@ -60,30 +67,48 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from sim.runtime import quiet_warp, resolve_device
     from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
+    from learning.checkpoint import trusted_checkpoints
+    from learning.safe_load import device_problem, output_dir_problem
 
     quiet_warp()
     try:
         args.device = resolve_device(args.device)
     except ValueError as err:
         return _fail(str(err))
+    problem = device_problem(args.device)
+    if problem:
+        return _fail(problem)
     if args.num_envs <= 0:
         return _fail(f"--num-envs must be > 0, got {args.num_envs}")
-    if not args.seconds > 0:
-        return _fail(f"--seconds must be > 0, got {args.seconds}")
-    try:
-        variants = parse_variants(args.variants)
-        ckpts = resolve_checkpoints(args.checkpoint, variants)
-    except EvalInputError as exc:
-        return _fail(str(exc))
+    if not args.seconds > 0 or args.seconds == float("inf"):
+        return _fail(f"--seconds must be > 0 (and finite), got {args.seconds}")
+    if not abs(args.vx) < float("inf"):
+        return _fail(f"--vx must be a finite number (m/s), got {args.vx}")
+    if args.seed < 0:
+        return _fail(f"--seed must be >= 0, got {args.seed}")
+    if args.command == "power" and not 0 <= args.warmup < float("inf"):
+        return _fail(f"--warmup must be >= 0 s (at most half the run counts), got {args.warmup}")
+    if args.command == "scenarios" and not 0 < args.platform_height < float("inf"):
+        return _fail(f"--platform-height must be > 0 (m), got {args.platform_height}")
     out = args.out if args.out is not None else ROOT / "logs" / "eval" / args.command
-    for v, p in ckpts.items():
-        print(f"[evaluate] {v:10s} {p if p is not None else 'not trained (no checkpoint)'}")
-    try:
-        if args.command == "power":
-            return _power(args, variants, ckpts, out)
-        return _scenarios(args, variants, ckpts, out)
-    except EvalInputError as exc:
-        return _fail(str(exc))
+    # every checkpoint load below (also inside the power / scenario runs) follows --trust-checkpoint
+    with trusted_checkpoints(args.trust_checkpoint):
+        try:
+            variants = parse_variants(args.variants)
+            ckpts = resolve_checkpoints(args.checkpoint, variants)
+        except EvalInputError as exc:
+            return _fail(str(exc))
+        problem = output_dir_problem(out, "--out")
+        if problem:
+            return _fail(problem)
+        for v, p in ckpts.items():
+            print(f"[evaluate] {v:10s} {p if p is not None else 'not trained (no checkpoint)'}")
+        try:
+            if args.command == "power":
+                return _power(args, variants, ckpts, out)
+            return _scenarios(args, variants, ckpts, out)
+        except EvalInputError as exc:
+            return _fail(str(exc))
 
 
 def _power(args, variants, ckpts, out: Path) -> int:
@@ -147,4 +172,8 @@ def _scenarios(args, variants, ckpts, out: Path) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:
+        print("evaluate.py: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None

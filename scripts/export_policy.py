@@ -8,8 +8,11 @@ Usage::
     python scripts/export_policy.py --checkpoint ckpt.pt --torchscript deploy/policy.pt --format torchscript
 
 The checkpoint is loaded without the physics env (the actor is rebuilt from ``checkpoint["kivi"]``). After the
-export both files are run for 5 closed-loop steps against torch (``--no-verify`` skips it). A checkpoint without
-KiVi metadata or of an unknown variant exits with status 1. See docs/DEPLOYMENT.md.
+export both files are run for 5 closed-loop steps against torch (``--no-verify`` skips it). The checkpoint is read
+with ``torch.load(weights_only=True)`` (``--trust-checkpoint``: full pickle, runs code in the file). A checkpoint
+that is missing, unreadable, refused by the safe loader, without KiVi metadata or of an unknown variant exits with
+status 1, bad arguments and outputs that cannot be written with status 2, each with one line on stderr
+(docs/ERRORS.md). See docs/DEPLOYMENT.md.
 """
 
 from __future__ import annotations
@@ -26,8 +29,11 @@ import sim  # noqa: E402,F401  (sets OMP_WAIT_POLICY=PASSIVE before torch is imp
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
+
+    p = OneLineArgumentParser(prog="export_policy.py", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", type=Path, required=True, help="KiViRunner checkpoint (model_*.pt)")
+    p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
     p.add_argument("--out", type=Path, default=None,
                    help="ONNX path (default: policy.onnx next to the checkpoint); TorchScript and JSON go next to it "
                         "with the suffixes .pt and .json")
@@ -38,6 +44,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-verify", action="store_true", help="skip the closed-loop check against torch")
     p.add_argument("--tolerance", type=float, default=1e-4, help="max abs error accepted by the check")
     return p.parse_args(argv)
+
+
+OPSETS = (18, 25)
+"""The ``--opset`` range accepted: the dynamo exporter writes 18 natively and silently falls back to 18 for an opset
+it does not know (e.g. 30); 18-25 export and load in onnxruntime (checked with torch 2.13, onnxruntime 1.32)."""
 
 
 def resolve_paths(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path]:
@@ -61,22 +72,38 @@ def _shape(shape: tuple[int, ...]) -> str:
     return "(" + ",".join(dims) + ("," if len(dims) == 1 else "") + ")"
 
 
+def _fail(msg: str, code: int) -> int:
+    print(f"export_policy.py: error: {msg}", file=sys.stderr)
+    return code
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     onnx, ts, js = resolve_paths(args)
     import torch
 
     torch.set_num_threads(min(4, torch.get_num_threads()))
-    from learning.checkpoint import CheckpointMismatchError
+    from learning.checkpoint import CheckpointError, trusted_checkpoints
     from learning.deploy import export_policy
+    from learning.safe_load import output_file_problem
 
+    if not args.tolerance >= 0:
+        return _fail(f"--tolerance must be >= 0, got {args.tolerance}", 2)
+    if not OPSETS[0] <= args.opset <= OPSETS[1]:
+        return _fail(f"--opset must be in [{OPSETS[0]}, {OPSETS[1]}] (the dynamo ONNX exporter), got {args.opset}", 2)
+    if args.checkpoint.is_dir():
+        return _fail(f"--checkpoint {args.checkpoint} is a folder; give a checkpoint file (model_<iter>.pt)", 1)
+    for flag, path in (("--out", onnx), ("--torchscript", ts), ("--json", js)):
+        problem = output_file_problem(path, flag) if path is not None else None
+        if problem:
+            return _fail(problem, 2)
     try:
-        res = export_policy(str(args.checkpoint), onnx_path=str(onnx) if onnx else None,
-                            torchscript_path=str(ts) if ts else None, json_path=str(js),
-                            verify=not args.no_verify, opset=args.opset)
-    except (FileNotFoundError, CheckpointMismatchError) as e:
-        print(f"export_policy.py: error: {e}", file=sys.stderr)
-        return 1
+        with trusted_checkpoints(args.trust_checkpoint):
+            res = export_policy(str(args.checkpoint), onnx_path=str(onnx) if onnx else None,
+                                torchscript_path=str(ts) if ts else None, json_path=str(js),
+                                verify=not args.no_verify, opset=args.opset)
+    except (FileNotFoundError, CheckpointError) as e:
+        return _fail(str(e), 1)
     g = res.graph
     print(f"[export] variant={res.contract['variant']} iteration={res.contract['iteration']}")
     print("[export] inputs : " + ", ".join(f"{n} {_shape(g.input_shapes[n])}" for n in g.input_names))
@@ -94,4 +121,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:
+        print("export_policy.py: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None

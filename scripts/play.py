@@ -8,6 +8,10 @@
 collision primitives, 320x240); right, the robot's own depth view (newest delivered frame, colormapped; near =
 red). Written with OpenCV (mp4v). ``--usd``: Newton's ViewerUSD, time-sampled transforms of every shape.
 Robots spawn facing +x (the terrain's goal direction); the command is constant.
+
+The checkpoint is read with ``torch.load(weights_only=True)`` (``--trust-checkpoint``: full pickle, runs code in the
+file). Bad input (a missing or unreadable checkpoint, a value out of range, an output that cannot be written) is
+one line on stderr and exit 2, before the env is built (docs/ERRORS.md).
 """
 
 from __future__ import annotations
@@ -29,8 +33,11 @@ TERRAINS = ("small", "default", "flat", "high_platform", "obstacle", "tall_grass
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
+
+    p = OneLineArgumentParser(prog="play.py", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file (model_<iter>.pt)")
+    p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
     p.add_argument("--variant", default=None, help="expected variant (default: read from the checkpoint)")
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--seconds", type=float, default=5.0)
@@ -80,14 +87,20 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from sim.runtime import quiet_warp, resolve_device
     from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
+    from learning.safe_load import device_problem, output_file_problem
 
     quiet_warp()
     try:
         args.device = resolve_device(args.device)
     except ValueError as err:
         return _fail(str(err))
-    if not args.checkpoint.is_file():
+    problem = device_problem(args.device)
+    if problem:
+        return _fail(problem)
+    if not args.checkpoint.exists():
         return _fail(f"--checkpoint {args.checkpoint} does not exist")
+    if not args.checkpoint.is_file():
+        return _fail(f"--checkpoint {args.checkpoint} is a folder; give a checkpoint file (model_<iter>.pt)")
     if args.variant is not None and args.variant not in known_variants():
         return _fail(f"--variant: unknown variant '{args.variant}'; known variants: {', '.join(known_variants())}")
     if args.terrain not in TERRAINS:
@@ -104,8 +117,22 @@ def main(argv=None) -> int:
         return _fail(f"--follow must be in [0, {args.num_envs - 1}], got {args.follow}")
     if not 0 < args.fps <= 50:
         return _fail(f"--fps must be in (0, 50], got {args.fps}")
+    if args.collision_interval <= 0:
+        return _fail(f"--collision-interval must be > 0, got {args.collision_interval}")
+    for flag in ("contact_gap", "foot_contact_gap"):
+        value = getattr(args, flag)
+        if value is not None and not value >= 0:
+            return _fail(f"--{flag.replace('_', '-')} must be >= 0 (m), got {value}")
+    if args.seed < 0:
+        return _fail(f"--seed must be >= 0, got {args.seed}")
+    for flag, path in (("--video", args.video), ("--usd", args.usd)):
+        problem = output_file_problem(path, flag) if path is not None else None
+        if problem:
+            return _fail(problem)
+    if args.usd is not None and args.usd.suffix not in (".usd", ".usda", ".usdc"):
+        return _fail(f"--usd {args.usd}: the file name must end in .usd, .usda or .usdc")
     try:
-        variant = read_meta(args.checkpoint)["variant"]
+        variant = read_meta(args.checkpoint, trust=args.trust_checkpoint)["variant"]
     except EvalInputError as exc:
         return _fail(str(exc))
     if args.variant is not None and args.variant != variant:
@@ -130,7 +157,7 @@ def main(argv=None) -> int:
     except ValueError as exc:  # a config value out of range (e.g. --collision-interval 3 at decimation 4)
         return _fail(str(exc))
     try:
-        policy = load_policy(env, variant, args.checkpoint, args.device)
+        policy = load_policy(env, variant, args.checkpoint, args.device, trust=args.trust_checkpoint)
     except EvalInputError as exc:
         return _fail(str(exc))
     print(f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
@@ -221,4 +248,8 @@ def run(env, policy, args) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:
+        print("play.py: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None

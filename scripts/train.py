@@ -15,12 +15,21 @@ gradients (PPO and estimator) and starts from rank 0's parameters. Rank r seeds 
 ``seed + r``; the terrain uses ``seed`` on every rank (identical terrain). Logs and checkpoints: rank 0 only;
 ``Curriculum/*`` is the mean over ranks. ``--sync-report DIR`` makes every rank write ``DIR/rank<r>.json``
 (parameter/terrain digests, seeds, saved checkpoints) at the end, for tests.
+
+Bad input fails fast, before the env is built, with one line on stderr and a non-zero exit (docs/ERRORS.md): the
+arguments, the device, the log dir (created up front), and ``--resume`` (read with ``torch.load(weights_only=True)``,
+``--trust-checkpoint`` for full pickle; variant, depth shape, observation groups and training state checked from
+its metadata). ``--resume`` also takes a folder: its ``model_<N>.pt`` with the highest ``N``.
+
+Ctrl-C (SIGINT, one process): training stops at the end of the current iteration, saves ``model_<it>.pt``
+(atomic) and exits 130 with one line naming the file; a second Ctrl-C stops at once without saving.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -34,19 +43,24 @@ from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
+from learning.checkpoint import CheckpointError, check_resumable, latest_checkpoint, load_checkpoint  # noqa: E402
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
+from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser, device_problem  # noqa: E402
 
 VARIANTS = ("kivi", "no_kin", "no_memory", "gru", "blind")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineArgumentParser(prog="train.py", description=__doc__.splitlines()[0])
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--variant", choices=VARIANTS, default="kivi")
     p.add_argument("--max-iterations", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", type=Path, default=None, help="checkpoint to resume (optimizer, normalizers, curriculum)")
+    p.add_argument("--resume", type=Path, default=None,
+                   help="checkpoint to resume (optimizer, normalizers, curriculum, iteration count), or a folder: its "
+                        "model_<N>.pt with the highest N")
+    p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
     p.add_argument("--log-dir", type=Path, default=ROOT / "logs")
     p.add_argument("--save-interval", type=int, default=None)
     p.add_argument("--max-minutes", type=float, default=None,
@@ -109,6 +123,9 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         args.device = resolve_device(args.device)
     except ValueError as err:
         raise SystemExit(f"train.py: {err}") from None
+    problem = device_problem(args.device)
+    if problem:
+        raise SystemExit(f"train.py: {problem}")
     cpu = args.device == "cpu"
     shrunk = []
     if args.num_envs is None:
@@ -126,7 +143,11 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --num-envs must be > 0, got {args.num_envs}")
     if args.max_iterations <= 0:
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
-    if args.max_minutes is not None and args.max_minutes <= 0:
+    if args.save_interval <= 0:
+        raise SystemExit(f"train.py: --save-interval must be > 0, got {args.save_interval}")
+    if args.seed < 0:
+        raise SystemExit(f"train.py: --seed must be >= 0, got {args.seed}")
+    if args.max_minutes is not None and not args.max_minutes > 0:
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
     if args.collision_interval is not None and args.collision_interval <= 0:
         raise SystemExit(f"train.py: --collision-interval must be > 0, got {args.collision_interval}")
@@ -138,11 +159,75 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         args.estimator_train = estimator_train_overrides(args)
     except ValueError as err:
         raise SystemExit(f"train.py: {err}") from None
-    if args.resume is not None and not args.resume.is_file():
+    if args.resume is not None and not args.resume.exists():
         raise SystemExit(f"train.py: --resume checkpoint {args.resume} does not exist")
     if cpu and shrunk and verbose:
         print(f"[train] no GPU: CPU defaults {', '.join(shrunk)} (a smoke-scale run that finishes in minutes)")
     return args
+
+
+def prepare_outputs(args: argparse.Namespace, is_main: bool = True) -> None:
+    """Create the log dir (main rank) and the ``--sync-report`` folder now, so that a path that cannot be created
+    fails before the env is built."""
+    targets = [("--log-dir", args.log_dir, args.log_dir / args.variant)] if is_main else []
+    if args.sync_report is not None:
+        targets.append(("--sync-report", args.sync_report, args.sync_report))
+    for flag, given, folder in targets:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise SystemExit(f"train.py: {flag} {given}: cannot create folder {folder}: {e.strerror or e}") from None
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise SystemExit(f"train.py: {flag} {given}: folder {folder} is not writable")
+
+
+def check_resume(args: argparse.Namespace) -> None:
+    """Read ``--resume`` (a folder: its newest ``model_<N>.pt``) and check what fits without the env: the variant,
+    the depth shape of ``make_env``'s sensors, that every observation group the config reads was saved, the
+    training state. The obs shapes are checked again against the env when the runner loads it.
+
+    Raises:
+        SystemExit: one line naming the file and the problem.
+    """
+    if args.resume is None:
+        return
+    if args.resume.is_dir():
+        latest = latest_checkpoint(args.resume)
+        if latest is None:
+            raise SystemExit(f"train.py: --resume {args.resume}: no model_<N>.pt checkpoint in this folder")
+        args.resume = latest
+    from sim.newton_env.sensors import SensorsCfg
+    from learning.runner_cfg import make_train_cfg
+
+    try:
+        ckpt = load_checkpoint(args.resume, "cpu", trust=args.trust_checkpoint)
+        known = {} if args.variant == "blind" else {"depth": SensorsCfg().depth_shape}
+        check_resumable(ckpt, args.variant, make_train_cfg(args.variant)["obs_groups"], known, str(args.resume))
+    except CheckpointError as e:
+        raise SystemExit(f"train.py: --resume: {e}") from None
+
+
+class StopOnSigint:
+    """While active (one process): the first SIGINT asks the runner to stop after the current iteration (it saves
+    a checkpoint), a second one raises KeyboardInterrupt at once."""
+
+    def __init__(self, runner, tag: str) -> None:
+        self.runner, self.tag, self.previous = runner, tag, None
+
+    def _handler(self, signum, frame) -> None:
+        if self.runner.stop_requested:
+            raise KeyboardInterrupt
+        self.runner.request_stop()
+        # os.write, not print: the handler may run while the main thread is inside a print to stdout
+        os.write(2, f"{self.tag} Ctrl-C: stopping after this iteration and saving a checkpoint "
+                    f"(Ctrl-C again: stop now, unsaved)\n".encode())
+
+    def __enter__(self):
+        self.previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        signal.signal(signal.SIGINT, self.previous)
 
 
 def make_env(args, sim_seed: int | None = None):
@@ -235,7 +320,7 @@ def learn(runner, args: argparse.Namespace, tag: str) -> None:
     from learning import distributed
 
     budget, t0, done, chunk_s = args.max_minutes * 60.0, time.perf_counter(), 0, 0.0
-    while done < args.max_iterations:
+    while done < args.max_iterations and not runner.stop_requested:
         elapsed = distributed.broadcast_float(time.perf_counter() - t0)
         if done > 0 and elapsed + chunk_s > budget:
             print(f"{tag} time budget: {elapsed / 60:.1f} of {args.max_minutes} min used, one more chunk of "
@@ -252,6 +337,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     info = resolve_distributed(args)
     args = resolve_defaults(args, verbose=info.is_main)
+    check_resume(args)
+    prepare_outputs(args, info.is_main)
     quiet_warp()
     tag = f"[train rank {info.rank}/{info.world_size}]" if info.is_distributed else "[train]"
     sim_seed = args.seed + info.rank  # per-rank torch / sim seed; the terrain keeps args.seed
@@ -265,6 +352,7 @@ def main(argv=None) -> int:
             wp.set_device(args.device)  # Warp allocations outside the env's ScopedDevice go to this rank's GPU too
         print(f"{tag} process group: backend={distributed.backend_for(args.device)}, device={args.device}, "
               f"seed={sim_seed} (terrain seed {args.seed})")
+    runner, training = None, False
     try:
         t0 = time.perf_counter()
         env = make_env(args, sim_seed=sim_seed)
@@ -280,10 +368,14 @@ def main(argv=None) -> int:
               f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "
               f"logs and checkpoints in {log_dir}"
               + (" (rank 0 writes them)" if info.is_distributed else ""))
-        runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
-                             save_interval=args.save_interval, estimator_train=args.estimator_train,
-                             algorithm_overrides=ppo_update_overrides(args),
-                             resume=str(args.resume) if args.resume is not None else None)
+        try:
+            runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
+                                 save_interval=args.save_interval, estimator_train=args.estimator_train,
+                                 algorithm_overrides=ppo_update_overrides(args),
+                                 resume=str(args.resume) if args.resume is not None else None,
+                                 trust_checkpoint=args.trust_checkpoint)
+        except CheckpointError as e:
+            raise SystemExit(f"train.py: --resume: {e}") from None
         if args.resume is not None:
             print(f"{tag} resumed {args.resume} at iteration {runner.current_learning_iteration}")
             curriculum = getattr(env, "curriculum", None)
@@ -291,7 +383,19 @@ def main(argv=None) -> int:
                 # The checkpoint holds rank 0's curriculum (levels + generator); keep this rank's random stream its own.
                 curriculum.generator.manual_seed(sim_seed * 1_000_003 + runner.current_learning_iteration)
         initial = model_digests(runner) if args.sync_report is not None else {}
-        learn(runner, args, tag)
+        training = True
+        if info.is_distributed:  # every rank must stop at the same iteration: Ctrl-C keeps its default here
+            learn(runner, args, tag)
+        else:
+            with StopOnSigint(runner, tag):
+                learn(runner, args, tag)
+        if runner.stop_requested:
+            saved = runner.stop_checkpoint or (runner.saved_checkpoints[-1] if runner.saved_checkpoints else None)
+            n = runner.alg.completed_iterations
+            print(f"train.py: interrupted; {n} iteration{'s' if n != 1 else ''} completed, "
+                  + (f"saved {saved} (continue with --resume {saved})" if saved else "no checkpoint saved"),
+                  file=sys.stderr)
+            return 130
         if args.sync_report is not None:
             write_sync_report(args.sync_report, info, args, env, runner, sim_seed, initial)
         distributed.barrier()  # rank 0 has written its final checkpoint
@@ -301,10 +405,25 @@ def main(argv=None) -> int:
             print(f"{tag} done: {runner.alg.completed_iterations} iterations completed; last checkpoint {last}")
         else:
             print(f"{tag} done: {runner.alg.completed_iterations} iterations completed")
+    except KeyboardInterrupt:
+        saved = runner.saved_checkpoints[-1] if runner is not None and runner.saved_checkpoints else None
+        if not training:
+            when = "before training started"
+        elif runner.stop_requested:
+            when = "again, before the checkpoint was saved"
+        else:  # --distributed: Ctrl-C is not turned into a save there
+            when = "during training (no final checkpoint in a --distributed run)"
+        print(f"train.py: interrupted {when}; " + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
+              file=sys.stderr)
+        return 130
     finally:
         distributed.destroy_process_group()
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:  # before main's own handler (argument and --resume checks)
+        print("train.py: interrupted before training started; no checkpoint saved", file=sys.stderr)
+        raise SystemExit(130) from None

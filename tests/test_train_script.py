@@ -3,7 +3,6 @@
 import pytest
 import torch
 
-from learning import CheckpointMismatchError
 from tests.conftest import load_script
 
 train = load_script("train")
@@ -48,7 +47,8 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     assert est_keys and any(not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
                             for k in est_keys), "the background update finished before the save"
 
-    with pytest.raises(CheckpointMismatchError, match="variant 'kivi' != requested 'no_memory'"):
+    # refused from its metadata before the env is built, as one line (tests/test_bad_input.py has the other cases)
+    with pytest.raises(SystemExit, match="--resume: checkpoint variant 'kivi' != requested 'no_memory'"):
         train.main(_args(tmp_path / "bad", "--variant", "no_memory", "--max-iterations", "1", "--resume", str(last)))
 
 

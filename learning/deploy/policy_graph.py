@@ -28,7 +28,7 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from learning.checkpoint import CHECKPOINT_FORMAT, META_KEY, CheckpointMismatchError
+from learning.checkpoint import CHECKPOINT_FORMAT, META_KEY, CheckpointMismatchError, load_checkpoint
 from learning.variants import VARIANTS, get_variant
 
 ACTOR_CLASS = "learning.models:KiViActor"
@@ -145,11 +145,16 @@ def _num_actions_from_state(state: dict, path: str) -> int:
     return int(state[last].shape[0])
 
 
-def load_policy(path: str, map_location: str = "cpu") -> LoadedPolicy:
+def load_policy(path: str, map_location: str = "cpu", trust: bool | None = None) -> LoadedPolicy:
     """Rebuild the trained :class:`learning.models.KiViActor` of a KiViRunner checkpoint on the CPU, no env needed.
+
+    The file is read by :func:`learning.checkpoint.load_checkpoint` (weights only; ``trust``: full pickle, default
+    the :func:`learning.checkpoint.trusted_checkpoints` setting).
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
+        CheckpointLoadError / UnsafeCheckpointError: unreadable (empty, truncated, not a torch file, not a dict) or
+            refused by the safe loader.
         CheckpointMismatchError: not a KiVi checkpoint (no ``'kivi'`` metadata, other format, unknown variant,
             not a KiViActor, weights that do not fit the rebuilt model).
     """
@@ -160,12 +165,7 @@ def load_policy(path: str, map_location: str = "cpu") -> LoadedPolicy:
     path = str(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {path} does not exist")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is a bad checkpoint
-        raise _fail(path, f"cannot be read by torch.load ({type(e).__name__}: {e})") from e
-    if not isinstance(ckpt, dict):
-        raise _fail(path, f"is a {type(ckpt).__name__}, not a checkpoint dict")
+    ckpt = load_checkpoint(path, map_location, trust=trust)
     meta = ckpt.get(META_KEY)
     if not isinstance(meta, dict):
         raise _fail(path, f"has no '{META_KEY}' metadata (not saved by KiViRunner)")
@@ -180,12 +180,18 @@ def load_policy(path: str, map_location: str = "cpu") -> LoadedPolicy:
     if "actor_state_dict" not in ckpt:
         raise _fail(path, "has no 'actor_state_dict'")
     cfg = meta["config"]
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("obs_groups"), dict) or not isinstance(
+            meta["obs_shapes"], dict):
+        raise _fail(path, f"'{META_KEY}' metadata has no usable 'config.obs_groups' / 'obs_shapes'")
     actor_cfg = dict(cfg.get("actor", {}))
     if actor_cfg.get("class_name") != ACTOR_CLASS:
         raise _fail(path, f"actor class {actor_cfg.get('class_name')!r} != {ACTOR_CLASS!r}")
     if actor_cfg.get("variant", variant) != variant:
         raise _fail(path, f"actor variant {actor_cfg.get('variant')!r} != metadata variant {variant!r}")
-    est_cfg = get_variant(variant, actor_cfg.get("estimator_cfg") or None)
+    try:
+        est_cfg = get_variant(variant, actor_cfg.get("estimator_cfg") or None)
+    except (KeyError, TypeError, ValueError) as e:
+        raise _fail(path, f"its estimator config does not fit variant '{variant}': {e}") from e
     obs_groups = {k: list(v) for k, v in cfg["obs_groups"].items()}
     shapes = {g: tuple(int(s) for s in v) for g, v in meta["obs_shapes"].items()}
     needed = ["actor", *est_cfg.required_sets]

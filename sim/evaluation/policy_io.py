@@ -8,19 +8,20 @@
   its variant comes from its metadata (first found per variant, newest file first).
 
 Variants asked for without a checkpoint are reported as ``not trained``; nothing is invented for them.
+
+Files are read by :func:`learning.checkpoint.load_checkpoint` (``torch.load(weights_only=True)``: loading cannot run
+code); ``trust=True`` (or :func:`learning.checkpoint.trusted_checkpoints`, the scripts' ``--trust-checkpoint``)
+loads with full pickle. Every refusal is an :class:`EvalInputError` with a one-line message.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
-_ITER = re.compile(r"model_(\d+)\.pt$")
+from learning.checkpoint import CheckpointError, checkpoint_iteration, load_checkpoint
 
 
 class EvalInputError(ValueError):
@@ -45,40 +46,54 @@ def parse_variants(text: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def read_meta(path: Path) -> dict:
-    """The ``kivi`` metadata of a checkpoint file (raises EvalInputError if unreadable / not a KiVi checkpoint)."""
+def _load(path: Path, trust: bool | None) -> dict:
     try:
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types for bad files
-        raise EvalInputError(f"checkpoint {path} could not be read: {exc}") from None
-    meta = ckpt.get("kivi") if isinstance(ckpt, dict) else None
+        return load_checkpoint(path, "cpu", trust=trust)
+    except CheckpointError as exc:
+        raise EvalInputError(str(exc)) from None
+
+
+def _meta(ckpt: dict, path: Path) -> dict:
+    meta = ckpt.get("kivi")
     if not isinstance(meta, dict) or "variant" not in meta:
         raise EvalInputError(f"checkpoint {path} has no 'kivi' metadata (not saved by KiViRunner)")
+    known = known_variants()
+    if meta["variant"] not in known:
+        raise EvalInputError(f"checkpoint {path} is of an unknown variant {meta['variant']!r}; known variants: "
+                             f"{', '.join(known)}")
     return meta
 
 
+def read_meta(path: Path, trust: bool | None = None) -> dict:
+    """The ``kivi`` metadata of a checkpoint file (raises EvalInputError if unreadable, refused by the safe loader,
+    not a KiVi checkpoint or of an unknown variant)."""
+    return _meta(_load(Path(path), trust), Path(path))
+
+
 def _iteration(path: Path) -> int:
-    m = _ITER.search(path.name)
-    return int(m.group(1)) if m else -1
+    n = checkpoint_iteration(path)
+    return -1 if n is None else n
 
 
-def discover(directory: Path) -> dict[str, Path]:
-    """``{variant: newest checkpoint}`` found under ``directory`` (see module docstring)."""
+def discover(directory: Path, trust: bool | None = None) -> dict[str, Path]:
+    """``{variant: newest checkpoint}`` found under ``directory`` (see module docstring); only files named exactly
+    ``model_<iter>.pt`` count (never the ``.tmp.<pid>`` file of an interrupted save)."""
     per_folder: dict[Path, Path] = {}
     for p in directory.rglob("model_*.pt"):
-        if _ITER.search(p.name) is None:
+        if checkpoint_iteration(p) is None or not p.is_file():
             continue
         best = per_folder.get(p.parent)
         if best is None or _iteration(p) > _iteration(best):
             per_folder[p.parent] = p
     found: dict[str, Path] = {}
     for p in sorted(per_folder.values(), key=lambda q: q.stat().st_mtime, reverse=True):
-        variant = read_meta(p)["variant"]
+        variant = read_meta(p, trust)["variant"]
         found.setdefault(variant, p)
     return found
 
 
-def resolve_checkpoints(specs: list[str] | None, variants: list[str]) -> dict[str, Path | None]:
+def resolve_checkpoints(specs: list[str] | None, variants: list[str],
+                        trust: bool | None = None) -> dict[str, Path | None]:
     """Map every requested variant to a checkpoint path or None (= not trained).
 
     Raises:
@@ -96,7 +111,7 @@ def resolve_checkpoints(specs: list[str] | None, variants: list[str]) -> dict[st
                 raise EvalInputError(f"--checkpoint {spec}: unknown variant '{name}'; known variants: {', '.join(known)}")
             if not path.is_file():
                 raise EvalInputError(f"--checkpoint {spec}: checkpoint file {path} does not exist")
-            got = read_meta(path)["variant"]
+            got = read_meta(path, trust)["variant"]
             if got != name:
                 raise EvalInputError(f"--checkpoint {spec}: {path} is a checkpoint of variant '{got}', not '{name}'")
             explicit[name] = path
@@ -105,10 +120,10 @@ def resolve_checkpoints(specs: list[str] | None, variants: list[str]) -> dict[st
         if not path.exists():
             raise EvalInputError(f"--checkpoint {spec}: path {path} does not exist")
         if path.is_dir():
-            for v, p in discover(path).items():
+            for v, p in discover(path, trust).items():
                 discovered.setdefault(v, p)
         else:
-            explicit.setdefault(read_meta(path)["variant"], path)
+            explicit.setdefault(read_meta(path, trust)["variant"], path)
     out: dict[str, Path | None] = {}
     for v in variants:
         out[v] = explicit.get(v, discovered.get(v))
@@ -134,21 +149,19 @@ class LoadedPolicy:
             fn(dones)
 
 
-def load_policy(env, variant: str, path: Path, device: str | None = None) -> LoadedPolicy:
+def load_policy(env, variant: str, path: Path, device: str | None = None, trust: bool | None = None) -> LoadedPolicy:
     """Build a runner for ``variant`` on ``env`` from the checkpoint's own training config and load it.
 
     The env state (curriculum) stored in the checkpoint is NOT restored (evaluation uses its own terrain).
-    Raises EvalInputError on a variant / observation-shape mismatch.
+    Raises EvalInputError on an unreadable / unsafe file or a variant / observation-shape mismatch.
     """
-    from learning import CheckpointMismatchError, make_runner
+    from learning import make_runner
 
     path = Path(path)
     if not path.is_file():
         raise EvalInputError(f"checkpoint file {path} does not exist")
-    ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
-    meta = ckpt.get("kivi") if isinstance(ckpt, dict) else None
-    if not isinstance(meta, dict):
-        raise EvalInputError(f"checkpoint {path} has no 'kivi' metadata (not saved by KiViRunner)")
+    ckpt = _load(path, trust)
+    meta = _meta(ckpt, path)
     if meta.get("variant") != variant:
         raise EvalInputError(f"checkpoint {path} is of variant '{meta.get('variant')}', not '{variant}'")
     dev = device or str(env.device)
@@ -156,8 +169,8 @@ def load_policy(env, variant: str, path: Path, device: str | None = None) -> Loa
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the model architectures
             runner = make_runner(env, variant, log_dir=None, device=dev, train_cfg=train_cfg)
-            runner.load(str(path), map_location=dev, load_env_state_dict=False)
-    except CheckpointMismatchError as exc:
+            runner.load(str(path), map_location=dev, load_env_state_dict=False, trust=trust)
+    except (CheckpointError, KeyError, TypeError) as exc:
         raise EvalInputError(f"checkpoint {path} does not fit the evaluation env: {exc}") from None
     policy = runner.get_inference_policy(device=dev)
     return LoadedPolicy(variant=variant, path=path, policy=policy, runner=runner, iteration=int(ckpt.get("iter", -1)))
