@@ -53,16 +53,23 @@ def parse_spec(spec: str) -> tuple[str, int, float | None, float | None, float |
         interval, gap, foot_gap, speculative, legs = (fields + [""] * 5)[:5]
         if legs not in ("", "analytic", "pipeline"):
             raise ValueError
-        return (collision, int(interval or 1), *(float(v) if v else None for v in (gap, foot_gap, speculative)),
-                legs or None)
+        return (
+            collision,
+            int(interval or 1),
+            *(float(v) if v else None for v in (gap, foot_gap, speculative)),
+            legs or None,
+        )
     except ValueError:
-        raise ValueError(f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap', "
-                         "'newton:k:gap:foot_gap', 'newton:k:gap:foot_gap:speculative_max' or "
-                         "'newton:k:gap:foot_gap:speculative_max:analytic|pipeline'") from None
+        raise ValueError(
+            f"collision spec {spec!r}: expected 'mujoco', 'newton', 'newton:k', 'newton:k:gap', "
+            "'newton:k:gap:foot_gap', 'newton:k:gap:foot_gap:speculative_max' or "
+            "'newton:k:gap:foot_gap:speculative_max:analytic|pipeline'"
+        ) from None
 
 
-def foot_penetration(terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def foot_penetration(
+    terrain, feet: np.ndarray, probe: float = 0.03, max_relief: float = 0.03
+) -> tuple[np.ndarray, np.ndarray]:
     """Penetration of the feet ``(N, 4, 3)`` (world, sphere centres) into the terrain.
 
     Returns ``(depth, centre_inside)``: ``depth`` (m, > 0: into the ground) is the vertical penetration of the feet on
@@ -83,10 +90,15 @@ def penetration_summary(depth: np.ndarray, centre_inside: np.ndarray | None = No
     share of all foot samples whose centre is inside the terrain."""
     inside = depth[depth > 0.0]
     q = np.quantile(inside, (0.5, 0.9, 0.99)) * 1e3 if inside.size else np.zeros(3)
-    out = dict(samples=int(depth.size), share_below_surface=round(float(inside.size / max(depth.size, 1)), 4),
-               share_deeper_than_5mm=round(float((depth > 0.005).mean()) if depth.size else 0.0, 5),
-               p50_mm=round(float(q[0]), 2), p90_mm=round(float(q[1]), 2), p99_mm=round(float(q[2]), 2),
-               max_mm=round(float(inside.max() * 1e3) if inside.size else 0.0, 2))
+    out = dict(
+        samples=int(depth.size),
+        share_below_surface=round(float(inside.size / max(depth.size, 1)), 4),
+        share_deeper_than_5mm=round(float((depth > 0.005).mean()) if depth.size else 0.0, 5),
+        p50_mm=round(float(q[0]), 2),
+        p90_mm=round(float(q[1]), 2),
+        p99_mm=round(float(q[2]), 2),
+        max_mm=round(float(inside.max() * 1e3) if inside.size else 0.0, 2),
+    )
     if centre_inside is not None:
         out["share_centre_inside_terrain"] = round(float(centre_inside.mean()) if centre_inside.size else 0.0, 6)
     return out
@@ -104,7 +116,9 @@ class TrianglePairCounter:
         names = env.layout.body_names
         shape_body = env.model.shape_body.numpy()[: env.layout.robot_shapes]
         # Link kind of each shape of one robot: "base", "hip", "thigh", "shank" or "foot".
-        self.kind = np.array(["base" if names[b] == lite3.BASE_NAME else names[b].rsplit("_", 1)[-1] for b in shape_body])
+        self.kind = np.array(
+            ["base" if names[b] == lite3.BASE_NAME else names[b].rsplit("_", 1)[-1] for b in shape_body]
+        )
         self.robot_shapes = env.layout.robot_shapes
         self.num_envs = env.num_envs
         self.total = self.samples = 0
@@ -123,8 +137,10 @@ class TrianglePairCounter:
     def summary(self) -> dict:
         if self.buffer is None or not self.samples:
             return {}
-        return dict(triangle_pairs_per_world=round(self.total / self.samples, 1),
-                    triangle_pairs_share={k: round(v / max(self.total, 1), 3) for k, v in sorted(self.by_kind.items())})
+        return dict(
+            triangle_pairs_per_world=round(self.total / self.samples, 1),
+            triangle_pairs_share={k: round(v / max(self.total, 1), 3) for k, v in sorted(self.by_kind.items())},
+        )
 
 
 class CollisionPassTimer:
@@ -144,8 +160,9 @@ class CollisionPassTimer:
 
         if self.graph is None:
             return
-        self.samples.append(seconds_per_call(lambda: wp.capture_launch(self.graph), self.repeats,
-                                             str(self.env.wp_device)))
+        self.samples.append(
+            seconds_per_call(lambda: wp.capture_launch(self.graph), self.repeats, str(self.env.wp_device))
+        )
 
     def summary(self) -> dict:
         if not self.samples:
@@ -163,10 +180,22 @@ def run(spec: str, args) -> dict:
 
     collision, interval, gap, foot_gap, speculative, legs = parse_spec(spec)
     terrain = generate_terrain(TerrainCfg(seed=0))
-    env = make_eval_env("kivi", terrain, num_envs=args.num_envs, seconds=args.steps * 0.02 + 1.0,
-                        command=(0.8, 0.0, 0.0), device=args.device, seed=args.seed, curriculum=True,
-                        collision=collision, collision_interval=interval, contact_gap=gap,
-                        foot_contact_gap=foot_gap, speculative_gap_max=speculative, leg_collider=legs)
+    env = make_eval_env(
+        "kivi",
+        terrain,
+        num_envs=args.num_envs,
+        seconds=args.steps * 0.02 + 1.0,
+        command=(0.8, 0.0, 0.0),
+        device=args.device,
+        seed=args.seed,
+        curriculum=True,
+        collision=collision,
+        collision_interval=interval,
+        contact_gap=gap,
+        foot_contact_gap=foot_gap,
+        speculative_gap_max=speculative,
+        leg_collider=legs,
+    )
     policy = load_policy(env, "kivi", args.checkpoint, args.device)
     events: list[dict] = []
     refresh = env._refresh_derived
@@ -178,14 +207,17 @@ def run(spec: str, args) -> dict:
         after = env._qd.clone()  # the physics' result, before the check zeroes the rejected worlds
         ok = refresh(True)
         for i in (~ok).nonzero().flatten().tolist():
-            events.append(dict(
-                env=i, episode_step=int(env.episode_length_buf[i]),
-                type=env.curriculum.env_type_name(i),
-                level=int(env.curriculum.levels[i]),
-                joint_speed_before=round(float(before["qd"][i, 6:].abs().max()), 1),
-                joint_speed_after=round(float(after[i, 6:].abs().max()), 1),
-                base_speed_after=round(float(after[i, :3].norm()), 2),
-            ))
+            events.append(
+                dict(
+                    env=i,
+                    episode_step=int(env.episode_length_buf[i]),
+                    type=env.curriculum.env_type_name(i),
+                    level=int(env.curriculum.levels[i]),
+                    joint_speed_before=round(float(before["qd"][i, 6:].abs().max()), 1),
+                    joint_speed_after=round(float(after[i, 6:].abs().max()), 1),
+                    base_speed_after=round(float(after[i, :3].norm()), 2),
+                )
+            )
         return ok
 
     env._refresh_derived = recording_refresh
@@ -220,17 +252,29 @@ def run(spec: str, args) -> dict:
     wall = time.perf_counter() - t0 - timing_s
     env_steps = args.steps * env.num_envs
     return dict(
-        device=device_name(args.device), collision=collision, collision_interval=env.cfg.sim.collision_interval,
-        num_envs=env.num_envs, steps=args.steps,
-        checkpoint=str(args.checkpoint), env_steps=env_steps, diverged=len(events),
-        diverged_per_env_step=len(events) / env_steps, diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
-        terminations=terminations, mean_forward_speed=round(vx / args.steps, 3),
-        contact_gap=env.cfg.sim.contact_gap, foot_contact_gap=env.cfg.sim.foot_contact_gap,
-        speculative_gap_max=env.cfg.sim.speculative_gap_max, leg_collider=env.cfg.sim.leg_collider,
+        device=device_name(args.device),
+        collision=collision,
+        collision_interval=env.cfg.sim.collision_interval,
+        num_envs=env.num_envs,
+        steps=args.steps,
+        checkpoint=str(args.checkpoint),
+        env_steps=env_steps,
+        diverged=len(events),
+        diverged_per_env_step=len(events) / env_steps,
+        diverged_per_type=dict(collections.Counter(e["type"] for e in events)),
+        terminations=terminations,
+        mean_forward_speed=round(vx / args.steps, 3),
+        contact_gap=env.cfg.sim.contact_gap,
+        foot_contact_gap=env.cfg.sim.foot_contact_gap,
+        speculative_gap_max=env.cfg.sim.speculative_gap_max,
+        leg_collider=env.cfg.sim.leg_collider,
         contacts_per_world=round(contacts / env_steps, 2),
-        overflow_worlds_per_env_step=overflow / env_steps, **pair_counter.summary(), **collision_timer.summary(),
+        overflow_worlds_per_env_step=overflow / env_steps,
+        **pair_counter.summary(),
+        **collision_timer.summary(),
         foot_penetration=penetration_summary(np.concatenate(depths), np.concatenate(centres)),
-        env_steps_per_s=round(env_steps / wall, 1), events=events,
+        env_steps_per_s=round(env_steps / wall, 1),
+        events=events,
     )
 
 
@@ -239,10 +283,13 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", type=Path, default=ROOT / "checkpoints" / "kivi.pt")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=500)
-    p.add_argument("--collision", default="mujoco,newton",
-                   help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k, "
-                        "'newton:k:gap' also with contact_gap gap (m), 'newton:k:gap:foot_gap' also with foot_contact_gap, "
-                        "'newton:k:gap:foot_gap:s' also with speculative_gap_max s")
+    p.add_argument(
+        "--collision",
+        default="mujoco,newton",
+        help="comma-separated pipelines: SimCfg.collision values, 'newton:k' for collision_interval k, "
+        "'newton:k:gap' also with contact_gap gap (m), 'newton:k:gap:foot_gap' also with foot_contact_gap, "
+        "'newton:k:gap:foot_gap:s' also with speculative_gap_max s",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)

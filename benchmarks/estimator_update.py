@@ -36,10 +36,17 @@ from learning.estimator.trainer import EstimatorTrainer  # noqa: E402
 from learning.variants import get_variant  # noqa: E402
 from sim.runtime import device_name, emit_json  # noqa: E402  (no Warp import: this benchmark runs without Warp)
 
-DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 48, 64),
-                     height_scan_dim=187, foot_scan_dim=36)
-GROUPS = {"estimator_history": "h", "estimator_depth": "d", "estimator_explicit": "e",
-          "estimator_height_scan": "s", "estimator_foot_scan": "f", "estimator_next_obs": "p"}
+DIMS = EstimatorDims(
+    obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 48, 64), height_scan_dim=187, foot_scan_dim=36
+)
+GROUPS = {
+    "estimator_history": "h",
+    "estimator_depth": "d",
+    "estimator_explicit": "e",
+    "estimator_height_scan": "s",
+    "estimator_foot_scan": "f",
+    "estimator_next_obs": "p",
+}
 
 
 def synthetic_rollout(n: int, steps: int, depth_period: int, device: str) -> tuple[Estimator, EstimatorRollout]:
@@ -85,15 +92,27 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=5)
     p.add_argument("--mini-batches", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--compile-step", action="store_true",
-                   help="also time the update with EstimatorTrainCfg.compile_scope='step' (compiling is in the warm-up)")
-    p.add_argument("--compile-sequence", action="store_true",
-                   help="also time the update with EstimatorTrainCfg.compile_scope='sequence' (the whole segment)")
-    p.add_argument("--bf16", action="store_true",
-                   help="also time the update with EstimatorTrainCfg.precision='bfloat16' (with --compile-step: "
-                        "also compiled + bfloat16)")
-    p.add_argument("--cuda-graph", action="store_true",
-                   help="also time the update with EstimatorTrainCfg.cuda_graph (the capture is in the warm-up)")
+    p.add_argument(
+        "--compile-step",
+        action="store_true",
+        help="also time the update with EstimatorTrainCfg.compile_scope='step' (compiling is in the warm-up)",
+    )
+    p.add_argument(
+        "--compile-sequence",
+        action="store_true",
+        help="also time the update with EstimatorTrainCfg.compile_scope='sequence' (the whole segment)",
+    )
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="also time the update with EstimatorTrainCfg.precision='bfloat16' (with --compile-step: "
+        "also compiled + bfloat16)",
+    )
+    p.add_argument(
+        "--cuda-graph",
+        action="store_true",
+        help="also time the update with EstimatorTrainCfg.cuda_graph (the capture is in the warm-up)",
+    )
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     n = args.num_envs or (4096 if args.device.startswith("cuda") else 64)
@@ -104,8 +123,14 @@ def main(argv=None) -> int:
     name = device_name(args.device)
     est, ro = synthetic_rollout(n, args.steps, args.depth_period, args.device)
     cfg = EstimatorTrainCfg(num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
-    result = dict(device=name, num_envs=n, steps=args.steps, depth_period=args.depth_period, epochs=args.epochs,
-                  mini_batches=args.mini_batches)
+    result = dict(
+        device=name,
+        num_envs=n,
+        steps=args.steps,
+        depth_period=args.depth_period,
+        epochs=args.epochs,
+        mini_batches=args.mini_batches,
+    )
     result["update_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)
     with mock.patch.object(estimator_module, "encode_distinct_frames", every_frame):
         result["update_every_frame_s"] = time_update(EstimatorTrainer(est, cfg), ro, args.device, args.repeats)

@@ -20,9 +20,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import sim  # noqa: E402,F401  (thread policy before torch)
 import torch  # noqa: E402
 
+import sim  # noqa: E402,F401  (thread policy before torch)
 from sim.runtime import device_name, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
 
 CAPS = ((10, 10), (4, 6), (2, 4))  # the default first
@@ -33,10 +33,19 @@ def make_env(terrain: str, n: int, device: str, caps: tuple[int, int]):
     from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg, TerrainSceneCfg
     from terrains import TerrainCfg
 
-    scene = TerrainSceneCfg(kind="flat") if terrain == "flat" else TerrainSceneCfg(
-        kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0))
-    cfg = EnvCfg(sim=SimCfg(num_envs=n, device=device, seed=0, solver_iterations=caps[0], ls_iterations=caps[1]),
-                 terrain=scene, sensors=None, randomization=RandomizationCfg.nominal())
+    scene = (
+        TerrainSceneCfg(kind="flat")
+        if terrain == "flat"
+        else TerrainSceneCfg(
+            kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0)
+        )
+    )
+    cfg = EnvCfg(
+        sim=SimCfg(num_envs=n, device=device, seed=0, solver_iterations=caps[0], ls_iterations=caps[1]),
+        terrain=scene,
+        sensors=None,
+        randomization=RandomizationCfg.nominal(),
+    )
     return KiViEnv(cfg)
 
 
@@ -70,13 +79,21 @@ def main(argv=None) -> int:
             env = make_env(terrain, args.num_envs, device, caps)
             err = trajectory_end(env, actions.to(device)) - ref
             base = err[:, :3].norm(dim=1)
-            lines.append(dict(
-                device=device_name(device), terrain=terrain, num_envs=args.num_envs, solver_iterations=caps[0],
-                ls_iterations=caps[1], reference=list(REFERENCE), seconds=1.0,
-                base_pos_err_mean_m=round(float(base.mean()), 6), base_pos_err_max_m=round(float(base.max()), 6),
-                joint_pos_err_mean_rad=round(float(err[:, 3:].abs().mean()), 6),
-                physics_only_env_steps_per_s=round(physics_rate(env, device), 1),
-            ))
+            lines.append(
+                dict(
+                    device=device_name(device),
+                    terrain=terrain,
+                    num_envs=args.num_envs,
+                    solver_iterations=caps[0],
+                    ls_iterations=caps[1],
+                    reference=list(REFERENCE),
+                    seconds=1.0,
+                    base_pos_err_mean_m=round(float(base.mean()), 6),
+                    base_pos_err_max_m=round(float(base.max()), 6),
+                    joint_pos_err_mean_rad=round(float(err[:, 3:].abs().mean()), 6),
+                    physics_only_env_steps_per_s=round(physics_rate(env, device), 1),
+                )
+            )
             print(json.dumps(lines[-1]))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -26,18 +26,48 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import sim  # noqa: E402,F401  (thread policy before torch)
-from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 from torch.profiler import ProfilerActivity, profile, record_function  # noqa: E402
 
+import sim  # noqa: E402,F401  (thread policy before torch)
+from sim.runtime import device_name, emit_json, quiet_warp, resolve_device  # noqa: E402
+
 NOT_COMPUTE = {
-    "aten::view", "aten::slice", "aten::select", "aten::as_strided", "aten::expand", "aten::unsqueeze",
-    "aten::reshape", "aten::t", "aten::permute", "aten::squeeze", "aten::alias", "aten::detach", "aten::lift_fresh",
-    "aten::_unsafe_view", "aten::transpose", "aten::unbind", "aten::split", "aten::chunk", "aten::narrow",
-    "aten::flatten", "aten::view_as", "aten::expand_as", "aten::result_type", "aten::empty", "aten::empty_like",
-    "aten::empty_strided", "aten::resolve_conj", "aten::resolve_neg", "aten::contiguous", "aten::to",
-    "aten::_to_copy", "aten::movedim", "aten::diagonal", "aten::is_nonzero", "aten::item",
+    "aten::view",
+    "aten::slice",
+    "aten::select",
+    "aten::as_strided",
+    "aten::expand",
+    "aten::unsqueeze",
+    "aten::reshape",
+    "aten::t",
+    "aten::permute",
+    "aten::squeeze",
+    "aten::alias",
+    "aten::detach",
+    "aten::lift_fresh",
+    "aten::_unsafe_view",
+    "aten::transpose",
+    "aten::unbind",
+    "aten::split",
+    "aten::chunk",
+    "aten::narrow",
+    "aten::flatten",
+    "aten::view_as",
+    "aten::expand_as",
+    "aten::result_type",
+    "aten::empty",
+    "aten::empty_like",
+    "aten::empty_strided",
+    "aten::resolve_conj",
+    "aten::resolve_neg",
+    "aten::contiguous",
+    "aten::to",
+    "aten::_to_copy",
+    "aten::movedim",
+    "aten::diagonal",
+    "aten::is_nonzero",
+    "aten::item",
     "aten::_local_scalar_dense",
 }
 """ATen ops that launch no kernel of their own (views, metadata, allocation, dispatch wrappers)."""
@@ -62,7 +92,7 @@ def _section_of(event) -> str | None:
     p = event.cpu_parent
     while p is not None:
         if p.name.startswith(SECTION):
-            return p.name[len(SECTION):]
+            return p.name[len(SECTION) :]
         p = p.cpu_parent
     return None
 
@@ -86,8 +116,10 @@ def count_ops(prof, steps: int) -> tuple[dict[str, float], list[tuple[str, float
         if _is_top_level_compute(e):
             by_section[_section_of(e) or "other"] += 1
             by_name[e.name] += 1
-    return ({k: round(v / steps, 1) for k, v in by_section.items()},
-            [(k, round(v / steps, 1)) for k, v in by_name.most_common(10)])
+    return (
+        {k: round(v / steps, 1) for k, v in by_section.items()},
+        [(k, round(v / steps, 1)) for k, v in by_name.most_common(10)],
+    )
 
 
 def build(args):
@@ -97,8 +129,14 @@ def build(args):
     sys.path.insert(0, str(ROOT / "scripts"))
     import train as train_script
 
-    env_args = argparse.Namespace(num_envs=args.num_envs, device=args.device, terrain=args.terrain, variant="kivi",
-                                  seed=0, collision_interval=args.collision_interval)
+    env_args = argparse.Namespace(
+        num_envs=args.num_envs,
+        device=args.device,
+        terrain=args.terrain,
+        variant="kivi",
+        seed=0,
+        collision_interval=args.collision_interval,
+    )
     env = train_script.make_env(env_args)
     overrides = {"cuda_graph_act": True} if args.act_cuda_graph else {}
     return env, make_runner(env, "kivi", log_dir=None, device=args.device, algorithm_overrides=overrides)
@@ -111,8 +149,11 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--terrain", choices=["small", "flat"], default="small")
     p.add_argument("--collision-interval", type=int, default=1)
-    p.add_argument("--act-cuda-graph", action="store_true",
-                   help="the policy step through KiViPPO's cuda_graph_act (its captured function counted apart)")
+    p.add_argument(
+        "--act-cuda-graph",
+        action="store_true",
+        help="the policy step through KiViPPO's cuda_graph_act (its captured function counted apart)",
+    )
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:
@@ -153,13 +194,17 @@ def main(argv=None) -> int:
     sections, top = count_ops(prof, args.steps)
     env_parts = {k: v for k, v in sections.items() if not k.startswith("policy/") and k != "other"}
     result = {
-        "device": device_name(args.device), "num_envs": args.num_envs, "steps": args.steps,
-        "collision_interval": args.collision_interval, "terrain": args.terrain,
+        "device": device_name(args.device),
+        "num_envs": args.num_envs,
+        "steps": args.steps,
+        "collision_interval": args.collision_interval,
+        "terrain": args.terrain,
         "env_step_ops": round(sum(env_parts.values()), 1),
         "env_step_ops_by_part": env_parts,
         "policy_step_ops": round(sections.get("policy/act", 0.0) + sections.get("policy/process_env_step", 0.0), 1),
-        "policy_step_ops_by_part": {k: v for k, v in sections.items() if k.startswith("policy/")
-                                    and k != "policy/graphed"},
+        "policy_step_ops_by_part": {
+            k: v for k, v in sections.items() if k.startswith("policy/") and k != "policy/graphed"
+        },
         "act_cuda_graph": args.act_cuda_graph,
         "policy_graphed_ops": sections.get("policy/graphed", 0.0),
         "other_ops": sections.get("other", 0.0),

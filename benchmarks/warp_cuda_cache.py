@@ -34,9 +34,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import sim  # noqa: E402,F401  (thread policy before torch)
 import torch  # noqa: E402
 
+import sim  # noqa: E402,F401  (thread policy before torch)
 from sim.runtime import quiet_warp  # noqa: E402
 
 
@@ -51,10 +51,13 @@ def loaded_modules(collisions=("mujoco",)) -> list:
 
     for spec in collisions:
         collision, reduction = (spec, True) if spec != "newton-noreduce" else ("newton", False)
-        cfg = EnvCfg(sim=SimCfg(num_envs=4, device="cpu", seed=0, collision=collision, contact_reduction=reduction),
-                     sensors=SensorsCfg(),
-                     terrain=TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6,
-                                                                                     tile_size=4.0, border_size=1.0)))
+        cfg = EnvCfg(
+            sim=SimCfg(num_envs=4, device="cpu", seed=0, collision=collision, contact_reduction=reduction),
+            sensors=SensorsCfg(),
+            terrain=TerrainSceneCfg(
+                kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0)
+            ),
+        )
         env = KiViEnv(cfg)
         env.reset()
         for _ in range(6):  # past a depth render (every 5 steps) and a reset
@@ -105,8 +108,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (90: H100 / H200)")
     p.add_argument("--out", type=Path, default=ROOT / ".gpu" / "warp_cuda_cache.tgz")
-    p.add_argument("--collision", default="mujoco,newton,newton-noreduce",
-                   help="comma-separated SimCfg.collision values, newton-noreduce: newton without contact reduction")
+    p.add_argument(
+        "--collision",
+        default="mujoco,newton,newton-noreduce",
+        help="comma-separated SimCfg.collision values, newton-noreduce: newton without contact reduction",
+    )
     p.add_argument("--merge-with", type=Path, default=None, help="an earlier cache archive to include")
     args = p.parse_args(argv)
     if args.merge_with is not None and not args.merge_with.is_file():
@@ -120,9 +126,15 @@ def main(argv=None) -> int:
             unpack_into(args.merge_with, cache)
         built, failures = compile_into(modules, args.arch, cache)
         pack(cache, args.out)
-    result = dict(arch=args.arch, modules=len(modules), built=built, failures=failures,
-                  seconds=round(time.perf_counter() - t0, 1), out=str(args.out),
-                  out_mb=round(args.out.stat().st_size / 2**20, 1))
+    result = dict(
+        arch=args.arch,
+        modules=len(modules),
+        built=built,
+        failures=failures,
+        seconds=round(time.perf_counter() - t0, 1),
+        out=str(args.out),
+        out_mb=round(args.out.stat().st_size / 2**20, 1),
+    )
     print(json.dumps(result))
     return 0 if built else 1
 

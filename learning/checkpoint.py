@@ -92,8 +92,9 @@ def _describe_load_failure(path: str, exc: Exception) -> str:
     return f"checkpoint {path} cannot be read ({type(exc).__name__}: {first[:200] or 'ran out of input'})"
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = "cpu",
-                    trust: bool | None = None) -> dict:
+def load_checkpoint(
+    path: str | os.PathLike, map_location: str | torch.device | None = "cpu", trust: bool | None = None
+) -> dict:
     """Load a checkpoint dict; ``torch.load(weights_only=True)`` unless ``trust`` (default: the
     :func:`trusted_checkpoints` setting, off).
 
@@ -175,9 +176,7 @@ def check_compatible(checkpoint: dict, variant: str, obs_shapes: dict[str, tuple
     if not isinstance(meta, dict):
         raise CheckpointMismatchError(f"checkpoint{where} has no '{META_KEY}' metadata (not saved by KiViRunner)")
     if meta.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointMismatchError(
-            f"checkpoint{where} format {meta.get('format')} != supported {CHECKPOINT_FORMAT}"
-        )
+        raise CheckpointMismatchError(f"checkpoint{where} format {meta.get('format')} != supported {CHECKPOINT_FORMAT}")
     for key in ("variant", "obs_shapes"):
         if key not in meta:
             raise CheckpointMismatchError(f"checkpoint{where} '{META_KEY}' metadata lacks '{key}'")
@@ -188,18 +187,26 @@ def check_compatible(checkpoint: dict, variant: str, obs_shapes: dict[str, tuple
         if group not in saved:
             raise CheckpointMismatchError(f"obs group '{group}' {_fmt(shape)} is not in the checkpoint{where}")
         if tuple(saved[group]) != tuple(shape):
-            raise CheckpointMismatchError(
-                f"obs group '{group}' shape {_fmt(saved[group])} != {_fmt(shape)}{where}"
-            )
+            raise CheckpointMismatchError(f"obs group '{group}' shape {_fmt(saved[group])} != {_fmt(shape)}{where}")
 
 
-TRAINING_KEYS = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "estimator_optimizer_state_dict",
-                 "iter")
+TRAINING_KEYS = (
+    "actor_state_dict",
+    "critic_state_dict",
+    "optimizer_state_dict",
+    "estimator_optimizer_state_dict",
+    "iter",
+)
 """What :meth:`learning.runner_cfg.KiViRunner.load` reads besides the metadata."""
 
 
-def check_resumable(checkpoint: dict, variant: str, obs_groups: dict[str, list[str]],
-                    known_shapes: dict[str, tuple[int, ...]] | None = None, path: str = "") -> None:
+def check_resumable(
+    checkpoint: dict,
+    variant: str,
+    obs_groups: dict[str, list[str]],
+    known_shapes: dict[str, tuple[int, ...]] | None = None,
+    path: str = "",
+) -> None:
     """What can be checked of a training checkpoint before the env exists: the variant and format
     (:func:`check_compatible` on ``known_shapes``, the groups whose shape is known without an env), that every
     observation group the config reads (``obs_groups`` values) has a saved shape, and the training state entries.
@@ -214,7 +221,8 @@ def check_resumable(checkpoint: dict, variant: str, obs_groups: dict[str, list[s
         for group in groups:
             if group not in saved:
                 raise CheckpointMismatchError(
-                    f"obs group '{group}' is not in the checkpoint{where} (saved groups: {', '.join(saved)})")
+                    f"obs group '{group}' is not in the checkpoint{where} (saved groups: {', '.join(saved)})"
+                )
     for key in TRAINING_KEYS:
         if key not in checkpoint:
             raise CheckpointMismatchError(f"checkpoint{where} has no '{key}' (not a training checkpoint)")
@@ -261,7 +269,7 @@ def load_env_state(env, state: dict | None) -> bool:
         return False
     fn = getattr(env, "load_state_dict", None)
     if not callable(fn):
-        warnings.warn("checkpoint holds an env state but the env has no load_state_dict(); not restored")
+        warnings.warn("checkpoint holds an env state but the env has no load_state_dict(); not restored", stacklevel=2)
         return False
     fn(state)
     return True

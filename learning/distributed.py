@@ -17,8 +17,8 @@ from __future__ import annotations
 import datetime
 import hashlib
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
 
 import torch
 import torch.distributed as dist
@@ -76,15 +76,18 @@ def device_for_rank(requested: str | None, local_rank: int) -> str:
     if not torch.cuda.is_available():
         raise ValueError(f"--device {requested} requested but torch sees no CUDA device")
     if dev.index is not None and dev.index != local_rank:
-        raise ValueError(f"--device {requested} does not match LOCAL_RANK {local_rank}: distributed training uses "
-                         f"one GPU per process (cuda:LOCAL_RANK); pass --device cuda")
+        raise ValueError(
+            f"--device {requested} does not match LOCAL_RANK {local_rank}: distributed training uses "
+            f"one GPU per process (cuda:LOCAL_RANK); pass --device cuda"
+        )
     if local_rank >= torch.cuda.device_count():
         raise ValueError(f"LOCAL_RANK {local_rank} but only {torch.cuda.device_count()} CUDA device(s) visible")
     return f"cuda:{local_rank}"
 
 
-def init_process_group(device: str | torch.device, info: DistInfo | None = None,
-                       timeout_s: float | None = None) -> bool:
+def init_process_group(
+    device: str | torch.device, info: DistInfo | None = None, timeout_s: float | None = None
+) -> bool:
     """Initialise the default process group for ``device`` (NCCL on CUDA, gloo on CPU) if not done yet.
 
     Uses the ``env://`` rendezvous of torchrun (``MASTER_ADDR``/``MASTER_PORT``). On CUDA it also makes
@@ -98,8 +101,10 @@ def init_process_group(device: str | torch.device, info: DistInfo | None = None,
         torch.cuda.set_device(dev)
     if dist.is_initialized():
         if dist.get_world_size() != info.world_size or dist.get_rank() != info.rank:
-            raise RuntimeError(f"process group already initialised with rank {dist.get_rank()}/"
-                               f"{dist.get_world_size()}, expected {info.rank}/{info.world_size}")
+            raise RuntimeError(
+                f"process group already initialised with rank {dist.get_rank()}/"
+                f"{dist.get_world_size()}, expected {info.rank}/{info.world_size}"
+            )
         return False
     kwargs = {}
     if timeout_s is not None:
@@ -142,8 +147,7 @@ def destroy_process_group() -> None:
         dist.destroy_process_group()
 
 
-def all_reduce_mean(values: Mapping[str, float | torch.Tensor], device: str | torch.device = "cpu"
-                    ) -> dict[str, float]:
+def all_reduce_mean(values: Mapping[str, float | torch.Tensor], device: str | torch.device = "cpu") -> dict[str, float]:
     """Mean over ranks of scalar ``values`` (keyed by name), with one ``all_reduce``; NaN entries count as missing.
 
     Ranks may hold different key sets (the union is agreed with one ``all_gather_object``); a key's mean is taken
@@ -181,8 +185,9 @@ def tensor_digest(tensors: Iterable[tuple[str, torch.Tensor]]) -> str:
 
 def state_digest(state_dict: Mapping[str, torch.Tensor], prefix: str = "") -> str:
     """:func:`tensor_digest` of a ``state_dict`` (keys sorted; only tensors; keys starting with ``prefix``)."""
-    return tensor_digest((k, v) for k, v in sorted(state_dict.items())
-                         if isinstance(v, torch.Tensor) and k.startswith(prefix))
+    return tensor_digest(
+        (k, v) for k, v in sorted(state_dict.items()) if isinstance(v, torch.Tensor) and k.startswith(prefix)
+    )
 
 
 # --- logging -------------------------------------------------------------------------------------------------------
@@ -228,8 +233,11 @@ class ReducingLogger(DeferredEpisodeLogger):
             return {}
         means = []
         for key in keys:
-            vals = [torch.as_tensor(ep[key], dtype=torch.float32).to(self.device).reshape(-1)
-                    for ep in ep_extras if key in ep]
+            vals = [
+                torch.as_tensor(ep[key], dtype=torch.float32).to(self.device).reshape(-1)
+                for ep in ep_extras
+                if key in ep
+            ]
             means.append(torch.cat(vals).mean())
         return dict(zip(keys, torch.stack(means).tolist()))  # one host sync per iteration
 
@@ -240,8 +248,9 @@ class ReducingLogger(DeferredEpisodeLogger):
             self.last_reduced = all_reduce_mean(self.last_local, self.device)
             self._local_extras = []
             if self.writer is not None and self.ep_extras:
-                stripped = [{k: v for k, v in ep.items() if not k.startswith(self.reduce_prefixes)}
-                            for ep in self.ep_extras]
+                stripped = [
+                    {k: v for k, v in ep.items() if not k.startswith(self.reduce_prefixes)} for ep in self.ep_extras
+                ]
                 reduced = {k: torch.tensor(v) for k, v in self.last_reduced.items() if v == v}
                 self.ep_extras[:] = stripped + ([reduced] if reduced else [])
         super().log(*args, **kwargs)

@@ -36,7 +36,8 @@ def check_log_ranges(ep_extras: list[dict], ranges: dict[str, tuple[float, float
             raise LoggedValueOutOfRange(
                 f"the env logged {key} = {value:.6g} at rollout step {step}, outside [{lo:g}, {hi:g}] where every "
                 "value it can produce lies: that tensor's memory was written by something else (e.g. a captured "
-                "CUDA graph writing at a stale, freed address); stopping rather than training on")
+                "CUDA graph writing at a stale, freed address); stopping rather than training on"
+            )
 
 
 class DeferredEpisodeLogger(Logger):

@@ -53,13 +53,15 @@ class GraphReads:
             for g, group in enumerate(opt.param_groups):
                 for key, v in group.items():
                     if isinstance(v, torch.Tensor):
-                        bound.append((partial(_group_entry, opt, g, key), f"{name}.param_groups[{g}].{key}",
-                                      v.data_ptr()))
+                        bound.append(
+                            (partial(_group_entry, opt, g, key), f"{name}.param_groups[{g}].{key}", v.data_ptr())
+                        )
                 for p in group["params"]:
                     for key, v in opt.state.get(p, {}).items():
                         if isinstance(v, torch.Tensor):
-                            bound.append((partial(_state_entry, opt, p, key), f"{name}.state[{index}].{key}",
-                                          v.data_ptr()))
+                            bound.append(
+                                (partial(_state_entry, opt, p, key), f"{name}.state[{index}].{key}", v.data_ptr())
+                            )
                     index += 1
         return bound
 
@@ -84,7 +86,8 @@ class GraphReads:
             raise RuntimeError(
                 f"{what}: {len(moved)} tensor(s) it reads were rebound to new storage since its capture "
                 f"({', '.join(moved[:6])}{', ...' if len(moved) > 6 else ''}); a replay would read their old memory. "
-                "Update parameters, buffers and optimizer state in place (tensor.copy_), or train without the flag")
+                "Update parameters, buffers and optimizer state in place (tensor.copy_), or train without the flag"
+            )
 
 
 def _group_entry(opt: torch.optim.Optimizer, g: int, key: str) -> object:

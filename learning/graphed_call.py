@@ -55,8 +55,10 @@ def capture_cuda_graph(fn: Callable[[], Any], what: str, lock: Any = None) -> tu
     """
     graph = torch.cuda.CUDAGraph()
     try:
-        with lock if lock is not None else contextlib.nullcontext(), \
-                torch.cuda.graph(graph, capture_error_mode="thread_local"):
+        with (
+            lock if lock is not None else contextlib.nullcontext(),
+            torch.cuda.graph(graph, capture_error_mode="thread_local"),
+        ):
             outputs = fn()
     except Exception as err:
         raise RuntimeError(f"capturing {what} as a CUDA graph failed") from err
@@ -77,8 +79,9 @@ class GraphedCall:
         captures: CUDA graphs captured so far (none on a CPU).
     """
 
-    def __init__(self, fn: Callable[..., Tensors], name: str, warmup_steps: int = 2,
-                 reads: GraphReads | None = None) -> None:
+    def __init__(
+        self, fn: Callable[..., Tensors], name: str, warmup_steps: int = 2, reads: GraphReads | None = None
+    ) -> None:
         self.fn = fn
         self.name = name
         self.warmup_steps = warmup_steps

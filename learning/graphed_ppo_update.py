@@ -55,12 +55,14 @@ class GraphedPPOUpdate:
     def __init__(self, ppo: PPO, params, optimizer: str = "adam", warmup_steps: int = 3) -> None:
         unsupported = {
             "a recurrent actor or critic": ppo.actor.is_recurrent or ppo.critic.is_recurrent,
-            "rnd_cfg": bool(ppo.rnd), "symmetry_cfg": bool(ppo.symmetry),
+            "rnd_cfg": bool(ppo.rnd),
+            "symmetry_cfg": bool(ppo.symmetry),
             "several processes (multi_gpu_cfg)": ppo.is_multi_gpu,
             "use_mixed_precision": ppo.use_mixed_precision,
             f"optimizer {optimizer!r} (only 'adam')": optimizer.lower() != "adam",
-            "an action distribution without detach_graph() (learning.action_distribution)":
-                not callable(getattr(ppo.actor.distribution, "detach_graph", None)),
+            "an action distribution without detach_graph() (learning.action_distribution)": not callable(
+                getattr(ppo.actor.distribution, "detach_graph", None)
+            ),
         }
         bad = [name for name, on in unsupported.items() if on]
         if bad:
@@ -137,8 +139,13 @@ class GraphedPPOUpdate:
         st = self.ppo.storage
         with torch.no_grad():
             self.obs.update_(st.observations.flatten(0, 1))
-            for dst, src in ((self.actions, st.actions), (self.values, st.values), (self.returns, st.returns),
-                             (self.old_log_prob, st.actions_log_prob), (self.advantages, st.advantages)):
+            for dst, src in (
+                (self.actions, st.actions),
+                (self.values, st.values),
+                (self.returns, st.returns),
+                (self.old_log_prob, st.actions_log_prob),
+                (self.advantages, st.advantages),
+            ):
                 dst.copy_(src.flatten(0, 1))
             params = tuple(p.flatten(0, 1) for p in st.distribution_params)
             if self.old_params is None or any(a.shape != b.shape for a, b in zip(self.old_params, params)):
@@ -169,8 +176,13 @@ class GraphedPPOUpdate:
                 lr = self.lr
                 lowered = torch.clamp(lr / 1.5, min=1e-5)
                 raised = torch.clamp(lr * 1.5, max=1e-2)
-                lr.copy_(torch.where(kl_mean > p.desired_kl * 2.0, lowered,
-                                     torch.where((kl_mean < p.desired_kl / 2.0) & (kl_mean > 0.0), raised, lr)))
+                lr.copy_(
+                    torch.where(
+                        kl_mean > p.desired_kl * 2.0,
+                        lowered,
+                        torch.where((kl_mean < p.desired_kl / 2.0) & (kl_mean > 0.0), raised, lr),
+                    )
+                )
         ratio = torch.exp(log_prob - torch.squeeze(old_log_prob))
         surrogate = -torch.squeeze(advantages) * ratio
         surrogate_clipped = -torch.squeeze(advantages) * torch.clamp(ratio, 1.0 - p.clip_param, 1.0 + p.clip_param)

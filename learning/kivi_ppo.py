@@ -6,12 +6,11 @@ from contextlib import AbstractContextManager, nullcontext
 from itertools import chain
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import PPO
 from rsl_rl.env import VecEnv
 from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
+from tensordict import TensorDict
 
 from learning.estimator.config import EstimatorTrainCfg
 from learning.estimator.overlap import OverlappedEstimatorUpdate
@@ -91,18 +90,24 @@ class KiViPPO(PPO):
         # Draws from torch's default CUDA generator (action sampling, PPO's mini-batch permutation) and replays of
         # captured graphs (PPO's, the acting estimator's) must not run beside a background capture of the
         # estimator's gradient step (EstimatorTrainer.capture_lock).
-        self._rng_guard: AbstractContextManager = (self.est_trainer.capture_lock
-                                                   if estimator_cfg.overlap and estimator_cfg.cuda_graph
-                                                   else nullcontext())
-        self.graphed_act = (GraphedCall(self._policy_step, "the policy step (KiViPPO cuda_graph_act; train without "
-                                        "--act-cuda-graph)",
-                                        reads=GraphReads(actor=self._raw_actor, critic=self._raw_critic))
-                            if cuda_graph_act else None)
+        self._rng_guard: AbstractContextManager = (
+            self.est_trainer.capture_lock if estimator_cfg.overlap and estimator_cfg.cuda_graph else nullcontext()
+        )
+        self.graphed_act = (
+            GraphedCall(
+                self._policy_step,
+                "the policy step (KiViPPO cuda_graph_act; train without --act-cuda-graph)",
+                reads=GraphReads(actor=self._raw_actor, critic=self._raw_critic),
+            )
+            if cuda_graph_act
+            else None
+        )
         """The policy step (:meth:`_policy_step`) as captured CUDA graphs (``cuda_graph_act``), else None."""
         self.storage_keys = [k for k in storage.observations.keys() if k != FEATURE_KEY]
         g = self._raw_actor.estimator_groups
-        self._act_keys = sorted(set(self.storage_keys) | {g[s] for s in ("estimator_history", "estimator_depth")
-                                                          if s in g})
+        self._act_keys = sorted(
+            set(self.storage_keys) | {g[s] for s in ("estimator_history", "estimator_depth") if s in g}
+        )
         """The observation groups :meth:`_policy_step` reads (the stored ones and the estimator's step inputs)."""
         self.completed_iterations = 0
         """Number of finished ``update()`` calls (saved as the checkpoint's ``iter``)."""
@@ -126,7 +131,8 @@ class KiViPPO(PPO):
             # No capture beside a background estimator update (one default CUDA generator for the process).
             may_capture = self.overlap is None or not self.overlap.running
             actions, values, log_prob, features, actor.estimator_state, *params = self.graphed_act(
-                state, *(obs[k] for k in self._act_keys), may_capture=may_capture)
+                state, *(obs[k] for k in self._act_keys), may_capture=may_capture
+            )
         # What rsl-rl 5.5's PPO.act records, from the graph's outputs.
         t = self.transition
         t.hidden_states = (self.actor.get_hidden_state(), self.critic.get_hidden_state())
@@ -146,8 +152,11 @@ class KiViPPO(PPO):
         ``state (N, ...)`` and the observation groups of :attr:`_act_keys` -> ``(actions, values, log_prob,
         features, new state, *distribution params)``, computed as ``actor.estimate`` and rsl-rl's ``PPO.act`` do."""
         actor = self._raw_actor
-        obs = TensorDict(dict(zip(self._act_keys, groups)), batch_size=[groups[0].shape[0]],  # type: ignore[arg-type]
-                         device=groups[0].device)
+        obs = TensorDict(
+            dict(zip(self._act_keys, groups)),
+            batch_size=[groups[0].shape[0]],  # type: ignore[arg-type]
+            device=groups[0].device,
+        )
         with torch.no_grad():
             features, new_state = actor.estimator.step(*actor.estimator_inputs(obs), state)
         stored = self._stored(obs, features)
@@ -185,8 +194,10 @@ class KiViPPO(PPO):
         seen, self._nan_seen = self._nan_seen.tolist(), None
         bad = [name for name, flag in zip(self._nan_sources, seen) if flag]
         if bad:
-            raise ValueError(f"the env returned NaN values in its {', '.join(bad)} during the last rollout; the update "
-                             "was not run (this usually indicates a bug in the env's step() or reset())")
+            raise ValueError(
+                f"the env returned NaN values in its {', '.join(bad)} during the last rollout; the update "
+                "was not run (this usually indicates a bug in the env's step() or reset())"
+            )
 
     # --- update ----------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
@@ -278,11 +289,22 @@ class KiViPPO(PPO):
 
         est_cfg = EstimatorTrainCfg(**alg_cfg.pop("estimator_cfg", None) or {})
         rollout = EstimatorRollout(
-            n, steps, actor.estimator.dims, actor.estimator_groups, actor.estimator.state_shape,
-            est_cfg.depth_dtype, device,
+            n,
+            steps,
+            actor.estimator.dims,
+            actor.estimator_groups,
+            actor.estimator.state_shape,
+            est_cfg.depth_dtype,
+            device,
         )
         alg: KiViPPO = alg_class(
-            actor, critic, storage, estimator_rollout=rollout, estimator_cfg=est_cfg, device=device, **alg_cfg,
+            actor,
+            critic,
+            storage,
+            estimator_rollout=rollout,
+            estimator_cfg=est_cfg,
+            device=device,
+            **alg_cfg,
             multi_gpu_cfg=cfg["multi_gpu"],
         )
         alg.compile(cfg.get("torch_compile_mode"))

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import HiddenState
+from tensordict import TensorDict
 
 from learning.estimator.config import EstimatorDims
 from learning.estimator.estimator import Estimator
@@ -47,8 +46,9 @@ class KiViActor(MLPModel):
     ) -> None:
         est_cfg = get_variant(variant, estimator_cfg)
         self._feature_dim = est_cfg.feature_dim
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+        )
         self.variant = variant
         self.estimator_groups = {s: obs_groups[s][0] for s in est_cfg.required_sets if s in obs_groups}
         self.estimator = Estimator(est_cfg, EstimatorDims.from_obs(obs, obs_groups, est_cfg))

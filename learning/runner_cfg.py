@@ -99,9 +99,9 @@ def make_train_cfg(
         # update (algorithm "check_for_nan").
         "check_for_nan": False,
         "torch_compile_mode": None,
-        "obs_groups": copy.deepcopy(obs_groups) if obs_groups is not None else obs_groups_for(
-            variant, estimator_overrides=estimator_overrides
-        ),
+        "obs_groups": copy.deepcopy(obs_groups)
+        if obs_groups is not None
+        else obs_groups_for(variant, estimator_overrides=estimator_overrides),
         "actor": {
             "class_name": "learning.models:KiViActor",
             "variant": variant,
@@ -110,8 +110,11 @@ def make_train_cfg(
             "activation": activation,
             "obs_normalization": True,
             # rsl-rl's GaussianDistribution, sampled without torch.normal's host read (learning/action_distribution.py)
-            "distribution_cfg": {"class_name": "learning.action_distribution:SyncFreeGaussianDistribution",
-                                 "init_std": init_noise_std, "std_type": "scalar"},
+            "distribution_cfg": {
+                "class_name": "learning.action_distribution:SyncFreeGaussianDistribution",
+                "init_std": init_noise_std,
+                "std_type": "scalar",
+            },
         },
         "critic": {
             "class_name": "MLPModel",
@@ -134,30 +137,62 @@ def add_estimator_train_args(parser) -> None:
     (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``),
     ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``), ``--ppo-cuda-graph`` and ``--act-cuda-graph`` (KiViPPO's
     ``cuda_graph_update`` / ``cuda_graph_act``, see :func:`ppo_update_overrides`)."""
-    parser.add_argument("--estimator-epochs", type=int, default=None,
-                        help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)")
-    parser.add_argument("--estimator-mini-batches", type=int, default=None,
-                        help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)")
-    parser.add_argument("--estimator-compile", nargs="?", const="step", default=None, choices=("step", "sequence"),
-                        help="torch.compile the estimator update's memory-transformer step (step, the default) or "
-                             "its whole segment after the depth CNN (sequence); EstimatorTrainCfg.compile_scope")
-    parser.add_argument("--estimator-bf16", action="store_true",
-                        help="run the estimator update's forward pass under bfloat16 autocast "
-                             "(EstimatorTrainCfg.precision; parameters and loss stay float32)")
-    parser.add_argument("--estimator-cuda-graph", action="store_true",
-                        help="run each estimator gradient step through static buffers as one captured CUDA graph "
-                             "(EstimatorTrainCfg.cuda_graph; one process, not with --estimator-compile)")
-    parser.add_argument("--ppo-cuda-graph", action="store_true",
-                        help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
-                             "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)")
-    parser.add_argument("--act-cuda-graph", action="store_true",
-                        help="run the rollout's policy step (acting estimator, actor, critic, action sample) as one "
-                             "captured CUDA graph (KiViPPO cuda_graph_act)")
-    parser.add_argument("--estimator-overlap", nargs="?", const="plain", default=None, choices=("plain", "priority"),
-                        help="run the estimator update in the background during the next rollout; the policy acts "
-                             "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
-                             "plain (the default): the rollout on the default streams, priority: on a high-priority "
-                             "CUDA stream (EstimatorTrainCfg.overlap_priority)")
+    parser.add_argument(
+        "--estimator-epochs",
+        type=int,
+        default=None,
+        help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)",
+    )
+    parser.add_argument(
+        "--estimator-mini-batches",
+        type=int,
+        default=None,
+        help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)",
+    )
+    parser.add_argument(
+        "--estimator-compile",
+        nargs="?",
+        const="step",
+        default=None,
+        choices=("step", "sequence"),
+        help="torch.compile the estimator update's memory-transformer step (step, the default) or "
+        "its whole segment after the depth CNN (sequence); EstimatorTrainCfg.compile_scope",
+    )
+    parser.add_argument(
+        "--estimator-bf16",
+        action="store_true",
+        help="run the estimator update's forward pass under bfloat16 autocast "
+        "(EstimatorTrainCfg.precision; parameters and loss stay float32)",
+    )
+    parser.add_argument(
+        "--estimator-cuda-graph",
+        action="store_true",
+        help="run each estimator gradient step through static buffers as one captured CUDA graph "
+        "(EstimatorTrainCfg.cuda_graph; one process, not with --estimator-compile)",
+    )
+    parser.add_argument(
+        "--ppo-cuda-graph",
+        action="store_true",
+        help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
+        "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)",
+    )
+    parser.add_argument(
+        "--act-cuda-graph",
+        action="store_true",
+        help="run the rollout's policy step (acting estimator, actor, critic, action sample) as one "
+        "captured CUDA graph (KiViPPO cuda_graph_act)",
+    )
+    parser.add_argument(
+        "--estimator-overlap",
+        nargs="?",
+        const="plain",
+        default=None,
+        choices=("plain", "priority"),
+        help="run the estimator update in the background during the next rollout; the policy acts "
+        "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
+        "plain (the default): the rollout on the default streams, priority: on a high-priority "
+        "CUDA stream (EstimatorTrainCfg.overlap_priority)",
+    )
 
 
 def estimator_train_overrides(args) -> dict:
@@ -233,9 +268,14 @@ class KiViRunner(OnPolicyRunner):
         # Same logger, plus the all-reduced Curriculum/* means in a distributed run (see ReducingLogger) and the check
         # of the env's log entries that have a known range (learning/episode_logger.py).
         self.logger = _IterationEndLogger(
-            log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
-            is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
-            gpu_global_rank=self.gpu_global_rank, device=self.device,
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
             log_ranges=self.env.log_value_ranges() if hasattr(self.env, "log_value_ranges") else None,
         )
         self.logger.on_iteration_end = self._check_stop
@@ -300,11 +340,15 @@ class KiViRunner(OnPolicyRunner):
             return
         self.gpu_local_rank, self.gpu_global_rank = info.local_rank, info.rank
         self.cfg["multi_gpu"] = {
-            "global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size,
+            "global_rank": info.rank,
+            "local_rank": info.local_rank,
+            "world_size": info.world_size,
         }
         if str(self.device) not in ("cpu", f"cuda:{info.local_rank}"):
-            raise ValueError(f"Device '{self.device}' does not match expected device for local rank "
-                             f"'{info.local_rank}' (cuda:{info.local_rank}, or cpu with the gloo backend).")
+            raise ValueError(
+                f"Device '{self.device}' does not match expected device for local rank "
+                f"'{info.local_rank}' (cuda:{info.local_rank}, or cpu with the gloo backend)."
+            )
         init_process_group(self.device, info)
 
     def load(
@@ -333,7 +377,8 @@ class KiViRunner(OnPolicyRunner):
                 raise
             detail = " ".join(ln.strip() for ln in str(e).strip().splitlines()[:2])[:300] or type(e).__name__
             raise CheckpointMismatchError(
-                f"checkpoint {path} does not fit the {self.variant} model built for this env: {detail}") from e
+                f"checkpoint {path} does not fit the {self.variant} model built for this env: {detail}"
+            ) from e
         if restored:
             self.current_learning_iteration = loaded["iter"]
         if load_env_state_dict:

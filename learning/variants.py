@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 from learning.estimator.config import DEFAULT_ESTIMATOR_GROUPS, EstimatorCfg
 
@@ -45,8 +45,12 @@ def get_variant(name: str, overrides: dict | None = None) -> EstimatorCfg:
     return cfg
 
 
-def obs_groups_for(name: str, actor_groups: tuple[str, ...] = ("policy",), critic_groups: tuple[str, ...] = ("critic",),
-                   estimator_overrides: dict | None = None) -> dict[str, list[str]]:
+def obs_groups_for(
+    name: str,
+    actor_groups: tuple[str, ...] = ("policy",),
+    critic_groups: tuple[str, ...] = ("critic",),
+    estimator_overrides: dict | None = None,
+) -> dict[str, list[str]]:
     """rsl-rl ``obs_groups`` for variant ``name``: actor/critic sets plus the estimator sets it reads."""
     cfg = get_variant(name, estimator_overrides)
     groups = {"actor": list(actor_groups), "critic": list(critic_groups)}

@@ -29,11 +29,12 @@ from pathlib import Path
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import torch  # noqa: E402
+
 import sim  # noqa: E402,F401  (sets thread policy before torch)
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 from sim.runtime import device_name, emit_json, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
-import torch  # noqa: E402
-from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 
 
 def peak_memory_mb(device: str) -> float:
@@ -62,13 +63,21 @@ def build_env(args):
         terrain_cfg = TerrainSceneCfg(kind="generated", generator=gen_cfg)
     else:
         terrain_cfg = TerrainSceneCfg(kind="flat")
-    iters = {k: v for k, v in (("solver_iterations", args.solver_iterations), ("ls_iterations", args.ls_iterations),
-                               ("collision", args.collision), ("collision_interval", args.collision_interval),
-                               ("contact_gap", args.contact_gap), ("foot_contact_gap", args.foot_contact_gap),
-                               ("speculative_gap_max", args.speculative_gap_max),
-                               ("leg_collider", args.leg_collider),
-                               ("contact_reduction", None if args.contact_reduction is None
-                                else args.contact_reduction == "on")) if v is not None}
+    iters = {
+        k: v
+        for k, v in (
+            ("solver_iterations", args.solver_iterations),
+            ("ls_iterations", args.ls_iterations),
+            ("collision", args.collision),
+            ("collision_interval", args.collision_interval),
+            ("contact_gap", args.contact_gap),
+            ("foot_contact_gap", args.foot_contact_gap),
+            ("speculative_gap_max", args.speculative_gap_max),
+            ("leg_collider", args.leg_collider),
+            ("contact_reduction", None if args.contact_reduction is None else args.contact_reduction == "on"),
+        )
+        if v is not None
+    }
     cfg = EnvCfg(
         sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
         terrain=terrain_cfg,
@@ -121,15 +130,19 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool, device=env.device))
     dt = time_policy_rollout(env, policy, obs, steps, device, warmup=steps)
     breakdown = physics_breakdown(env, max(5, steps // 4))
-    return dict(policy_iteration=policy.iteration, policy_env_steps_per_s=round(steps * env.num_envs / dt, 1),
-                policy_physics_breakdown=breakdown)
+    return dict(
+        policy_iteration=policy.iteration,
+        policy_env_steps_per_s=round(steps * env.num_envs / dt, 1),
+        policy_physics_breakdown=breakdown,
+    )
 
 
 def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner, make_train_cfg
 
-    cfg = make_train_cfg(args.variant, estimator_train=args.estimator_train,
-                         algorithm_overrides=ppo_update_overrides(args))
+    cfg = make_train_cfg(
+        args.variant, estimator_train=args.estimator_train, algorithm_overrides=ppo_update_overrides(args)
+    )
     if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before session 6
         cfg["check_for_nan"], cfg["algorithm"]["check_for_nan"] = True, False
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
@@ -157,21 +170,28 @@ def time_training(env, args) -> dict:
     steps = args.train_iterations * runner.cfg["num_steps_per_env"] * env.num_envs
     per_it = {k: round(v / args.train_iterations, 4) for k, v in spent.items()}
     per_it["ppo_update_s"] = round(per_it.pop("update_s") - per_it["estimator_update_s"], 4)
-    per_it["collection_s"] = round((dt - tail) / args.train_iterations - per_it["ppo_update_s"]
-                                   - per_it["estimator_update_s"], 4)
+    per_it["collection_s"] = round(
+        (dt - tail) / args.train_iterations - per_it["ppo_update_s"] - per_it["estimator_update_s"], 4
+    )
     if overlap is not None:
         per_it["estimator_tail_s"] = round(tail, 4)
-    return {"rollout_env_steps_per_s": round(rollout, 1), "train_env_steps_per_s": round(steps / dt, 1),
-            "train_steady_env_steps_per_s": round(steps / (dt - tail), 1), "train_timed_s": round(dt, 4),
-            "train_iterations": args.train_iterations, "variant": args.variant, "iteration_parts_s": per_it,
-            "estimator_overlap": overlap is not None,
-            "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
-            "per_step_nan_check": args.per_step_nan_check,
-            "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
-            "ppo_cuda_graph": runner.alg.graphed_update is not None,
-            "act_cuda_graph": runner.alg.graphed_act is not None,
-            "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
-            "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches}
+    return {
+        "rollout_env_steps_per_s": round(rollout, 1),
+        "train_env_steps_per_s": round(steps / dt, 1),
+        "train_steady_env_steps_per_s": round(steps / (dt - tail), 1),
+        "train_timed_s": round(dt, 4),
+        "train_iterations": args.train_iterations,
+        "variant": args.variant,
+        "iteration_parts_s": per_it,
+        "estimator_overlap": overlap is not None,
+        "estimator_overlap_priority": overlap is not None and runner.alg.estimator_cfg.overlap_priority,
+        "per_step_nan_check": args.per_step_nan_check,
+        "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
+        "ppo_cuda_graph": runner.alg.graphed_update is not None,
+        "act_cuda_graph": runner.alg.graphed_act is not None,
+        "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
+        "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches,
+    }
 
 
 def sync_main_streams(device: str) -> None:
@@ -198,6 +218,7 @@ def time_update_parts(alg, device: str) -> dict[str, float]:
             sync_main_streams(device)
             spent[key] += time.perf_counter() - t
             return out
+
         return wrapper
 
     alg.update_estimator = timed(alg.update_estimator, "estimator_update_s")
@@ -221,26 +242,49 @@ def main(argv=None) -> int:
     p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
     p.add_argument("--collision", choices=["mujoco", "newton"], default=None, help="override SimCfg.collision")
     p.add_argument("--collision-interval", type=int, default=None, help="override SimCfg.collision_interval")
-    p.add_argument("--contact-gap", type=float, default=None,
-                   help="override SimCfg.contact_gap (m; every shape but the feet)")
+    p.add_argument(
+        "--contact-gap", type=float, default=None, help="override SimCfg.contact_gap (m; every shape but the feet)"
+    )
     p.add_argument("--foot-contact-gap", type=float, default=None, help="override SimCfg.foot_contact_gap (m)")
-    p.add_argument("--speculative-gap-max", type=float, default=None,
-                   help="Newton's speculative contacts, capped at this gap (m; SimCfg.speculative_gap_max)")
-    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="override SimCfg.leg_collider (feet and shanks on the heightfield: closed-form kernel or Newton's GJK)")
-    p.add_argument("--contact-reduction", choices=["on", "off"], default=None,
-                   help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)")
+    p.add_argument(
+        "--speculative-gap-max",
+        type=float,
+        default=None,
+        help="Newton's speculative contacts, capped at this gap (m; SimCfg.speculative_gap_max)",
+    )
+    p.add_argument(
+        "--leg-collider",
+        choices=["analytic", "pipeline"],
+        default=None,
+        help="override SimCfg.leg_collider (feet and shanks on the heightfield: closed-form kernel or Newton's GJK)",
+    )
+    p.add_argument(
+        "--contact-reduction",
+        choices=["on", "off"],
+        default=None,
+        help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)",
+    )
     add_estimator_train_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
-    p.add_argument("--per-step-nan-check", action="store_true",
-                   help="training: rsl-rl's NaN check at every rollout step (a host sync each) instead of KiViPPO's "
-                        "once per iteration, for comparison")
-    p.add_argument("--physics-breakdown", action="store_true",
-                   help="also time the collision passes apart from the physics step (and, on CUDA, its kernels)")
-    p.add_argument("--policy-checkpoint", type=Path, default=None,
-                   help="also time stepping with this kivi checkpoint's actions (policy_env_steps_per_s) and split "
-                        "the physics step at that state (policy_physics_breakdown)")
+    p.add_argument(
+        "--per-step-nan-check",
+        action="store_true",
+        help="training: rsl-rl's NaN check at every rollout step (a host sync each) instead of KiViPPO's "
+        "once per iteration, for comparison",
+    )
+    p.add_argument(
+        "--physics-breakdown",
+        action="store_true",
+        help="also time the collision passes apart from the physics step (and, on CUDA, its kernels)",
+    )
+    p.add_argument(
+        "--policy-checkpoint",
+        type=Path,
+        default=None,
+        help="also time stepping with this kivi checkpoint's actions (policy_env_steps_per_s) and split "
+        "the physics step at that state (policy_physics_breakdown)",
+    )
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs <= 0 or args.steps <= 0:

@@ -30,22 +30,28 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import torch  # noqa: E402
+
 import sim  # noqa: E402,F401  (thread policy before torch)
 from sim.runtime import device_name, quiet_warp  # noqa: E402
-import torch  # noqa: E402
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", choices=["cuda", "cpu"], default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--gpus", type=int, nargs="+", default=None,
-                   help="world sizes to run (default: 1 2 4 on CUDA, 1 2 on CPU)")
+    p.add_argument(
+        "--gpus", type=int, nargs="+", default=None, help="world sizes to run (default: 1 2 4 on CUDA, 1 2 on CPU)"
+    )
     p.add_argument("--num-envs", type=int, default=None, help="envs per rank (default: 4096 CUDA, 4 CPU)")
     p.add_argument("--iterations", type=int, default=None, help="timed iterations (default: 20 CUDA, 2 CPU)")
     p.add_argument("--warmup", type=int, default=None, help="untimed iterations first (default: 3 CUDA, 1 CPU)")
     p.add_argument("--variant", default=None, help="default: kivi on CUDA, blind on CPU")
-    p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
-                   help="default: 'default' on CUDA, 'flat' on CPU")
+    p.add_argument(
+        "--terrain",
+        choices=["default", "small", "flat"],
+        default=None,
+        help="default: 'default' on CUDA, 'flat' on CPU",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per world size")
     p.add_argument("--out", type=Path, default=None)
@@ -54,9 +60,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     cuda = args.device == "cuda"
     if cuda and not torch.cuda.is_available():
         raise SystemExit("benchmark_scaling.py: --device cuda but torch sees no CUDA device")
-    defaults = dict(gpus=[1, 2, 4] if cuda else [1, 2], num_envs=4096 if cuda else 4, iterations=20 if cuda else 2,
-                    warmup=3 if cuda else 1, variant="kivi" if cuda else "blind",
-                    terrain="default" if cuda else "flat")
+    defaults = dict(
+        gpus=[1, 2, 4] if cuda else [1, 2],
+        num_envs=4096 if cuda else 4,
+        iterations=20 if cuda else 2,
+        warmup=3 if cuda else 1,
+        variant="kivi" if cuda else "blind",
+        terrain="default" if cuda else "flat",
+    )
     for k, v in defaults.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
@@ -76,15 +87,19 @@ def worker(args: argparse.Namespace) -> int:
 
     quiet_warp()
     info = distributed.dist_info()
-    device = distributed.device_for_rank(args.device, info.local_rank) if info.is_distributed else (
-        "cuda:0" if args.device == "cuda" else "cpu")
+    device = (
+        distributed.device_for_rank(args.device, info.local_rank)
+        if info.is_distributed
+        else ("cuda:0" if args.device == "cuda" else "cpu")
+    )
     torch.manual_seed(args.seed + info.rank)
     distributed.init_process_group(device, info)
     if device.startswith("cuda"):
         wp.set_device(device)
     try:
-        env_args = argparse.Namespace(num_envs=args.num_envs, device=device, terrain=args.terrain,
-                                      variant=args.variant, seed=args.seed)
+        env_args = argparse.Namespace(
+            num_envs=args.num_envs, device=device, terrain=args.terrain, variant=args.variant, seed=args.seed
+        )
         t0 = time.perf_counter()
         env = train_script.make_env(env_args, sim_seed=args.seed + info.rank)
         env_s = time.perf_counter() - t0
@@ -110,7 +125,7 @@ def worker(args: argparse.Namespace) -> int:
         runner.learn(args.iterations, init_at_random_ep_len=not args.warmup)
         sync()
         wall = time.perf_counter() - t0
-        timed = times[len(times) - args.iterations:]
+        timed = times[len(times) - args.iterations :]
         steps = args.iterations * runner.cfg["num_steps_per_env"] * args.num_envs * info.world_size
         result = {
             "world_size": info.world_size,
@@ -121,8 +136,9 @@ def worker(args: argparse.Namespace) -> int:
             "collection_s": sum(c for c, _ in timed) / len(timed),
             "learning_s": sum(lt for _, lt in timed) / len(timed),
             "env_build_s": env_s,
-            "peak_gpu_memory_mb": (torch.cuda.max_memory_allocated(env.device) / 2**20
-                                   if env.device.type == "cuda" else None),
+            "peak_gpu_memory_mb": (
+                torch.cuda.max_memory_allocated(env.device) / 2**20 if env.device.type == "cuda" else None
+            ),
         }
         if info.is_main and args.worker_out is not None:
             args.worker_out.write_text(json.dumps(result))
@@ -135,10 +151,32 @@ def worker(args: argparse.Namespace) -> int:
 # --- driver --------------------------------------------------------------------------------------------------------
 def run_world(args: argparse.Namespace, n: int, tmp: Path) -> dict:
     out = tmp / f"world{n}.json"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={n}", __file__,
-           "--device", args.device, "--num-envs", str(args.num_envs), "--iterations", str(args.iterations),
-           "--warmup", str(args.warmup), "--variant", args.variant, "--terrain", args.terrain,
-           "--seed", str(args.seed), "--gpus", str(n), "--worker-out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        f"--nproc-per-node={n}",
+        __file__,
+        "--device",
+        args.device,
+        "--num-envs",
+        str(args.num_envs),
+        "--iterations",
+        str(args.iterations),
+        "--warmup",
+        str(args.warmup),
+        "--variant",
+        args.variant,
+        "--terrain",
+        args.terrain,
+        "--seed",
+        str(args.seed),
+        "--gpus",
+        str(n),
+        "--worker-out",
+        str(out),
+    ]
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "LOCAL_RANK", "WORLD_SIZE")}
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t0 = time.perf_counter()
@@ -171,19 +209,30 @@ def main(argv=None) -> int:
             print(f"[scaling] world size {n}: {args.num_envs} envs per rank ...", flush=True)
             runs.append(run_world(args, n, Path(tmp)))
             r = runs[-1]
-            print(f"[scaling]   {r.get('env_steps_per_s', float('nan')):.0f} env-steps/s"
-                  + (f" ({r['error']})" if "error" in r else ""), flush=True)
-    base = next((r["env_steps_per_s_per_gpu"] for r in runs if r.get("world_size") == 1 and "env_steps_per_s" in r),
-                None)
+            print(
+                f"[scaling]   {r.get('env_steps_per_s', float('nan')):.0f} env-steps/s"
+                + (f" ({r['error']})" if "error" in r else ""),
+                flush=True,
+            )
+    base = next(
+        (r["env_steps_per_s_per_gpu"] for r in runs if r.get("world_size") == 1 and "env_steps_per_s" in r), None
+    )
     for r in runs:
         if base and "env_steps_per_s_per_gpu" in r:
             r["scaling_efficiency"] = r["env_steps_per_s_per_gpu"] / base
     result = {
         "benchmark": "training_scaling",
-        "device": args.device, "device_name": device_name(args.device), "visible_gpus": visible,
-        "num_envs_per_rank": args.num_envs, "variant": args.variant, "terrain": args.terrain,
-        "iterations": args.iterations, "warmup": args.warmup,
-        "torch": torch.__version__, "warp": wp.__version__, "host": platform.node(),
+        "device": args.device,
+        "device_name": device_name(args.device),
+        "visible_gpus": visible,
+        "num_envs_per_rank": args.num_envs,
+        "variant": args.variant,
+        "terrain": args.terrain,
+        "iterations": args.iterations,
+        "warmup": args.warmup,
+        "torch": torch.__version__,
+        "warp": wp.__version__,
+        "host": platform.node(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "runs": runs,
     }

@@ -2,7 +2,8 @@
 
     python scripts/evaluate.py power --checkpoint logs/ [--variants kivi,gru,blind] [--num-envs 16 --seconds 10]
     python scripts/evaluate.py power --checkpoint kivi=logs/kivi/model_1500.pt --checkpoint gru=logs/gru/model_1500.pt
-    python scripts/evaluate.py scenarios --checkpoint logs/ [--scenarios high_platform,obstacle] [--num-envs 20 --seconds 20]
+    python scripts/evaluate.py scenarios --checkpoint logs/ [--scenarios high_platform,obstacle]
+        [--num-envs 20 --seconds 20]
 
 ``--checkpoint`` (repeatable): ``variant=file``, a checkpoint file (variant read from it) or a directory
 (searched for ``model_<iter>.pt``). Requested variants without a checkpoint are reported as "not trained".
@@ -36,8 +37,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, envs: int, seconds: float, vx: float):
-        sp.add_argument("--checkpoint", action="append", default=[],
-                        help="variant=path, a checkpoint file, or a directory to search (repeatable)")
+        sp.add_argument(
+            "--checkpoint",
+            action="append",
+            default=[],
+            help="variant=path, a checkpoint file, or a directory to search (repeatable)",
+        )
         sp.add_argument("--variants", default=None, help="comma-separated variants (default: all known)")
         sp.add_argument("--num-envs", type=int, default=envs)
         sp.add_argument("--seconds", type=float, default=seconds)
@@ -49,8 +54,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 
     pw = sub.add_parser("power", help="joint power under corrupted vision on rough terrain")
     common(pw, envs=16, seconds=10.0, vx=0.8)
-    pw.add_argument("--warmup", type=float, default=1.0,
-                    help="seconds excluded from the summary statistics (spawn transient; at most half the run)")
+    pw.add_argument(
+        "--warmup",
+        type=float,
+        default=1.0,
+        help="seconds excluded from the summary statistics (spawn transient; at most half the run)",
+    )
     sc = sub.add_parser("scenarios", help="scenario tests (high platform, obstacle, tall grass, blocked camera)")
     common(sc, envs=20, seconds=20.0, vx=0.6)
     sc.add_argument("--scenarios", default=None, help="comma-separated subset (default: all)")
@@ -65,10 +74,10 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from sim.runtime import quiet_warp, resolve_device
-    from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
     from learning.checkpoint import trusted_checkpoints
     from learning.safe_load import device_problem, output_dir_problem
+    from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
+    from sim.runtime import quiet_warp, resolve_device
 
     quiet_warp()
     try:
@@ -121,14 +130,26 @@ def _power(args, variants, ckpts, out: Path) -> int:
             results.append(not_trained(v))
             continue
         t0 = time.perf_counter()
-        r = evaluate_power_variant(v, ckpts[v], args.num_envs, args.seconds, args.vx, args.device, args.seed, terrain,
-                                   warmup_s=args.warmup)
+        r = evaluate_power_variant(
+            v, ckpts[v], args.num_envs, args.seconds, args.vx, args.device, args.seed, terrain, warmup_s=args.warmup
+        )
         results.append(r)
-        print(f"[power] {v:10s} P mean {r['power_mean_w']:.3g} W, peak {r['power_peak_w']:.3g} W, p95 "
-              f"{r['power_p95_w']:.3g} W | var mean {r['power_var_mean']:.3g}, p95 {r['power_var_p95']:.3g} W^2 | "
-              f"falls {r['falls']}/{r['num_envs']} ({time.perf_counter() - t0:.1f} s)")
-    meta = dict(command="power", vx=args.vx, warmup_s=args.warmup, num_envs=args.num_envs, seconds=args.seconds, device=args.device,
-                seed=args.seed, terrain="rough only, amplitude 0.05-0.08 m", disturbances="corrupted_vision_cfg()")
+        print(
+            f"[power] {v:10s} P mean {r['power_mean_w']:.3g} W, peak {r['power_peak_w']:.3g} W, p95 "
+            f"{r['power_p95_w']:.3g} W | var mean {r['power_var_mean']:.3g}, p95 {r['power_var_p95']:.3g} W^2 | "
+            f"falls {r['falls']}/{r['num_envs']} ({time.perf_counter() - t0:.1f} s)"
+        )
+    meta = dict(
+        command="power",
+        vx=args.vx,
+        warmup_s=args.warmup,
+        num_envs=args.num_envs,
+        seconds=args.seconds,
+        device=args.device,
+        seed=args.seed,
+        terrain="rough only, amplitude 0.05-0.08 m",
+        disturbances="corrupted_vision_cfg()",
+    )
     paths = write_power_outputs(results, out, meta)
     for v in variants:
         if ckpts[v] is None:
@@ -139,15 +160,27 @@ def _power(args, variants, ckpts, out: Path) -> int:
 
 def _scenarios(args, variants, ckpts, out: Path) -> int:
     from sim.evaluation.policy_io import EvalInputError
-    from sim.evaluation.scenarios import SCENARIOS, ScenarioCfg, build_scenario, markdown_table, run_scenario
-    from sim.evaluation.scenarios import write_scenario_outputs
+    from sim.evaluation.scenarios import (
+        SCENARIOS,
+        ScenarioCfg,
+        build_scenario,
+        markdown_table,
+        run_scenario,
+        write_scenario_outputs,
+    )
 
     names = list(SCENARIOS) if args.scenarios in (None, "", "all") else [s.strip() for s in args.scenarios.split(",")]
     for s in names:
         if s not in SCENARIOS:
             raise EvalInputError(f"unknown scenario '{s}'; known scenarios: {', '.join(SCENARIOS)}")
-    cfg = ScenarioCfg(num_trials=args.num_envs, seconds=args.seconds, vx=args.vx, platform_height=args.platform_height,
-                      seed=args.seed, device=args.device)
+    cfg = ScenarioCfg(
+        num_trials=args.num_envs,
+        seconds=args.seconds,
+        vx=args.vx,
+        platform_height=args.platform_height,
+        seed=args.seed,
+        device=args.device,
+    )
     results, criteria = [], {}
     print(f"[scenarios] {args.num_envs} trials per test and variant, {args.seconds:g} s, vx = {args.vx} m/s")
     for s in names:
@@ -161,10 +194,19 @@ def _scenarios(args, variants, ckpts, out: Path) -> int:
             t0 = time.perf_counter()
             r = run_scenario(scn, v, ckpts[v], cfg)
             results.append(r)
-            print(f"[scenarios]   {v:10s} {r['successes']}/{r['trials']} (falls {r['falls']}, mean distance "
-                  f"{r['mean_distance_m']:.2f} m, {time.perf_counter() - t0:.1f} s)")
-    meta = dict(command="scenarios", vx=args.vx, num_trials=args.num_envs, seconds=args.seconds, device=args.device,
-                seed=args.seed, platform_height=args.platform_height)
+            print(
+                f"[scenarios]   {v:10s} {r['successes']}/{r['trials']} (falls {r['falls']}, mean distance "
+                f"{r['mean_distance_m']:.2f} m, {time.perf_counter() - t0:.1f} s)"
+            )
+    meta = dict(
+        command="scenarios",
+        vx=args.vx,
+        num_trials=args.num_envs,
+        seconds=args.seconds,
+        device=args.device,
+        seed=args.seed,
+        platform_height=args.platform_height,
+    )
     paths = write_scenario_outputs(results, variants, names, criteria, out, meta)
     print(markdown_table(results, variants, names))
     print("[scenarios] wrote " + ", ".join(str(p) for p in paths.values()))

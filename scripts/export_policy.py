@@ -34,9 +34,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = OneLineArgumentParser(prog="export_policy.py", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", type=Path, required=True, help="KiViRunner checkpoint (model_*.pt)")
     p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
-    p.add_argument("--out", type=Path, default=None,
-                   help="ONNX path (default: policy.onnx next to the checkpoint); TorchScript and JSON go next to it "
-                        "with the suffixes .pt and .json")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="ONNX path (default: policy.onnx next to the checkpoint); TorchScript and JSON go next to it "
+        "with the suffixes .pt and .json",
+    )
     p.add_argument("--torchscript", type=Path, default=None, help="TorchScript path (default: --out with .pt)")
     p.add_argument("--json", type=Path, default=None, help="contract path (default: --out with .json)")
     p.add_argument("--format", choices=("both", "onnx", "torchscript"), default="both")
@@ -54,8 +58,11 @@ it does not know (e.g. 30); 18-25 export and load in onnxruntime (checked with t
 def resolve_paths(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path]:
     base = args.out
     if base is None:
-        base = args.torchscript.with_suffix(".onnx") if args.torchscript is not None else \
-            args.checkpoint.parent / "policy.onnx"
+        base = (
+            args.torchscript.with_suffix(".onnx")
+            if args.torchscript is not None
+            else args.checkpoint.parent / "policy.onnx"
+        )
     onnx = base if args.format in ("both", "onnx") else None
     ts = None
     if args.format in ("both", "torchscript"):
@@ -99,9 +106,14 @@ def main(argv=None) -> int:
             return _fail(problem, 2)
     try:
         with trusted_checkpoints(args.trust_checkpoint):
-            res = export_policy(str(args.checkpoint), onnx_path=str(onnx) if onnx else None,
-                                torchscript_path=str(ts) if ts else None, json_path=str(js),
-                                verify=not args.no_verify, opset=args.opset)
+            res = export_policy(
+                str(args.checkpoint),
+                onnx_path=str(onnx) if onnx else None,
+                torchscript_path=str(ts) if ts else None,
+                json_path=str(js),
+                verify=not args.no_verify,
+                opset=args.opset,
+            )
     except (FileNotFoundError, CheckpointError) as e:
         return _fail(str(e), 1)
     g = res.graph
@@ -114,8 +126,10 @@ def main(argv=None) -> int:
     for k, v in res.max_abs_error.items():
         print(f"[export] {k} vs torch, 5 closed-loop steps: max abs error {v:.2e}")
     if bad:
-        print(f"export_policy.py: error: exported graph differs from torch beyond {args.tolerance}: {bad}",
-              file=sys.stderr)
+        print(
+            f"export_policy.py: error: exported graph differs from torch beyond {args.tolerance}: {bad}",
+            file=sys.stderr,
+        )
         return 2
     return 0
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Export a generated terrain to USD (one collision mesh per tile plus the border).
 
-    python scripts/export_terrain.py --out terrain.usda --rows 4 --cols 6 --seed 0 --types stairs,gaps
+python scripts/export_terrain.py --out terrain.usda --rows 4 --cols 6 --seed 0 --types stairs,gaps
 """
 
 from __future__ import annotations
@@ -32,17 +32,26 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         types = tuple(t.strip() for t in args.types.split(",") if t.strip())
-        cfg = TerrainCfg(num_rows=args.rows, num_cols=args.cols, seed=args.seed, types=types,
-                         tile_size=args.tile_size, horizontal_scale=args.resolution, border_size=args.border,
-                         obstacle_types=() if args.no_obstacles else types)
+        cfg = TerrainCfg(
+            num_rows=args.rows,
+            num_cols=args.cols,
+            seed=args.seed,
+            types=types,
+            tile_size=args.tile_size,
+            horizontal_scale=args.resolution,
+            border_size=args.border,
+            obstacle_types=() if args.no_obstacles else types,
+        )
         t0 = time.perf_counter()
         terrain = generate_terrain(cfg)
         info = export_terrain_usd(terrain, args.out, watertight=args.watertight)
     except (ValueError, OSError) as e:
         print(f"export_terrain: error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {info['path']}: {len(info['prims'])} collision meshes, {info['triangles']} triangles, "
-          f"{terrain.heights.shape[0]}x{terrain.heights.shape[1]} samples ({time.perf_counter() - t0:.1f} s)")
+    print(
+        f"wrote {info['path']}: {len(info['prims'])} collision meshes, {info['triangles']} triangles, "
+        f"{terrain.heights.shape[0]}x{terrain.heights.shape[1]} samples ({time.perf_counter() - t0:.1f} s)"
+    )
     return 0
 
 

@@ -2,7 +2,8 @@
 
     python scripts/play.py --checkpoint logs/kivi/model_100.pt [--num-envs 4 --seconds 5 --device cpu]
         [--command 0.6,0,0] [--terrain small|default|flat|high_platform|obstacle|tall_grass|blocked_camera]
-        [--collision mujoco|newton] [--collision-interval 4] [--contact-gap 0.005] [--foot-contact-gap 0.035] [--leg-collider pipeline] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
+        [--collision mujoco|newton] [--collision-interval 4] [--contact-gap 0.005] [--foot-contact-gap 0.035]
+        [--leg-collider pipeline] [--video out.mp4 [--follow 0 --fps 25]] [--usd out.usda]
 
 ``--video``: left, a chase camera rendered by our own Warp ray caster (shaded heightfield + the robot's
 collision primitives, 320x240); right, the robot's own depth view (newest delivered frame, colormapped; near =
@@ -26,8 +27,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import sim  # noqa: E402,F401  (thread policy before torch)
 import torch  # noqa: E402
+
+import sim  # noqa: E402,F401  (thread policy before torch)
 
 TERRAINS = ("small", "default", "flat", "high_platform", "obstacle", "tall_grass", "blocked_camera")
 
@@ -44,17 +46,36 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
     p.add_argument("--command", default="0.6,0,0", help="vx,vy,yaw_rate (m/s, m/s, rad/s), constant")
     p.add_argument("--terrain", default="small", help=f"one of {', '.join(TERRAINS)}")
-    p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
-                   help="collision detection (SimCfg.collision, default newton): MuJoCo-Warp's own or Newton's "
-                        "CollisionPipeline")
-    p.add_argument("--collision-interval", type=int, default=1,
-                   help="substeps per Newton collision pass (SimCfg.collision_interval; 4: one per policy step)")
-    p.add_argument("--contact-gap", type=float, default=None,
-                   help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default: SimCfg's)")
-    p.add_argument("--foot-contact-gap", type=float, default=None,
-                   help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: SimCfg's)")
-    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="who collides the feet and shanks with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)")
+    p.add_argument(
+        "--collision",
+        choices=["mujoco", "newton"],
+        default=None,
+        help="collision detection (SimCfg.collision, default newton): MuJoCo-Warp's own or Newton's CollisionPipeline",
+    )
+    p.add_argument(
+        "--collision-interval",
+        type=int,
+        default=1,
+        help="substeps per Newton collision pass (SimCfg.collision_interval; 4: one per policy step)",
+    )
+    p.add_argument(
+        "--contact-gap",
+        type=float,
+        default=None,
+        help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default: SimCfg's)",
+    )
+    p.add_argument(
+        "--foot-contact-gap",
+        type=float,
+        default=None,
+        help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: SimCfg's)",
+    )
+    p.add_argument(
+        "--leg-collider",
+        choices=["analytic", "pipeline"],
+        default=None,
+        help="who collides the feet and shanks with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)",
+    )
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")
     p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
@@ -85,9 +106,9 @@ def make_terrain(name: str, seed: int, seconds: float, vx: float):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from sim.runtime import quiet_warp, resolve_device
-    from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
     from learning.safe_load import device_problem, output_file_problem
+    from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
+    from sim.runtime import quiet_warp, resolve_device
 
     quiet_warp()
     try:
@@ -147,22 +168,36 @@ def main(argv=None) -> int:
         scenario, terrain = terrain, terrain.terrain
     t0 = time.perf_counter()
     try:
-        env = make_eval_env(variant, terrain, args.num_envs, args.seconds, command=command,
-                            disturbances=scenario.disturbances if scenario is not None else None, device=args.device,
-                            seed=args.seed, spawn_spread=0.1 if scenario is not None else 0.0, curriculum=curriculum,
-                            depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
-                            collision=args.collision, collision_interval=args.collision_interval,
-                            contact_gap=args.contact_gap, foot_contact_gap=args.foot_contact_gap,
-                            leg_collider=args.leg_collider)
+        env = make_eval_env(
+            variant,
+            terrain,
+            args.num_envs,
+            args.seconds,
+            command=command,
+            disturbances=scenario.disturbances if scenario is not None else None,
+            device=args.device,
+            seed=args.seed,
+            spawn_spread=0.1 if scenario is not None else 0.0,
+            curriculum=curriculum,
+            depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
+            collision=args.collision,
+            collision_interval=args.collision_interval,
+            contact_gap=args.contact_gap,
+            foot_contact_gap=args.foot_contact_gap,
+            leg_collider=args.leg_collider,
+        )
     except ValueError as exc:  # a config value out of range (e.g. --collision-interval 3 at decimation 4)
         return _fail(str(exc))
     try:
         policy = load_policy(env, variant, args.checkpoint, args.device, trust=args.trust_checkpoint)
     except EvalInputError as exc:
         return _fail(str(exc))
-    print(f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
-          f"terrain {args.terrain}, collision {env.cfg.sim.collision} (pass every {env.cfg.sim.collision_interval} "
-          f"substeps, gap {env.cfg.sim.contact_gap:g} m, feet {env.cfg.sim.foot_contact_gap:g} m, {env.cfg.sim.leg_collider}), command {command}; ready in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"[play] {variant} iteration {policy.iteration} ({args.checkpoint}); {args.num_envs} envs on {args.device}, "
+        f"terrain {args.terrain}, collision {env.cfg.sim.collision} (pass every {env.cfg.sim.collision_interval} "
+        f"substeps, gap {env.cfg.sim.contact_gap:g} m, feet {env.cfg.sim.foot_contact_gap:g} m, "
+        f"{env.cfg.sim.leg_collider}), command {command}; ready in {time.perf_counter() - t0:.1f} s"
+    )
     return run(env, policy, args)
 
 
@@ -204,8 +239,15 @@ def run(env, policy, args) -> int:
             chase = cam.render(args.follow)
             depth = depth_panel(env, args.follow, (cam.cfg.width, cam.cfg.height))
             img = np.ascontiguousarray(np.hstack([chase, depth])[:, :, ::-1])
-            cv2.putText(img, f"t={k * env.dt:4.1f}s env {args.follow}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                        (255, 255, 255), 1)
+            cv2.putText(
+                img,
+                f"t={k * env.dt:4.1f}s env {args.follow}",
+                (6, 16),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.45,
+                (255, 255, 255),
+                1,
+            )
             writer.write(img)
         if usd is not None:
             usd.record(env.state, frames * every * env.dt)
@@ -232,8 +274,10 @@ def run(env, policy, args) -> int:
                 print(f"[play] t={k * env.dt:5.2f} s")
                 for i in range(n):
                     level = f"{int(lvl[i])}" if lvl is not None else "-"
-                    print(f"    env {i}: distance {float(dist[i]):5.2f} m  |v_xy| {float(speed[i]):4.2f} m/s  "
-                          f"vx_b {float(env.base_lin_vel[i, 0]):+5.2f}  terrain level {level}  falls {int(falls[i])}")
+                    print(
+                        f"    env {i}: distance {float(dist[i]):5.2f} m  |v_xy| {float(speed[i]):4.2f} m/s  "
+                        f"vx_b {float(env.base_lin_vel[i, 0]):+5.2f}  terrain level {level}  falls {int(falls[i])}"
+                    )
     if writer is not None:
         writer.release()
         print(f"[play] video: {args.video} ({frames} frames at {fps:g} fps, {2 * cam.cfg.width}x{cam.cfg.height})")
@@ -242,8 +286,10 @@ def run(env, policy, args) -> int:
         print(f"[play] usd: {args.usd} ({usd.frames} time samples at {fps:g} fps)")
     print(f"[play] {steps} steps in {time.perf_counter() - t0:.1f} s; falls per env {falls.tolist()}")
     fmt = lambda t: "[" + ", ".join(f"{v:.3f}" for v in (t / steps).tolist()) + "]"  # noqa: E731
-    print(f"[play] tracking error (mean over the run) per env: |v_xy - cmd| {fmt(lin_err)} m/s, "
-          f"|w_z - cmd| {fmt(yaw_err)} rad/s")
+    print(
+        f"[play] tracking error (mean over the run) per env: |v_xy - cmd| {fmt(lin_err)} m/s, "
+        f"|w_z - cmd| {fmt(yaw_err)} rad/s"
+    )
     return 0
 
 

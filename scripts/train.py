@@ -38,14 +38,14 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import sim  # noqa: E402,F401  (thread policy before torch)
-from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
+import sim  # noqa: E402,F401  (thread policy before torch)
 from learning.checkpoint import CheckpointError, check_resumable, latest_checkpoint, load_checkpoint  # noqa: E402
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser, device_problem  # noqa: E402
+from sim.runtime import quiet_warp, resolve_device  # noqa: E402
 
 VARIANTS = ("kivi", "no_kin", "no_memory", "gru", "blind")
 
@@ -57,41 +57,85 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--variant", choices=VARIANTS, default="kivi")
     p.add_argument("--max-iterations", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", type=Path, default=None,
-                   help="checkpoint to resume (optimizer, normalizers, curriculum, iteration count), or a folder: its "
-                        "model_<N>.pt with the highest N")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        help="checkpoint to resume (optimizer, normalizers, curriculum, iteration count), or a folder: its "
+        "model_<N>.pt with the highest N",
+    )
     p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
     p.add_argument("--log-dir", type=Path, default=ROOT / "logs")
     p.add_argument("--save-interval", type=int, default=None)
-    p.add_argument("--max-minutes", type=float, default=None,
-                   help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
-                        "fits, e.g. for time-boxed GPU sessions that resume later")
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
+        "fits, e.g. for time-boxed GPU sessions that resume later",
+    )
     add_estimator_train_args(p)
-    p.add_argument("--terrain", choices=["default", "small", "flat"], default=None,
-                   help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane")
-    p.add_argument("--collision", choices=["mujoco", "newton"], default=None,
-                   help="collision detection (SimCfg.collision; default newton): MuJoCo-Warp's own or Newton's "
-                        "CollisionPipeline")
-    p.add_argument("--collision-interval", type=int, default=None,
-                   help="substeps per Newton collision pass (SimCfg.collision_interval; default 1: every substep)")
-    p.add_argument("--contact-gap", type=float, default=None,
-                   help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default 0.005 with "
-                        "Newton's collisions, 0.01 with MuJoCo-Warp's)")
-    p.add_argument("--foot-contact-gap", type=float, default=None,
-                   help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: the contact gap + "
-                        "0.01 x (collision interval - 1))")
-    p.add_argument("--speculative-gap-max", type=float, default=None,
-                   help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
-                        "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)")
-    p.add_argument("--leg-collider", choices=["analytic", "pipeline"], default=None,
-                   help="who collides the feet and shanks with the heightfield (SimCfg.leg_collider; default "
-                        "analytic: a closed-form kernel; pipeline: Newton's per-triangle GJK)")
-    p.add_argument("--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity")
-    p.add_argument("--distributed", action="store_true",
-                   help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
-                        "(one process per GPU, --num-envs per process; gloo on CPU)")
-    p.add_argument("--sync-report", type=Path, default=None,
-                   help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)")
+    p.add_argument(
+        "--terrain",
+        choices=["default", "small", "flat"],
+        default=None,
+        help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane",
+    )
+    p.add_argument(
+        "--collision",
+        choices=["mujoco", "newton"],
+        default=None,
+        help="collision detection (SimCfg.collision; default newton): MuJoCo-Warp's own or Newton's CollisionPipeline",
+    )
+    p.add_argument(
+        "--collision-interval",
+        type=int,
+        default=None,
+        help="substeps per Newton collision pass (SimCfg.collision_interval; default 1: every substep)",
+    )
+    p.add_argument(
+        "--contact-gap",
+        type=float,
+        default=None,
+        help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default 0.005 with "
+        "Newton's collisions, 0.01 with MuJoCo-Warp's)",
+    )
+    p.add_argument(
+        "--foot-contact-gap",
+        type=float,
+        default=None,
+        help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: the contact gap + "
+        "0.01 x (collision interval - 1))",
+    )
+    p.add_argument(
+        "--speculative-gap-max",
+        type=float,
+        default=None,
+        help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
+        "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)",
+    )
+    p.add_argument(
+        "--leg-collider",
+        choices=["analytic", "pipeline"],
+        default=None,
+        help="who collides the feet and shanks with the heightfield (SimCfg.leg_collider; default "
+        "analytic: a closed-form kernel; pipeline: Newton's per-triangle GJK)",
+    )
+    p.add_argument(
+        "--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity"
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
+        "(one process per GPU, --num-envs per process; gloo on CPU)",
+    )
+    p.add_argument(
+        "--sync-report",
+        type=Path,
+        default=None,
+        help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)",
+    )
     args = p.parse_args(argv)
     for flag in ("estimator_overlap", "estimator_cuda_graph", "ppo_cuda_graph"):
         if args.distributed and getattr(args, flag):
@@ -108,8 +152,10 @@ def resolve_distributed(args: argparse.Namespace):
             raise SystemExit("train.py: launched with WORLD_SIZE > 1 (torchrun) but without --distributed")
         return DistInfo()
     if not launched_by_torchrun():
-        raise SystemExit("train.py: --distributed needs the torchrun environment (WORLD_SIZE, LOCAL_RANK); "
-                         "launch with: torchrun --nproc-per-node N scripts/train.py --distributed ...")
+        raise SystemExit(
+            "train.py: --distributed needs the torchrun environment (WORLD_SIZE, LOCAL_RANK); "
+            "launch with: torchrun --nproc-per-node N scripts/train.py --distributed ..."
+        )
     info = dist_info()
     try:
         args.device = device_for_rank(args.device, info.local_rank)
@@ -196,8 +242,8 @@ def check_resume(args: argparse.Namespace) -> None:
         if latest is None:
             raise SystemExit(f"train.py: --resume {args.resume}: no model_<N>.pt checkpoint in this folder")
         args.resume = latest
-    from sim.newton_env.sensors import SensorsCfg
     from learning.runner_cfg import make_train_cfg
+    from sim.newton_env.sensors import SensorsCfg
 
     try:
         ckpt = load_checkpoint(args.resume, "cpu", trust=args.trust_checkpoint)
@@ -219,8 +265,11 @@ class StopOnSigint:
             raise KeyboardInterrupt
         self.runner.request_stop()
         # os.write, not print: the handler may run while the main thread is inside a print to stdout
-        os.write(2, f"{self.tag} Ctrl-C: stopping after this iteration and saving a checkpoint "
-                    f"(Ctrl-C again: stop now, unsaved)\n".encode())
+        os.write(
+            2,
+            f"{self.tag} Ctrl-C: stopping after this iteration and saving a checkpoint "
+            f"(Ctrl-C again: stop now, unsaved)\n".encode(),
+        )
 
     def __enter__(self):
         self.previous = signal.signal(signal.SIGINT, self._handler)
@@ -242,17 +291,31 @@ def make_env(args, sim_seed: int | None = None):
     if args.terrain == "flat":
         terrain = TerrainSceneCfg(kind="flat")
     elif args.terrain == "small":
-        terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0,
-                                                                          border_size=1.0, seed=args.seed))
+        terrain = TerrainSceneCfg(
+            kind="generated",
+            generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=args.seed),
+        )
     else:
         terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
     # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
-    overrides = {k: getattr(args, k, None)
-                 for k in ("collision", "collision_interval", "contact_gap", "foot_contact_gap", "speculative_gap_max",
-                           "leg_collider")}
+    overrides = {
+        k: getattr(args, k, None)
+        for k in (
+            "collision",
+            "collision_interval",
+            "contact_gap",
+            "foot_contact_gap",
+            "speculative_gap_max",
+            "leg_collider",
+        )
+    }
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=sim_seed,
-                   **{k: v for k, v in overrides.items() if v is not None}),
+        sim=SimCfg(
+            num_envs=args.num_envs,
+            device=args.device,
+            seed=sim_seed,
+            **{k: v for k, v in overrides.items() if v is not None},
+        ),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )
@@ -266,8 +329,9 @@ def terrain_digest(env) -> str:
         return "flat"
     from learning.distributed import tensor_digest
 
-    return tensor_digest((name, torch.as_tensor(getattr(terrain, name)))
-                         for name in ("heights", "tile_origins", "tile_type_ids"))
+    return tensor_digest(
+        (name, torch.as_tensor(getattr(terrain, name))) for name in ("heights", "tile_origins", "tile_type_ids")
+    )
 
 
 def model_digests(runner) -> dict:
@@ -295,15 +359,23 @@ def write_sync_report(path: Path, info, args, env, runner, sim_seed: int, initia
 
     path.mkdir(parents=True, exist_ok=True)
     report = {
-        "rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size, "pid": os.getpid(),
-        "device": str(env.device), "backend": backend_for(env.device) if info.is_distributed else None,
-        "seed": args.seed, "sim_seed": sim_seed, "terrain_digest": terrain_digest(env),
-        "initial": initial, "final": model_digests(runner),
+        "rank": info.rank,
+        "local_rank": info.local_rank,
+        "world_size": info.world_size,
+        "pid": os.getpid(),
+        "device": str(env.device),
+        "backend": backend_for(env.device) if info.is_distributed else None,
+        "seed": args.seed,
+        "sim_seed": sim_seed,
+        "terrain_digest": terrain_digest(env),
+        "initial": initial,
+        "final": model_digests(runner),
         "learning_rate": float(runner.alg.learning_rate),
         "completed_iterations": runner.alg.completed_iterations,
         "has_writer": runner.logger.writer is not None,
         "saved_checkpoints": list(runner.saved_checkpoints),
-        "curriculum_local": runner.logger.last_local, "curriculum_reduced": runner.logger.last_reduced,
+        "curriculum_local": runner.logger.last_local,
+        "curriculum_reduced": runner.logger.last_reduced,
     }
     tmp = path / f"rank{info.rank}.json.tmp"
     tmp.write_text(json.dumps(report, indent=1))
@@ -323,8 +395,10 @@ def learn(runner, args: argparse.Namespace, tag: str) -> None:
     while done < args.max_iterations and not runner.stop_requested:
         elapsed = distributed.broadcast_float(time.perf_counter() - t0)
         if done > 0 and elapsed + chunk_s > budget:
-            print(f"{tag} time budget: {elapsed / 60:.1f} of {args.max_minutes} min used, one more chunk of "
-                  f"{chunk_s:.0f} s does not fit; stopping after {done} iterations")
+            print(
+                f"{tag} time budget: {elapsed / 60:.1f} of {args.max_minutes} min used, one more chunk of "
+                f"{chunk_s:.0f} s does not fit; stopping after {done} iterations"
+            )
             break
         n = min(args.save_interval, args.max_iterations - done)
         t_chunk = time.perf_counter()
@@ -350,8 +424,10 @@ def main(argv=None) -> int:
         distributed.init_process_group(args.device, info)
         if args.device.startswith("cuda"):
             wp.set_device(args.device)  # Warp allocations outside the env's ScopedDevice go to this rank's GPU too
-        print(f"{tag} process group: backend={distributed.backend_for(args.device)}, device={args.device}, "
-              f"seed={sim_seed} (terrain seed {args.seed})")
+        print(
+            f"{tag} process group: backend={distributed.backend_for(args.device)}, device={args.device}, "
+            f"seed={sim_seed} (terrain seed {args.seed})"
+        )
     runner, training = None, False
     try:
         t0 = time.perf_counter()
@@ -363,17 +439,27 @@ def main(argv=None) -> int:
         sim_cfg = env.cfg.sim
         feet = f", {sim_cfg.leg_collider}" if sim_cfg.collision == "newton" else ""
         collision += f" (contact gap {sim_cfg.contact_gap:g} m, feet {sim_cfg.foot_contact_gap:g} m{feet}" + (
-            f", speculative up to {sim_cfg.speculative_gap_max:g} m)" if sim_cfg.speculative_gap_max is not None else ")")
-        print(f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
-              f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "
-              f"logs and checkpoints in {log_dir}"
-              + (" (rank 0 writes them)" if info.is_distributed else ""))
+            f", speculative up to {sim_cfg.speculative_gap_max:g} m)"
+            if sim_cfg.speculative_gap_max is not None
+            else ")"
+        )
+        print(
+            f"{tag} env ready in {time.perf_counter() - t0:.1f} s: {args.num_envs} envs on {args.device}, "
+            f"terrain={args.terrain}, collision={collision}, variant={args.variant}; "
+            f"logs and checkpoints in {log_dir}" + (" (rank 0 writes them)" if info.is_distributed else "")
+        )
         try:
-            runner = make_runner(env, args.variant, log_dir=str(log_dir), device=str(env.device),
-                                 save_interval=args.save_interval, estimator_train=args.estimator_train,
-                                 algorithm_overrides=ppo_update_overrides(args),
-                                 resume=str(args.resume) if args.resume is not None else None,
-                                 trust_checkpoint=args.trust_checkpoint)
+            runner = make_runner(
+                env,
+                args.variant,
+                log_dir=str(log_dir),
+                device=str(env.device),
+                save_interval=args.save_interval,
+                estimator_train=args.estimator_train,
+                algorithm_overrides=ppo_update_overrides(args),
+                resume=str(args.resume) if args.resume is not None else None,
+                trust_checkpoint=args.trust_checkpoint,
+            )
         except CheckpointError as e:
             raise SystemExit(f"train.py: --resume: {e}") from None
         if args.resume is not None:
@@ -392,9 +478,11 @@ def main(argv=None) -> int:
         if runner.stop_requested:
             saved = runner.stop_checkpoint or (runner.saved_checkpoints[-1] if runner.saved_checkpoints else None)
             n = runner.alg.completed_iterations
-            print(f"train.py: interrupted; {n} iteration{'s' if n != 1 else ''} completed, "
-                  + (f"saved {saved} (continue with --resume {saved})" if saved else "no checkpoint saved"),
-                  file=sys.stderr)
+            print(
+                f"train.py: interrupted; {n} iteration{'s' if n != 1 else ''} completed, "
+                + (f"saved {saved} (continue with --resume {saved})" if saved else "no checkpoint saved"),
+                file=sys.stderr,
+            )
             return 130
         if args.sync_report is not None:
             write_sync_report(args.sync_report, info, args, env, runner, sim_seed, initial)
@@ -413,8 +501,10 @@ def main(argv=None) -> int:
             when = "again, before the checkpoint was saved"
         else:  # --distributed: Ctrl-C is not turned into a save there
             when = "during training (no final checkpoint in a --distributed run)"
-        print(f"train.py: interrupted {when}; " + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
-              file=sys.stderr)
+        print(
+            f"train.py: interrupted {when}; " + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
+            file=sys.stderr,
+        )
         return 130
     finally:
         distributed.destroy_process_group()

@@ -18,8 +18,14 @@ PANELS = {
     "mean reward": ["Train/mean_reward"],
     "episode length (steps)": ["Train/mean_episode_length"],
     "terrain level": ["Curriculum/terrain_level"],
-    "estimator losses": ["Loss/estimator_explicit", "Loss/estimator_next_obs", "Loss/estimator_height_scan",
-                         "Loss/estimator_foot_scan", "Loss/estimator_kl", "Loss/estimator_velocity_mse"],
+    "estimator losses": [
+        "Loss/estimator_explicit",
+        "Loss/estimator_next_obs",
+        "Loss/estimator_height_scan",
+        "Loss/estimator_foot_scan",
+        "Loss/estimator_kl",
+        "Loss/estimator_velocity_mse",
+    ],
 }
 
 
@@ -92,7 +98,10 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = write_csv(scalars, args.out.with_suffix(".csv"))
     write_png(scalars, args.out.with_suffix(".png"))
-    print(f"wrote {args.out.with_suffix('.csv')} ({rows} iterations, {len(scalars)} series) and {args.out.with_suffix('.png')}")
+    print(
+        f"wrote {args.out.with_suffix('.csv')} ({rows} iterations, {len(scalars)} series) and "
+        f"{args.out.with_suffix('.png')}"
+    )
     return 0
 
 

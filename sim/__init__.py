@@ -1,4 +1,5 @@
-"""Simulation: the Lite3 description, the Newton env (``sim.newton_env``) and Warp ray-casting (``sim.raycast_depth``)."""
+"""Simulation: the Lite3 description, the Newton env (``sim.newton_env``) and Warp ray-casting
+(``sim.raycast_depth``)."""
 
 import os
 

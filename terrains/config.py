@@ -162,9 +162,7 @@ class TerrainCfg:
         if self.type_proportions is not None:
             p = tuple(float(x) for x in self.type_proportions)
             if len(p) != len(self.types):
-                raise ValueError(
-                    f"TerrainCfg.type_proportions has {len(p)} entries, types has {len(self.types)}"
-                )
+                raise ValueError(f"TerrainCfg.type_proportions has {len(p)} entries, types has {len(self.types)}")
             if any(not math.isfinite(x) or x < 0 for x in p) or sum(p) <= 0:
                 raise ValueError(f"TerrainCfg.type_proportions must be >= 0 with a positive sum, got {p}")
             self.type_proportions = p

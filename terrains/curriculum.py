@@ -28,8 +28,14 @@ class TerrainCurriculum:
         max_init_level: highest initial level (default ``num_rows - 1``, clipped to it).
     """
 
-    def __init__(self, terrain: Terrain, num_envs: int, device: str | torch.device = "cpu", seed: int = 0,
-                 max_init_level: int | None = None):
+    def __init__(
+        self,
+        terrain: Terrain,
+        num_envs: int,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        max_init_level: int | None = None,
+    ):
         if not isinstance(num_envs, int) or num_envs <= 0:
             raise ValueError(f"num_envs must be an int > 0, got {num_envs!r}")
         self.device = torch.device(device)
@@ -46,10 +52,12 @@ class TerrainCurriculum:
         self.col_type_ids = torch.as_tensor(terrain.tile_type_ids, dtype=torch.long, device=self.device)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(int(seed))
-        self.cols = torch.div(torch.arange(num_envs, device=self.device) * self.num_cols, num_envs,
-                              rounding_mode="floor")
-        self.levels = torch.randint(0, self.max_init_level + 1, (num_envs,), device=self.device,
-                                    generator=self.generator)
+        self.cols = torch.div(
+            torch.arange(num_envs, device=self.device) * self.num_cols, num_envs, rounding_mode="floor"
+        )
+        self.levels = torch.randint(
+            0, self.max_init_level + 1, (num_envs,), device=self.device, generator=self.generator
+        )
 
     @property
     def env_type_ids(self) -> torch.Tensor:
@@ -120,9 +128,13 @@ class TerrainCurriculum:
 
     def state_dict(self) -> dict:
         """Resumable state: levels, cols and the generator state (CPU tensors)."""
-        return dict(levels=self.levels.cpu().clone(), cols=self.cols.cpu().clone(),
-                    generator_state=self.generator.get_state().clone(),
-                    num_rows=self.num_rows, num_cols=self.num_cols)
+        return dict(
+            levels=self.levels.cpu().clone(),
+            cols=self.cols.cpu().clone(),
+            generator_state=self.generator.get_state().clone(),
+            num_rows=self.num_rows,
+            num_cols=self.num_cols,
+        )
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict`. A state of another number of envs (e.g. a 4096-env checkpoint resumed with
@@ -134,8 +146,10 @@ class TerrainCurriculum:
             if state[key].dim() != 1:
                 raise ValueError(f"state[{key!r}] must be 1-D (one entry per env), got shape {tuple(state[key].shape)}")
         if state["levels"].shape != state["cols"].shape:
-            raise ValueError(f"state['levels'] {tuple(state['levels'].shape)} and state['cols'] "
-                             f"{tuple(state['cols'].shape)} disagree")
+            raise ValueError(
+                f"state['levels'] {tuple(state['levels'].shape)} and state['cols'] "
+                f"{tuple(state['cols'].shape)} disagree"
+            )
         grid = (state.get("num_rows", self.num_rows), state.get("num_cols", self.num_cols))
         if grid != (self.num_rows, self.num_cols):
             raise ValueError(
@@ -149,8 +163,11 @@ class TerrainCurriculum:
         if bool((cols < 0).any()) or bool((cols >= self.num_cols).any()):
             raise ValueError("state['cols'] out of range [0, num_cols)")
         if levels.shape[0] != self.num_envs:
-            warnings.warn(f"TerrainCurriculum: state of {levels.shape[0]} envs loaded into {self.num_envs}; levels "
-                          "are drawn per terrain column from the saved levels", stacklevel=2)
+            warnings.warn(
+                f"TerrainCurriculum: state of {levels.shape[0]} envs loaded into {self.num_envs}; levels "
+                "are drawn per terrain column from the saved levels",
+                stacklevel=2,
+            )
             levels, cols = self._levels_like(levels, cols), self.cols.clone()
         self.levels.copy_(levels)
         self.cols.copy_(cols)
@@ -159,5 +176,8 @@ class TerrainCurriculum:
             if saved.numel() == self.generator.get_state().numel():
                 self.generator.set_state(saved)
             else:  # a CUDA (Philox) state into a CPU generator or the reverse: streams do not transfer
-                warnings.warn("TerrainCurriculum: the saved generator state is of another device type; the level "
-                              "draws continue from this curriculum's own seed", stacklevel=2)
+                warnings.warn(
+                    "TerrainCurriculum: the saved generator state is of another device type; the level "
+                    "draws continue from this curriculum's own seed",
+                    stacklevel=2,
+                )

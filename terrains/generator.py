@@ -58,14 +58,17 @@ def generate_terrain(cfg: TerrainCfg | None = None) -> Terrain:
             obstacles = []
             if t in obstacle_types:
                 obstacles, mask = add_obstacles(h, n, hs, vs, d, cfg, rng, t, params)
-                obstacle_mask[i0:i0 + n, j0:j0 + n] = mask
+                obstacle_mask[i0 : i0 + n, j0 : j0 + n] = mask
                 for o in obstacles:  # world centre: the tile's local frame starts at (r, c) x tile_size
                     o["world_x"], o["world_y"] = r * n * hs + o["x"], c * n * hs + o["y"]
-            heights[i0:i0 + n, j0:j0 + n] = quantize(h, vs)
+            heights[i0 : i0 + n, j0 : j0 + n] = quantize(h, vs)
             params = dict(type=t, level=r, difficulty=d, **params, obstacles=obstacles)
             tile_params[r][c] = _clean(params)
-            origins[r, c] = ((r + 0.5) * cfg.tile_size, (c + 0.5) * cfg.tile_size,
-                             float(heights[i0 + n // 2, j0 + n // 2]))
+            origins[r, c] = (
+                (r + 0.5) * cfg.tile_size,
+                (c + 0.5) * cfg.tile_size,
+                float(heights[i0 + n // 2, j0 + n // 2]),
+            )
     return Terrain(
         heights=heights,
         horizontal_scale=hs,
@@ -95,8 +98,12 @@ def benchmark_generation(cfg: TerrainCfg | None = None, mesh: bool = True) -> di
     t0 = time.perf_counter()
     terrain = generate_terrain(cfg)
     t1 = time.perf_counter()
-    out = dict(terrain_generation_s=t1 - t0, terrain_samples=int(terrain.heights.size),
-               terrain_mesh_s=float("nan"), terrain_triangles=0)
+    out = dict(
+        terrain_generation_s=t1 - t0,
+        terrain_samples=int(terrain.heights.size),
+        terrain_mesh_s=float("nan"),
+        terrain_triangles=0,
+    )
     if mesh:
         _, tris = terrain.triangle_mesh()
         out["terrain_mesh_s"] = time.perf_counter() - t1

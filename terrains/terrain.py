@@ -119,7 +119,7 @@ class Terrain:
         i0, i1, j0, j1 = index_range
         hs = self.horizontal_scale
         return heightfield_surface_mesh(
-            self.heights[i0:i1 + 1, j0:j1 + 1], hs, (self.origin[0] + i0 * hs, self.origin[1] + j0 * hs)
+            self.heights[i0 : i1 + 1, j0 : j1 + 1], hs, (self.origin[0] + i0 * hs, self.origin[1] + j0 * hs)
         )
 
     def tile_name(self, row: int, col: int) -> str:

@@ -84,8 +84,13 @@ def stairs_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
     k_max = max(0, int(math.floor((n / 2.0 - plat / 2.0 / hs) / sw)))
     k = np.minimum(np.floor(_edge_distance(n) / sw), k_max)
     h = sign * k * sh
-    params = dict(direction=direction, step_height=sh, step_width=sw * hs, num_steps=k_max,
-                  platform_size=(n - 2 * k_max * sw) * hs)
+    params = dict(
+        direction=direction,
+        step_height=sh,
+        step_width=sw * hs,
+        num_steps=k_max,
+        platform_size=(n - 2 * k_max * sw) * hs,
+    )
     return h, params
 
 
@@ -115,7 +120,7 @@ def platforms_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
         # Reject blocks touching the spawn square.
         if a0 <= n / 2 + clear and a0 + sx > n / 2 - clear and b0 <= n / 2 + clear and b0 + sy > n / 2 - clear:
             continue
-        h[a0:a0 + sx, b0:b0 + sy] = ph
+        h[a0 : a0 + sx, b0 : b0 + sy] = ph
         blocks.append([a0 * hs, b0 * hs, sx * hs, sy * hs])
     params = dict(platform_height=ph, num_blocks=len(blocks), blocks_xywh=blocks)
     return h, params
@@ -169,8 +174,13 @@ def gaps_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
     for s in starts:
         in_gap |= (dist >= s) & (dist < s + gw)
     h = np.where(in_gap[:, None], -depth, 0.0) * np.ones((1, n))
-    return h, dict(gap_width=gw * hs, land_width=lw * hs, gap_depth=depth, num_gaps=2 * len(starts),
-                   gap_starts=[s * hs for s in starts])
+    return h, dict(
+        gap_width=gw * hs,
+        land_width=lw * hs,
+        gap_depth=depth,
+        num_gaps=2 * len(starts),
+        gap_starts=[s * hs for s in starts],
+    )
 
 
 def walls_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
@@ -200,12 +210,18 @@ def walls_tile(n, hs, vs, d, cfg: TerrainCfg, rng, variant):
     while first + k * spacing + wt <= c - edge_keep:
         s = first + k * spacing
         for a0 in (c + s, c - s - wt):
-            h[a0:a0 + wt, corridor] = wh
+            h[a0 : a0 + wt, corridor] = wh
         faces.append(s * hs)
         k += 1
-    return h, dict(wall_height=wh, wall_thickness=wt * hs, wall_spacing=spacing * hs,
-                   corridor_width=2 * hw * hs, side_wall_height=swh, num_cross_walls=2 * len(faces),
-                   cross_wall_faces=faces)
+    return h, dict(
+        wall_height=wh,
+        wall_thickness=wt * hs,
+        wall_spacing=spacing * hs,
+        corridor_width=2 * hw * hs,
+        side_wall_height=swh,
+        num_cross_walls=2 * len(faces),
+        cross_wall_faces=faces,
+    )
 
 
 def _footprint(x: np.ndarray, kind: str, cx: float, cy: float, sx: float, sy: float) -> np.ndarray:
@@ -221,8 +237,9 @@ def footprint_clear_distance(a: dict, b: dict) -> float:
     ``y``, ``size_x``, ``size_y``; boxes axis-aligned, cylinders of diameter ``size_x``); 0 where they touch."""
     dx, dy = abs(a["x"] - b["x"]), abs(a["y"] - b["y"])
     if a["kind"] == "box" and b["kind"] == "box":
-        return math.hypot(max(0.0, dx - (a["size_x"] + b["size_x"]) / 2),
-                          max(0.0, dy - (a["size_y"] + b["size_y"]) / 2))
+        return math.hypot(
+            max(0.0, dx - (a["size_x"] + b["size_x"]) / 2), max(0.0, dy - (a["size_y"] + b["size_y"]) / 2)
+        )
     if a["kind"] == "cylinder" and b["kind"] == "cylinder":
         return max(0.0, math.hypot(dx, dy) - (a["size_x"] + b["size_x"]) / 2)
     box, cyl = (a, b) if a["kind"] == "box" else (b, a)
@@ -277,6 +294,7 @@ def add_obstacles(h, n, hs, vs, d, cfg: TerrainCfg, rng, tile_type: str, tile_pa
         ``height`` (tall: top above the footprint's highest ground; low: slab thickness)) and the ``(n, n)
         bool`` footprint samples of all of them.
     """
+
     def p(name):
         return cfg.param("obstacles", name, d)
 

@@ -86,10 +86,17 @@ def export_terrain_usd(terrain: Terrain, path: str | os.PathLike, watertight: bo
         UsdGeom.SetStageMetersPerUnit(stage, 1.0)
         root = UsdGeom.Xform.Define(stage, "/Terrain").GetPrim()
         stage.SetDefaultPrim(root)
-        meta = dict(num_rows=terrain.num_rows, num_cols=terrain.num_cols, tile_size=terrain.tile_size,
-                    horizontal_scale=terrain.horizontal_scale, vertical_scale=terrain.vertical_scale,
-                    origin_x=terrain.origin[0], origin_y=terrain.origin[1], seed=terrain.cfg.seed,
-                    column_types=",".join(terrain.tile_type_names))
+        meta = dict(
+            num_rows=terrain.num_rows,
+            num_cols=terrain.num_cols,
+            tile_size=terrain.tile_size,
+            horizontal_scale=terrain.horizontal_scale,
+            vertical_scale=terrain.vertical_scale,
+            origin_x=terrain.origin[0],
+            origin_y=terrain.origin[1],
+            seed=terrain.cfg.seed,
+            column_types=",".join(terrain.tile_type_names),
+        )
         for k, v in meta.items():
             _set_custom(root, f"kivi:{k}", v)
 

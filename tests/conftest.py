@@ -50,8 +50,12 @@ def load_script(name: str, folder: str = "scripts"):
 def kivi_ckpt(tmp_path_factory) -> Path:
     """An untrained 1-iteration kivi checkpoint made by scripts/train.py on the small terrain (CPU)."""
     log = tmp_path_factory.mktemp("train")
-    assert load_script("train").main(["--max-iterations", "1", "--num-envs", "2", "--device", "cpu",
-                                      "--log-dir", str(log)]) == 0
+    assert (
+        load_script("train").main(
+            ["--max-iterations", "1", "--num-envs", "2", "--device", "cpu", "--log-dir", str(log)]
+        )
+        == 0
+    )
     ckpts = sorted((log / "kivi").glob("model_*.pt"))
     assert ckpts
     return ckpts[-1]

@@ -15,9 +15,8 @@ Structure (so that learning can be checked):
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 OBS_DIM = 45
 NUM_ACTIONS = 12
@@ -76,7 +75,11 @@ class SyntheticVecEnv(VecEnv):
 
     def _reset(self, mask: torch.Tensor) -> None:
         m = mask.view(-1, 1)
-        self.o = torch.where(m, torch.cat([self._randn(self.num_envs, 33), torch.zeros(self.num_envs, 12, device=self.device)], 1), self.o)
+        self.o = torch.where(
+            m,
+            torch.cat([self._randn(self.num_envs, 33), torch.zeros(self.num_envs, 12, device=self.device)], 1),
+            self.o,
+        )
         self.history = torch.where(m.unsqueeze(-1), self.o.unsqueeze(1).expand(-1, self.L, -1), self.history)
         h0 = self._randn(self.num_envs, 1).expand(-1, 4)
         self.h = torch.where(m, h0, self.h)

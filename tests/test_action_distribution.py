@@ -58,8 +58,13 @@ def test_the_rollouts_action_sample_does_not_call_torch_normal(monkeypatch, cuda
     """torch.normal's argument check syncs with the host on CUDA (and cannot be captured): the policy step, plain or
     through the act graph's static buffers, must not call it."""
     env = SyntheticVecEnv(num_envs=8, max_episode_length=16)
-    runner = make_runner(env, "kivi", log_dir=None, algorithm_overrides={"cuda_graph_act": cuda_graph_act},
-                         estimator_train={"num_learning_epochs": 1})
+    runner = make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        algorithm_overrides={"cuda_graph_act": cuda_graph_act},
+        estimator_train={"num_learning_epochs": 1},
+    )
     alg = runner.alg
     alg.train_mode()
 

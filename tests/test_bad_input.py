@@ -72,20 +72,26 @@ def files(tmp_path_factory) -> dict[str, Path]:
     f["small_depth"] = _runner_checkpoint(d / "small_depth.pt", depth_hw=(24, 32))
     good = torch.load(f["kivi"], weights_only=True)
     raw = f["kivi"].read_bytes()
-    for name, content in (("empty", b""), ("truncated", raw[: len(raw) // 2]),
-                          ("garbage", b"these are not the weights you are looking for\n" * 20)):
+    for name, content in (
+        ("empty", b""),
+        ("truncated", raw[: len(raw) // 2]),
+        ("garbage", b"these are not the weights you are looking for\n" * 20),
+    ):
         f[name] = d / f"{name}.pt"
         f[name].write_bytes(content)
     torch.save([1, 2, 3], f.setdefault("list", d / "list.pt"))
     torch.save({"actor_state_dict": {}}, f.setdefault("no_meta", d / "no_meta.pt"))
     unknown = dict(good, kivi=dict(good["kivi"], variant="warp_drive"))
     torch.save(unknown, f.setdefault("unknown_variant", d / "unknown_variant.pt"))
-    torch.save({k: v for k, v in good.items() if k != "optimizer_state_dict"}, f.setdefault("weights_only",
-                                                                                              d / "weights_only.pt"))
+    torch.save(
+        {k: v for k, v in good.items() if k != "optimizer_state_dict"},
+        f.setdefault("weights_only", d / "weights_only.pt"),
+    )
     # Looks like a KiVi checkpoint; full pickle would create the marker while reading actor_state_dict.
     torch.save(dict(good, actor_state_dict=OpenMarker(str(f["marker"]))), f.setdefault("evil", d / "evil.pt"))
-    torch.save({"kivi": good["kivi"], "x": SystemMarker(str(f["marker2"]))}, f.setdefault("evil_system",
-                                                                                          d / "evil_system.pt"))
+    torch.save(
+        {"kivi": good["kivi"], "x": SystemMarker(str(f["marker2"]))}, f.setdefault("evil_system", d / "evil_system.pt")
+    )
     f["evil_dir"] = d / "evil_run" / "kivi"
     f["evil_dir"].mkdir(parents=True)
     (f["evil_dir"] / "model_5.pt").write_bytes(f["evil"].read_bytes())
@@ -149,8 +155,18 @@ def _main(module, argv: list[str], capsys) -> tuple[int, str]:
 
 
 def _train_args(t: Path) -> list[str]:
-    return ["--device", "cpu", "--num-envs", "2", "--max-iterations", "1", "--terrain", "flat",
-            "--log-dir", str(t / "logs")]
+    return [
+        "--device",
+        "cpu",
+        "--num-envs",
+        "2",
+        "--max-iterations",
+        "1",
+        "--terrain",
+        "flat",
+        "--log-dir",
+        str(t / "logs"),
+    ]
 
 
 PLAY = ["--num-envs", "1", "--seconds", "0.1", "--device", "cpu"]
@@ -168,14 +184,26 @@ CASES = [
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["garbage"])], "is not a torch checkpoint"),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["list"])], "holds a list, not a checkpoint dict"),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["no_meta"])], "has no 'kivi' metadata"),
-    ("train", lambda f, t: _train_args(t) + ["--resume", str(f["kivi"]), "--variant", "gru"],
-     "checkpoint variant 'kivi' != requested 'gru'"),
-    ("train", lambda f, t: _train_args(t) + ["--resume", str(f["unknown_variant"])],
-     "checkpoint variant 'warp_drive' != requested 'kivi'"),
-    ("train", lambda f, t: _train_args(t) + ["--resume", str(f["small_depth"])],
-     "obs group 'depth' shape (2,24,32) != (2,48,64)"),
-    ("train", lambda f, t: _train_args(t) + ["--resume", str(f["weights_only"])],
-     "has no 'optimizer_state_dict' (not a training checkpoint)"),
+    (
+        "train",
+        lambda f, t: _train_args(t) + ["--resume", str(f["kivi"]), "--variant", "gru"],
+        "checkpoint variant 'kivi' != requested 'gru'",
+    ),
+    (
+        "train",
+        lambda f, t: _train_args(t) + ["--resume", str(f["unknown_variant"])],
+        "checkpoint variant 'warp_drive' != requested 'kivi'",
+    ),
+    (
+        "train",
+        lambda f, t: _train_args(t) + ["--resume", str(f["small_depth"])],
+        "obs group 'depth' shape (2,24,32) != (2,48,64)",
+    ),
+    (
+        "train",
+        lambda f, t: _train_args(t) + ["--resume", str(f["weights_only"])],
+        "has no 'optimizer_state_dict' (not a training checkpoint)",
+    ),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["evil"])], "refused by the safe loader"),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(t / "missing.pt")], "does not exist"),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["empty_dir"])], "no model_<N>.pt checkpoint"),
@@ -193,8 +221,9 @@ CASES = [
     ("train", lambda f, t: _train_args(t) + ["--seed", "-1"], "--seed must be >= 0"),
     ("train", lambda f, t: _train_args(t) + ["--variant", "zebra"], "argument --variant: invalid choice: 'zebra'"),
     ("train", lambda f, t: _train_args(t) + ["--terrain", "moon"], "argument --terrain: invalid choice: 'moon'"),
-    pytest.param("train", lambda f, t: _train_args(t) + ["--device", "cuda"], "torch sees no CUDA device",
-                 marks=NO_CUDA),
+    pytest.param(
+        "train", lambda f, t: _train_args(t) + ["--device", "cuda"], "torch sees no CUDA device", marks=NO_CUDA
+    ),
     ("train", lambda f, t: _train_args(t) + ["--device", "tpu"], "--device 'tpu' is not a device"),
     ("train", lambda f, t: _train_args(t) + ["--collision-interval", "0"], "--collision-interval must be > 0"),
     # play.py
@@ -207,68 +236,142 @@ CASES = [
     ("play", lambda f, t: ["--checkpoint", str(f["evil"])] + PLAY, "refused by the safe loader"),
     ("play", lambda f, t: ["--checkpoint", str(f["dir"])] + PLAY, "is a folder; give a checkpoint file"),
     ("play", lambda f, t: ["--checkpoint", str(t / "missing.pt")] + PLAY, "does not exist"),
-    ("play", lambda f, t: ["--checkpoint", str(f["kivi"]), "--variant", "gru"] + PLAY,
-     "is a checkpoint of variant 'kivi', not 'gru'"),
+    (
+        "play",
+        lambda f, t: ["--checkpoint", str(f["kivi"]), "--variant", "gru"] + PLAY,
+        "is a checkpoint of variant 'kivi', not 'gru'",
+    ),
     ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--num-envs", "0"], "must be > 0"),
     ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--num-envs", "x"], "invalid int value: 'x'"),
     ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--terrain", "moon"], "unknown terrain 'moon'"),
-    pytest.param("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--device", "cuda"],
-                 "torch sees no CUDA device", marks=NO_CUDA),
-    ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--video", str(f["a_file"] / "v.mp4")],
-     "exists and is not a folder"),
-    ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--usd", str(t / "out.txt")],
-     "must end in .usd, .usda or .usdc"),
+    pytest.param(
+        "play",
+        lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--device", "cuda"],
+        "torch sees no CUDA device",
+        marks=NO_CUDA,
+    ),
+    (
+        "play",
+        lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--video", str(f["a_file"] / "v.mp4")],
+        "exists and is not a folder",
+    ),
+    (
+        "play",
+        lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--usd", str(t / "out.txt")],
+        "must end in .usd, .usda or .usdc",
+    ),
     ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--fps", "0"], "--fps must be in (0, 50]"),
-    ("play", lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--collision-interval", "0"],
-     "--collision-interval must be > 0"),
+    (
+        "play",
+        lambda f, t: ["--checkpoint", str(f["kivi"])] + PLAY + ["--collision-interval", "0"],
+        "--collision-interval must be > 0",
+    ),
     # evaluate.py
     ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["truncated"])] + _eval(t), "is truncated or corrupted"),
     ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["list"])] + _eval(t), "holds a list"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["evil_dir"].parent)] + _eval(t),
-     "refused by the safe loader"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", f"kivi={f['garbage']}"] + _eval(t),
-     "is not a torch checkpoint"),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["evil_dir"].parent)] + _eval(t),
+        "refused by the safe loader",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", f"kivi={f['garbage']}"] + _eval(t),
+        "is not a torch checkpoint",
+    ),
     ("evaluate", lambda f, t: ["power", "--checkpoint", str(t / "missing.pt")] + _eval(t), "does not exist"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"]), "--variants", "kivi,zebra"] + _eval(t),
-     "unknown variant 'zebra'"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--num-envs", "0"],
-     "--num-envs must be > 0"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--seconds", "-1"],
-     "--seconds must be > 0"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--warmup", "-1"],
-     "--warmup must be >= 0"),
-    ("evaluate", lambda f, t: ["scenarios", "--checkpoint", str(f["kivi"]), "--scenarios", "moon"] + _eval(t),
-     "unknown scenario 'moon'"),
-    ("evaluate", lambda f, t: ["scenarios", "--checkpoint", str(f["kivi"]), "--platform-height", "0"] + _eval(t),
-     "--platform-height must be > 0"),
-    ("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + [
-        "--out", str(f["a_file"] / "eval")], "exists and is not a folder"),
-    pytest.param("evaluate", lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--device", "cuda"],
-                 "torch sees no CUDA device", marks=NO_CUDA),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"]), "--variants", "kivi,zebra"] + _eval(t),
+        "unknown variant 'zebra'",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--num-envs", "0"],
+        "--num-envs must be > 0",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--seconds", "-1"],
+        "--seconds must be > 0",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--warmup", "-1"],
+        "--warmup must be >= 0",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["scenarios", "--checkpoint", str(f["kivi"]), "--scenarios", "moon"] + _eval(t),
+        "unknown scenario 'moon'",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["scenarios", "--checkpoint", str(f["kivi"]), "--platform-height", "0"] + _eval(t),
+        "--platform-height must be > 0",
+    ),
+    (
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--out", str(f["a_file"] / "eval")],
+        "exists and is not a folder",
+    ),
+    pytest.param(
+        "evaluate",
+        lambda f, t: ["power", "--checkpoint", str(f["kivi"])] + _eval(t) + ["--device", "cuda"],
+        "torch sees no CUDA device",
+        marks=NO_CUDA,
+    ),
     ("evaluate", lambda f, t: [], "the following arguments are required: command"),
     ("evaluate", lambda f, t: ["power", "--num-envs", "many"], "argument --num-envs: invalid int value"),
     # export_policy.py
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["truncated"]), "--out", str(t / "p.onnx")],
-     "is truncated or corrupted"),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["truncated"]), "--out", str(t / "p.onnx")],
+        "is truncated or corrupted",
+    ),
     ("export_policy", lambda f, t: ["--checkpoint", str(f["empty"]), "--out", str(t / "p.onnx")], "is empty"),
     ("export_policy", lambda f, t: ["--checkpoint", str(f["list"]), "--out", str(t / "p.onnx")], "holds a list"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["no_meta"]), "--out", str(t / "p.onnx")],
-     "no 'kivi' metadata"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["unknown_variant"]), "--out", str(t / "p.onnx")],
-     "unknown variant 'warp_drive'"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["evil"]), "--out", str(t / "p.onnx")],
-     "refused by the safe loader"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(t / "missing.pt"), "--out", str(t / "p.onnx")],
-     "does not exist"),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["no_meta"]), "--out", str(t / "p.onnx")],
+        "no 'kivi' metadata",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["unknown_variant"]), "--out", str(t / "p.onnx")],
+        "unknown variant 'warp_drive'",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["evil"]), "--out", str(t / "p.onnx")],
+        "refused by the safe loader",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(t / "missing.pt"), "--out", str(t / "p.onnx")],
+        "does not exist",
+    ),
     ("export_policy", lambda f, t: ["--checkpoint", str(f["dir"]), "--out", str(t / "p.onnx")], "is a folder"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(f["a_file"] / "p.onnx")],
-     "exists and is not a folder"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(t / "p.onnx"), "--opset", "7"],
-     "--opset must be in [18, 25]"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(t / "p.onnx"), "--tolerance", "-1"],
-     "--tolerance must be >= 0"),
-    ("export_policy", lambda f, t: ["--checkpoint", str(f["kivi"]), "--format", "zip"],
-     "argument --format: invalid choice: 'zip'"),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(f["a_file"] / "p.onnx")],
+        "exists and is not a folder",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(t / "p.onnx"), "--opset", "7"],
+        "--opset must be in [18, 25]",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["kivi"]), "--out", str(t / "p.onnx"), "--tolerance", "-1"],
+        "--tolerance must be >= 0",
+    ),
+    (
+        "export_policy",
+        lambda f, t: ["--checkpoint", str(f["kivi"]), "--format", "zip"],
+        "argument --format: invalid choice: 'zip'",
+    ),
 ]
 
 
@@ -278,8 +381,7 @@ def _case_id(case) -> str:
 
 
 @pytest.mark.parametrize("script,argv,fragment", CASES, ids=[_case_id(c) for c in CASES])
-def test_bad_input_is_one_line(script, argv, fragment, scripts, files, tmp_path, capsys, nothing_expensive,
-                               no_marker):
+def test_bad_input_is_one_line(script, argv, fragment, scripts, files, tmp_path, capsys, nothing_expensive, no_marker):
     t0 = time.perf_counter()
     rc, err = _main(scripts[script], argv(files, tmp_path), capsys)
     lines = [ln for ln in err.splitlines() if ln.strip()]
@@ -294,15 +396,28 @@ def test_bad_input_is_one_line(script, argv, fragment, scripts, files, tmp_path,
 def test_as_processes_exit_code_and_stderr(files, tmp_path):
     """Refusals from real processes (run at once): the exit code and stderr exactly as a user sees them."""
     runs = {  # (play.py: the same _fail path as evaluate.py, covered by the table)
-        "train": (["scripts/train.py"] + _train_args(tmp_path) + ["--resume", str(files["evil"])], 1,
-                  "refused by the safe loader"),
-        "evaluate": (["scripts/evaluate.py", "power", "--checkpoint", str(files["truncated"])] + _eval(tmp_path), 2,
-                     "is truncated or corrupted"),
-        "export_policy": (["scripts/export_policy.py", "--checkpoint", str(files["list"]), "--out",
-                           str(tmp_path / "p.onnx")], 1, "holds a list"),
+        "train": (
+            ["scripts/train.py"] + _train_args(tmp_path) + ["--resume", str(files["evil"])],
+            1,
+            "refused by the safe loader",
+        ),
+        "evaluate": (
+            ["scripts/evaluate.py", "power", "--checkpoint", str(files["truncated"])] + _eval(tmp_path),
+            2,
+            "is truncated or corrupted",
+        ),
+        "export_policy": (
+            ["scripts/export_policy.py", "--checkpoint", str(files["list"]), "--out", str(tmp_path / "p.onnx")],
+            1,
+            "holds a list",
+        ),
     }
-    procs = {k: subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True) for k, (argv, _, _) in runs.items()}
+    procs = {
+        k: subprocess.Popen(
+            [sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for k, (argv, _, _) in runs.items()
+    }
     for name, proc in procs.items():
         _, err = proc.communicate(timeout=240)
         _, code, fragment = runs[name]
@@ -335,6 +450,7 @@ def _evil_entry_points(s, f, t, capsys):
         def run():
             rc, err = _main(s[name], argv, capsys)
             return err if rc not in (0, None) else f"exit {rc}"
+
         return run
 
     evil = str(f["evil"])
@@ -343,12 +459,14 @@ def _evil_entry_points(s, f, t, capsys):
         "train.py --resume folder": cli("train", _train_args(t) + ["--resume", str(f["evil_dir"])]),
         "play.py": cli("play", ["--checkpoint", evil] + PLAY),
         "evaluate.py power (file)": cli("evaluate", ["power", "--checkpoint", evil] + _eval(t)),
-        "evaluate.py scenarios (folder search)": cli("evaluate", ["scenarios", "--checkpoint",
-                                                                  str(f["evil_dir"].parent)] + _eval(t)),
+        "evaluate.py scenarios (folder search)": cli(
+            "evaluate", ["scenarios", "--checkpoint", str(f["evil_dir"].parent)] + _eval(t)
+        ),
         "export_policy.py": cli("export_policy", ["--checkpoint", evil, "--out", str(t / "p.onnx")]),
         "learning.checkpoint.load_checkpoint": lambda: load_checkpoint(evil),
         "KiViRunner.load (make_runner resume=)": lambda: make_runner(
-            SyntheticVecEnv(num_envs=2, seed=0), "kivi", log_dir=None, resume=evil),
+            SyntheticVecEnv(num_envs=2, seed=0), "kivi", log_dir=None, resume=evil
+        ),
         "learning.deploy.load_policy": lambda: deploy_load(evil),
         "learning.deploy.export_policy": lambda: lib_export(evil, onnx_path=str(t / "p.onnx"), verify=False),
         "policy_io.read_meta": lambda: policy_io.read_meta(Path(evil)),
@@ -357,16 +475,27 @@ def _evil_entry_points(s, f, t, capsys):
     }
 
 
-ENTRY_POINTS = ["train.py --resume file", "train.py --resume folder", "play.py", "evaluate.py power (file)",
-                "evaluate.py scenarios (folder search)", "export_policy.py", "learning.checkpoint.load_checkpoint",
-                "KiViRunner.load (make_runner resume=)", "learning.deploy.load_policy",
-                "learning.deploy.export_policy", "policy_io.read_meta", "policy_io.resolve_checkpoints",
-                "policy_io.load_policy"]
+ENTRY_POINTS = [
+    "train.py --resume file",
+    "train.py --resume folder",
+    "play.py",
+    "evaluate.py power (file)",
+    "evaluate.py scenarios (folder search)",
+    "export_policy.py",
+    "learning.checkpoint.load_checkpoint",
+    "KiViRunner.load (make_runner resume=)",
+    "learning.deploy.load_policy",
+    "learning.deploy.export_policy",
+    "policy_io.read_meta",
+    "policy_io.resolve_checkpoints",
+    "policy_io.load_policy",
+]
 
 
 @pytest.mark.parametrize("entry", ENTRY_POINTS)
-def test_malicious_checkpoint_is_refused_and_runs_nothing(entry, scripts, files, tmp_path, capsys,
-                                                          nothing_expensive, no_marker):
+def test_malicious_checkpoint_is_refused_and_runs_nothing(
+    entry, scripts, files, tmp_path, capsys, nothing_expensive, no_marker
+):
     message = _refused(_evil_entry_points(scripts, files, tmp_path, capsys)[entry])
     assert "refused by the safe loader" in message and "GLOBAL io.open" in message, message
     assert "--trust-checkpoint" in message and ("evil.pt" in message or "model_5.pt" in message), message
@@ -392,8 +521,11 @@ def test_the_file_is_malicious_and_trust_loads_it(files, scripts, tmp_path, caps
     load_checkpoint(files["kivi"])  # the safe default is back after the block
     with pytest.raises(UnsafeCheckpointError):
         load_checkpoint(files["evil"])
-    rc, err = _main(scripts["export_policy"], ["--checkpoint", str(files["evil"]), "--trust-checkpoint", "--out",
-                                               str(tmp_path / "p.onnx")], capsys)
+    rc, err = _main(
+        scripts["export_policy"],
+        ["--checkpoint", str(files["evil"]), "--trust-checkpoint", "--out", str(tmp_path / "p.onnx")],
+        capsys,
+    )
     assert marker.exists(), "--trust-checkpoint loads with full pickle"
     assert rc == 1 and "Traceback" not in err  # the payload replaced actor_state_dict: refused as a bad checkpoint
     marker.unlink()
@@ -431,8 +563,12 @@ checkpoint.save_atomic({"iter": 2, "kivi": {"variant": "kivi"}, "w": torch.zeros
 @pytest.mark.parametrize("overwrite", [False, True], ids=["next-file", "same-file"])
 def test_sigkill_mid_save_leaves_the_previous_checkpoint(tmp_path, overwrite):
     target = tmp_path / ("model_1.pt" if overwrite else "model_2.pt")
-    proc = subprocess.run([sys.executable, "-c", _KILLED_SAVE, str(target), str(ROOT / "learning" / "checkpoint.py")],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _KILLED_SAVE, str(target), str(ROOT / "learning" / "checkpoint.py")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     tmp = list(tmp_path.glob("*.tmp.*"))
     assert len(tmp) == 1, "the killed save leaves its temporary file"
@@ -457,10 +593,26 @@ def test_sigint_saves_a_final_checkpoint_and_resume_continues(scripts, tmp_path,
     """Ctrl-C after the first iteration: the run ends the iteration it is in, saves model_<it>.pt and exits 130
     with one line naming it; a resume from the folder continues the iteration count and the Adam state."""
     log = tmp_path / "run"
-    argv = ["scripts/train.py", "--device", "cpu", "--num-envs", "2", "--terrain", "flat", "--variant", "blind",
-            "--max-iterations", "500", "--save-interval", "1000", "--log-dir", str(log)]
-    proc = subprocess.Popen([sys.executable, "-u", *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    argv = [
+        "scripts/train.py",
+        "--device",
+        "cpu",
+        "--num-envs",
+        "2",
+        "--terrain",
+        "flat",
+        "--variant",
+        "blind",
+        "--max-iterations",
+        "500",
+        "--save-interval",
+        "1000",
+        "--log-dir",
+        str(log),
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-u", *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         deadline = time.monotonic() + 300
         for line in proc.stdout:
@@ -483,14 +635,30 @@ def test_sigint_saves_a_final_checkpoint_and_resume_continues(scripts, tmp_path,
     assert saved["iter"] == done and saved_path.name == f"model_{done - 1}.pt"
     assert latest_checkpoint(saved_path.parent) == saved_path
 
-    rc = scripts["train"].main(["--device", "cpu", "--num-envs", "2", "--terrain", "flat", "--variant", "blind",
-                                "--max-iterations", "1", "--resume", str(saved_path.parent),
-                                "--log-dir", str(tmp_path / "resumed")])
+    rc = scripts["train"].main(
+        [
+            "--device",
+            "cpu",
+            "--num-envs",
+            "2",
+            "--terrain",
+            "flat",
+            "--variant",
+            "blind",
+            "--max-iterations",
+            "1",
+            "--resume",
+            str(saved_path.parent),
+            "--log-dir",
+            str(tmp_path / "resumed"),
+        ]
+    )
     assert rc == 0
     assert f"resumed {saved_path} at iteration {done}" in capsys.readouterr().out
     resumed = load_checkpoint(latest_checkpoint(tmp_path / "resumed" / "blind"))
     assert resumed["iter"] == done + 1
     step = lambda ckpt: float(ckpt["optimizer_state_dict"]["state"][0]["step"])  # noqa: E731
     per_iteration = step(saved) / done
-    assert per_iteration >= 1 and step(resumed) == pytest.approx(step(saved) + per_iteration), \
+    assert per_iteration >= 1 and step(resumed) == pytest.approx(step(saved) + per_iteration), (
         "Adam continued from the saved state"
+    )

@@ -13,21 +13,72 @@ CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "kivi.pt"
 def test_benchmark_json_keys(tmp_path, capsys):
     bench = load_script("benchmark")
     out = tmp_path / "bench.json"
-    rc = bench.main(["--device", "cpu", "--num-envs", "4", "--steps", "5", "--warmup", "2", "--terrain", "default",
-                     "--terrain-rows", "2", "--terrain-cols", "6", "--sensors", "on", "--profile", "--physics-breakdown",
-                     "--train-iterations", "1", "--solver-iterations", "8", "--collision", "newton", "--collision-interval", "2",
-                     "--contact-reduction", "off", "--leg-collider", "pipeline", "--estimator-overlap", "--per-step-nan-check",
-                     "--ppo-cuda-graph", "--act-cuda-graph", "--policy-checkpoint", str(CHECKPOINT), "--out", str(out)])
+    rc = bench.main(
+        [
+            "--device",
+            "cpu",
+            "--num-envs",
+            "4",
+            "--steps",
+            "5",
+            "--warmup",
+            "2",
+            "--terrain",
+            "default",
+            "--terrain-rows",
+            "2",
+            "--terrain-cols",
+            "6",
+            "--sensors",
+            "on",
+            "--profile",
+            "--physics-breakdown",
+            "--train-iterations",
+            "1",
+            "--solver-iterations",
+            "8",
+            "--collision",
+            "newton",
+            "--collision-interval",
+            "2",
+            "--contact-reduction",
+            "off",
+            "--leg-collider",
+            "pipeline",
+            "--estimator-overlap",
+            "--per-step-nan-check",
+            "--ppo-cuda-graph",
+            "--act-cuda-graph",
+            "--policy-checkpoint",
+            str(CHECKPOINT),
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     result = json.loads(line)
     assert result == json.loads(out.read_text())
     assert result["argv"][:3] == ["scripts/benchmark.py", "--device", "cpu"] and result["argv"][-1] == str(out)
     assert result["commit"] and result["date"].startswith("20")
-    for key in ("device", "num_envs", "env_steps_per_s", "physics_steps_per_s", "physics_only_env_steps_per_s",
-                "peak_memory_mb", "terrain", "terrain_generation_s", "terrain_triangles", "depth_rays_per_s",
-                "scan_rays_per_s", "depth_resolution", "rollout_env_steps_per_s", "train_env_steps_per_s",
-                "step_profile_ms", "iteration_parts_s"):
+    for key in (
+        "device",
+        "num_envs",
+        "env_steps_per_s",
+        "physics_steps_per_s",
+        "physics_only_env_steps_per_s",
+        "peak_memory_mb",
+        "terrain",
+        "terrain_generation_s",
+        "terrain_triangles",
+        "depth_rays_per_s",
+        "scan_rays_per_s",
+        "depth_resolution",
+        "rollout_env_steps_per_s",
+        "train_env_steps_per_s",
+        "step_profile_ms",
+        "iteration_parts_s",
+    ):
         assert key in result, key
     assert result["num_envs"] == 4 and result["depth_resolution"] == "64x48"
     assert (result["solver_iterations"], result["ls_iterations"]) == (8, 10) and result["collision"] == "newton"
@@ -39,8 +90,10 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["nconmax"] == 256
     assert result["env_steps_per_s"] > 0 and result["depth_rays_per_s"] > 0 and result["train_env_steps_per_s"] > 0
     parts = result["step_profile_ms"]
-    assert parts["physics"] > 0 and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k)
-                                        - parts["total"]) < 1e-2
+    assert (
+        parts["physics"] > 0
+        and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k) - parts["total"]) < 1e-2
+    )
     # Interval 2 at decimation 4: two collision passes per policy step, a part of the physics graph's time.
     breakdown = result["physics_breakdown"]
     assert 0 < breakdown["collision_ms"] < breakdown["physics_ms"] and "kernels" not in breakdown  # kernels: CUDA only
@@ -54,11 +107,17 @@ def test_benchmark_json_keys(tmp_path, capsys):
     iteration_steps = result["train_iterations"] * 24 * result["num_envs"]
     timed, tail = result["train_timed_s"], split["estimator_tail_s"]
     half_unit, rate_half_unit = 0.5e-4, 0.05  # a time's rounding (s), a rate's (env-steps/s)
-    assert (iteration_steps / (timed + half_unit) - rate_half_unit <= result["train_env_steps_per_s"]
-            <= iteration_steps / (timed - half_unit) + rate_half_unit)
+    assert (
+        iteration_steps / (timed + half_unit) - rate_half_unit
+        <= result["train_env_steps_per_s"]
+        <= iteration_steps / (timed - half_unit) + rate_half_unit
+    )
     assert 0 < tail < timed
-    assert (iteration_steps / (timed - tail + 2 * half_unit) - rate_half_unit <= result["train_steady_env_steps_per_s"]
-            <= iteration_steps / (timed - tail - 2 * half_unit) + rate_half_unit)
+    assert (
+        iteration_steps / (timed - tail + 2 * half_unit) - rate_half_unit
+        <= result["train_steady_env_steps_per_s"]
+        <= iteration_steps / (timed - tail - 2 * half_unit) + rate_half_unit
+    )
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
     assert result["ppo_cuda_graph"] is True and result["act_cuda_graph"] is True  # static buffers, eager on a CPU

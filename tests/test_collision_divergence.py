@@ -11,6 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import collision_divergence as cd  # noqa: E402
+
 from sim import lite3  # noqa: E402
 
 
@@ -36,10 +37,16 @@ def test_parse_spec():
 
 def test_foot_penetration_counts_smooth_ground_only():
     r = lite3.FOOT_RADIUS
-    feet = np.array([[[-0.5, 0.0, r - 0.004],  # 4 mm into the lower floor
-                      [0.5, 0.0, 0.1 + r + 0.01],  # 1 cm above the step's top
-                      [0.01, 0.0, r - 0.05],  # beside the riser: left out
-                      [-0.5, 1.0, r - 0.012]]])  # 12 mm deep
+    feet = np.array(
+        [
+            [
+                [-0.5, 0.0, r - 0.004],  # 4 mm into the lower floor
+                [0.5, 0.0, 0.1 + r + 0.01],  # 1 cm above the step's top
+                [0.01, 0.0, r - 0.05],  # beside the riser: left out
+                [-0.5, 1.0, r - 0.012],
+            ]
+        ]
+    )  # 12 mm deep
     depth, centre_inside = cd.foot_penetration(StepTerrain(), feet)
     assert np.allclose(np.sort(depth), [-0.01, 0.004, 0.012])
     assert centre_inside.tolist() == [False, False, True, False]  # only the foot pushed into the riser
@@ -56,8 +63,21 @@ def test_short_run_writes_penetration_and_gap(tmp_path):
     out = tmp_path / "collision.json"
     # Interval 2 with Newton's speculative contacts (the step's graph passes the 10 ms horizon to every pass), the
     # legs through Newton's pipeline; then the default closed-form leg contacts.
-    assert cd.main(["--num-envs", "4", "--steps", "12", "--collision", "newton:2:0.012:0.02:0.03:pipeline,newton",
-                    "--out", str(out)]) == 0
+    assert (
+        cd.main(
+            [
+                "--num-envs",
+                "4",
+                "--steps",
+                "12",
+                "--collision",
+                "newton:2:0.012:0.02:0.03:pipeline,newton",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     result, analytic = json.loads(out.read_text())
     assert (result["leg_collider"], analytic["leg_collider"]) == ("pipeline", "analytic")
     # No foot or shank triangle pairs left in Newton's pass; their contacts still reach the solver.

@@ -14,13 +14,28 @@ from terrains import TerrainCfg
 STEPS_PER_S = 50
 
 
-def _standing(collision: str, interval: int = 1, reduction: bool = True, feet: str = "analytic"
-              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
-    terrain = TerrainSceneCfg(kind="generated", curriculum=False,
-                              generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
-    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, collision=collision, collision_interval=interval,
-                                    contact_reduction=reduction, leg_collider=feet), terrain=terrain,
-                         randomization=RandomizationCfg.nominal()))
+def _standing(
+    collision: str, interval: int = 1, reduction: bool = True, feet: str = "analytic"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[str, ...]]:
+    terrain = TerrainSceneCfg(
+        kind="generated",
+        curriculum=False,
+        generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0),
+    )
+    env = KiViEnv(
+        EnvCfg(
+            sim=SimCfg(
+                num_envs=4,
+                seed=0,
+                collision=collision,
+                collision_interval=interval,
+                contact_reduction=reduction,
+                leg_collider=feet,
+            ),
+            terrain=terrain,
+            randomization=RandomizationCfg.nominal(),
+        )
+    )
     assert (env.collision_pipeline is None) == (collision == "mujoco")
     assert (env.leg_contacts is not None) == (collision == "newton" and feet == "analytic")
     gaps, sim = env.model.shape_gap.numpy(), env.cfg.sim  # per shape: the feet's, and everything else's
@@ -54,8 +69,10 @@ def mujoco_standing():
     return _standing("mujoco")
 
 
-@pytest.mark.parametrize("interval,reduction,feet", [(1, True, "analytic"), (4, True, "analytic"),
-                                                     (1, False, "analytic"), (1, True, "pipeline")])
+@pytest.mark.parametrize(
+    "interval,reduction,feet",
+    [(1, True, "analytic"), (4, True, "analytic"), (1, False, "analytic"), (1, True, "pipeline")],
+)
 def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, feet, mujoco_standing):
     z_mj, weight_mj, force_mj, names = mujoco_standing
     z_nt, weight_nt, force_nt, _ = _standing("newton", interval, reduction, feet)
@@ -67,8 +84,9 @@ def test_newton_collisions_stand_like_mujoco_collisions(interval, reduction, fee
     legs = [[i for i, n in enumerate(names) if n.startswith(leg)] for leg in ("FL_", "FR_", "HL_", "HR_")]
     legs_nt = torch.stack([force_nt[:, b].sum(-1) for b in legs], dim=1)
     legs_mj = torch.stack([force_mj[:, b].sum(-1) for b in legs], dim=1)
-    assert torch.allclose(legs_nt, legs_mj, atol=3.0), f"load per leg (N): newton {legs_nt.tolist()} vs " \
-                                                        f"mujoco {legs_mj.tolist()}"
+    assert torch.allclose(legs_nt, legs_mj, atol=3.0), (
+        f"load per leg (N): newton {legs_nt.tolist()} vs mujoco {legs_mj.tolist()}"
+    )
     upper = [i for i, n in enumerate(names) if not n.endswith(("_shank", "_foot"))]  # base, hips, thighs
     assert len(upper) == 9 and all(len(b) == 4 for b in legs), names
     assert float(force_nt[:, upper].max()) < 1.0 and float(force_mj[:, upper].max()) < 1.0
@@ -78,8 +96,9 @@ def test_foot_contact_gap_reaches_the_foot_shapes_only():
     """``SimCfg.foot_contact_gap``: the foot spheres' gap in the built model; every other shape keeps contact_gap."""
     from sim.newton_env.scene import build_model
 
-    model, layout = build_model(EnvCfg(sim=SimCfg(num_envs=2, contact_gap=0.004, foot_contact_gap=0.03),
-                                       terrain=TerrainSceneCfg(kind="flat")))
+    model, layout = build_model(
+        EnvCfg(sim=SimCfg(num_envs=2, contact_gap=0.004, foot_contact_gap=0.03), terrain=TerrainSceneCfg(kind="flat"))
+    )
     gaps = model.shape_gap.numpy()
     robot = layout.robot_shapes
     feet = [w * robot + s for w in range(2) for s in layout.foot_shapes]
@@ -155,10 +174,18 @@ def test_physics_breakdown_measures_the_state_it_is_given():
 
     from sim.newton_env.profiling import physics_breakdown
 
-    terrain = TerrainSceneCfg(kind="generated", curriculum=False,
-                              generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0))
-    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0, leg_collider="pipeline"), terrain=terrain,
-                         randomization=RandomizationCfg.nominal()))
+    terrain = TerrainSceneCfg(
+        kind="generated",
+        curriculum=False,
+        generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=0),
+    )
+    env = KiViEnv(
+        EnvCfg(
+            sim=SimCfg(num_envs=4, seed=0, leg_collider="pipeline"),
+            terrain=terrain,
+            randomization=RandomizationCfg.nominal(),
+        )
+    )
     env.reset_all()
     actions = 0.5 * torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(0))  # the replays move them
     for _ in range(5):
@@ -170,7 +197,9 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     assert out["physics_ms"] > 0 and 0 < out["collision_ms"] < out["physics_ms"]
     assert out["triangle_pairs_per_world"] > 0 and out["triangle_pairs_max"] <= out["triangle_pair_capacity"]
     assert "leg_contacts_ms" not in out  # the legs went through the pipeline
-    analytic = KiViEnv(EnvCfg(sim=SimCfg(num_envs=4, seed=0), terrain=terrain, randomization=RandomizationCfg.nominal()))
+    analytic = KiViEnv(
+        EnvCfg(sim=SimCfg(num_envs=4, seed=0), terrain=terrain, randomization=RandomizationCfg.nominal())
+    )
     analytic.reset_all()
     analytic.step(actions)
     split = physics_breakdown(analytic, steps=5)

@@ -27,21 +27,41 @@ def _episode_start(commands_cfg: CommandsCfg, directional: torch.Tensor, seed: i
     wp.init()
     c = commands_cfg
     bufs = dict(
-        episode_length=torch.zeros(N, dtype=torch.long), spawn_pos=torch.zeros(N, 3), commands=torch.zeros(N, 3),
-        rpy=torch.zeros(N, 3), reset_mask=torch.ones(N, dtype=torch.bool), heading=torch.zeros(N),
+        episode_length=torch.zeros(N, dtype=torch.long),
+        spawn_pos=torch.zeros(N, 3),
+        commands=torch.zeros(N, 3),
+        rpy=torch.zeros(N, 3),
+        reset_mask=torch.ones(N, dtype=torch.bool),
+        heading=torch.zeros(N),
         commanded_disp=torch.zeros(N, 2),
     )
     start = EpisodeStart(
-        generator=torch.Generator().manual_seed(seed), directional=directional,
-        default_q=torch.tensor(lite3.lite3_description().default_joint_pos), lower=torch.full((12,), -3.0),
-        upper=torch.full((12,), 3.0), joint_q=wp.zeros(N * 19, dtype=float, device="cpu"),
-        joint_qd=wp.zeros(N * 18, dtype=float, device="cpu"), zeroed=torch.zeros(1, N, 12),
-        contact_force=wp.zeros(N, dtype=wp.vec3, device="cpu"), bodies_per_world=1, spread=0.0,
-        yaw_range=(-math.pi, math.pi), directional_yaw_range=(-0.3, 0.3), lift=0.05, thigh=lite3.THIGH_LENGTH,
-        shank=lite3.SHANK_LENGTH, command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
-        command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]), small_threshold=c.small_command_threshold,
-        forward_vx=c.forward_lin_vel_x, heading_gain=c.heading_gain, dt=DT, heading_range=c.heading_range,
-        forward_share=c.forward_share, standing_share=c.standing_share, heading_command=c.heading_command,
+        generator=torch.Generator().manual_seed(seed),
+        directional=directional,
+        default_q=torch.tensor(lite3.lite3_description().default_joint_pos),
+        lower=torch.full((12,), -3.0),
+        upper=torch.full((12,), 3.0),
+        joint_q=wp.zeros(N * 19, dtype=float, device="cpu"),
+        joint_qd=wp.zeros(N * 18, dtype=float, device="cpu"),
+        zeroed=torch.zeros(1, N, 12),
+        contact_force=wp.zeros(N, dtype=wp.vec3, device="cpu"),
+        bodies_per_world=1,
+        spread=0.0,
+        yaw_range=(-math.pi, math.pi),
+        directional_yaw_range=(-0.3, 0.3),
+        lift=0.05,
+        thigh=lite3.THIGH_LENGTH,
+        shank=lite3.SHANK_LENGTH,
+        command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
+        command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]),
+        small_threshold=c.small_command_threshold,
+        forward_vx=c.forward_lin_vel_x,
+        heading_gain=c.heading_gain,
+        dt=DT,
+        heading_range=c.heading_range,
+        forward_share=c.forward_share,
+        standing_share=c.standing_share,
+        heading_command=c.heading_command,
         **bufs,
     )
     return start, bufs
@@ -49,8 +69,9 @@ def _episode_start(commands_cfg: CommandsCfg, directional: torch.Tensor, seed: i
 
 def _run_episodes(commands_cfg: CommandsCfg, follows: bool, episodes: int = 2, seed: int = 0):
     """Promotions and demotions per terrain type of scripted robots over ``episodes`` 20 s episodes."""
-    terrain = generate_terrain(TerrainCfg(num_rows=3, num_cols=len(TERRAIN_TYPES), tile_size=TILE, border_size=1.0,
-                                          obstacle_types=(), seed=1))
+    terrain = generate_terrain(
+        TerrainCfg(num_rows=3, num_cols=len(TERRAIN_TYPES), tile_size=TILE, border_size=1.0, obstacle_types=(), seed=1)
+    )
     cur = TerrainCurriculum(terrain, num_envs=N, device="cpu", seed=seed, max_init_level=1)
     cur.levels.fill_(1)
     directional = torch.isin(cur.env_type_ids, torch.tensor([TERRAIN_TYPES.index(t) for t in ("gaps", "walls")]))
@@ -70,8 +91,9 @@ def _run_episodes(commands_cfg: CommandsCfg, follows: bool, episodes: int = 2, s
             if follows:  # the base moves and turns exactly as commanded during this step
                 yaw = b["rpy"][:, 2]
                 vx, vy, wz = b["commands"].unbind(1)
-                pos += DT * torch.stack([vx * torch.cos(yaw) - vy * torch.sin(yaw),
-                                         vx * torch.sin(yaw) + vy * torch.cos(yaw)], 1)
+                pos += DT * torch.stack(
+                    [vx * torch.cos(yaw) - vy * torch.sin(yaw), vx * torch.sin(yaw) + vy * torch.cos(yaw)], 1
+                )
                 b["rpy"][:, 2] = torch.atan2(torch.sin(yaw + DT * wz), torch.cos(yaw + DT * wz))
             start.resample_commands(torch.full((N,), k % resample == 0))
         before = cur.levels.clone()

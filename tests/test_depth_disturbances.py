@@ -95,8 +95,7 @@ def test_occlusion_patches_are_rectangles_of_fill():
 
 def test_tall_grass_is_short_vertical_structure():
     d = torch.full((20, 48, 64), 1.5)
-    cfg = DepthDisturbanceCfg(tall_grass=TallGrassCfg(prob=1.0, num_blades=5, max_width_px=2,
-                                                      depth_range=(0.1, 0.4)))
+    cfg = DepthDisturbanceCfg(tall_grass=TallGrassCfg(prob=1.0, num_blades=5, max_width_px=2, depth_range=(0.1, 0.4)))
     apply_disturbances(d, cfg, gen())
     grass = d < 1.5
     assert torch.all(grass.any(dim=(1, 2)))
@@ -118,8 +117,9 @@ def test_shake_quat_is_small_unit_rotation():
     angle = 2.0 * torch.acos(q[:, 3].clamp(max=1.0))
     assert angle.max() <= math.radians(2.0) * math.sqrt(3) + 1e-6
     assert angle.mean() > math.radians(0.5)
-    lat = sample_latency(LatencyCfg(prob=1.0, max_extra_steps=3), 1, torch.arange(500),
-                         torch.zeros(500, dtype=torch.long), gen())
+    lat = sample_latency(
+        LatencyCfg(prob=1.0, max_extra_steps=3), 1, torch.arange(500), torch.zeros(500, dtype=torch.long), gen()
+    )
     assert lat.min() == 1 and lat.max() == 4
 
 
@@ -167,13 +167,19 @@ def test_draws_follow_the_generator_and_per_env_probabilities():
 def test_order_noise_after_patches_and_block_last():
     # A zero-fill patch then noise: the patch is noisy (noise comes after occlusion); dropout sets far, block wins.
     d = torch.ones(200, 16, 16)
-    cfg = DepthDisturbanceCfg(occlusion=OcclusionCfg(prob=1.0, num_patches=1, max_size=0.5),
-                              noise=NoiseCfg(prob=1.0, std=0.01))
+    cfg = DepthDisturbanceCfg(
+        occlusion=OcclusionCfg(prob=1.0, num_patches=1, max_size=0.5), noise=NoiseCfg(prob=1.0, std=0.01)
+    )
     apply_disturbances(d, cfg, gen())
     assert (d.abs() < 0.05).any() and not (d == 0.0).any()
     d = torch.ones(10, 16, 16)
-    apply_disturbances(d, DepthDisturbanceCfg(dropout=DropoutCfg(prob=1.0, rate=0.5),
-                                              full_block=FullBlockCfg(prob=1.0, value="near")), gen(), 0.1, 2.0)
+    apply_disturbances(
+        d,
+        DepthDisturbanceCfg(dropout=DropoutCfg(prob=1.0, rate=0.5), full_block=FullBlockCfg(prob=1.0, value="near")),
+        gen(),
+        0.1,
+        2.0,
+    )
     assert torch.all(d == 0.1)
 
 

@@ -99,8 +99,9 @@ def test_reset_refills_only_given_envs(scene, reference):
 def test_random_per_env_latency(scene, reference):
     period = 5
     dist = DepthDisturbanceCfg(latency=LatencyCfg(prob=1.0, max_extra_steps=4))
-    sensor = DepthSensor(DepthSensorCfg(camera=CAM, update_period=period, latency=1, disturbances=dist, seed=3),
-                         scene, N, "cpu")
+    sensor = DepthSensor(
+        DepthSensorCfg(camera=CAM, update_period=period, latency=1, disturbances=dist, seed=3), scene, N, "cpu"
+    )
     sensor.reset(None, *pose_at(0, env_offset=0.5))
     lat = sensor.latency.tolist()
     assert all(1 <= v <= 5 for v in lat)

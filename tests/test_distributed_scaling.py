@@ -16,9 +16,30 @@ def test_benchmark_scaling_cpu_gloo(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "LOCAL_RANK", "WORLD_SIZE")}
     env.update(OMP_WAIT_POLICY="PASSIVE", PYTHONUNBUFFERED="1")
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "benchmark_scaling.py"), "--device", "cpu", "--gpus", "1", "2",
-         "--num-envs", "4", "--iterations", "1", "--warmup", "0", "--timeout", "200", "--out", str(out)],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "benchmark_scaling.py"),
+            "--device",
+            "cpu",
+            "--gpus",
+            "1",
+            "2",
+            "--num-envs",
+            "4",
+            "--iterations",
+            "1",
+            "--warmup",
+            "0",
+            "--timeout",
+            "200",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     result = json.loads(out.read_text())

@@ -41,19 +41,34 @@ DIGESTS = ("policy_params", "estimator_params", "critic_params", "actor_state", 
 
 # --- helpers ---------------------------------------------------------------------------------------------------
 def _clean_env() -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
+    }
     env.update(OMP_WAIT_POLICY="PASSIVE", PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
     return env
 
 
 def _torchrun_train(tmp_path: Path, nproc: int, *train_args: str) -> tuple[subprocess.CompletedProcess, float]:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
-           str(TRAIN), "--distributed", "--device", "cpu", "--log-dir", str(tmp_path / "logs"),
-           "--sync-report", str(tmp_path / "sync"), *train_args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        f"--nproc-per-node={nproc}",
+        str(TRAIN),
+        "--distributed",
+        "--device",
+        "cpu",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        "--sync-report",
+        str(tmp_path / "sync"),
+        *train_args,
+    ]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, env=_clean_env(), capture_output=True, text=True,
-                          timeout=TORCHRUN_TIMEOUT_S)
+    proc = subprocess.run(cmd, cwd=ROOT, env=_clean_env(), capture_output=True, text=True, timeout=TORCHRUN_TIMEOUT_S)
     elapsed = time.perf_counter() - t0
     assert proc.returncode == 0, f"torchrun failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-6000:]}"
     return proc, elapsed
@@ -108,8 +123,9 @@ def _check_rank0_only_writes(reports: list[dict], log_dir: Path, expected_ckpts:
 # --- end-to-end: scripts/train.py --distributed under torchrun --------------------------------------------------
 def test_train_distributed_blind_gloo(tmp_path):
     """2 processes, gloo, blind variant on the small generated terrain (curriculum on), 2 iterations."""
-    proc, elapsed = _torchrun_train(tmp_path, 2, "--num-envs", "4", "--max-iterations", "2", "--terrain", "small",
-                                    "--variant", "blind")
+    proc, elapsed = _torchrun_train(
+        tmp_path, 2, "--num-envs", "4", "--max-iterations", "2", "--terrain", "small", "--variant", "blind"
+    )
     print(f"torchrun 2 x blind: {elapsed:.1f} s")
     out = proc.stdout + proc.stderr
     assert "backend=gloo" in out and "[train rank 1/2] done: 2 iterations completed" in out
@@ -140,8 +156,20 @@ def test_train_distributed_blind_gloo(tmp_path):
 def test_train_distributed_kivi_depth_gloo(tmp_path):
     """2 processes, gloo, full kivi variant (depth camera, memory estimator) on the plane, 1 iteration; with a
     time budget (the stopping decision is rank 0's clock, broadcast to every rank)."""
-    _, elapsed = _torchrun_train(tmp_path, 2, "--num-envs", "2", "--max-iterations", "1", "--terrain", "flat",
-                                 "--variant", "kivi", "--max-minutes", "30")
+    _, elapsed = _torchrun_train(
+        tmp_path,
+        2,
+        "--num-envs",
+        "2",
+        "--max-iterations",
+        "1",
+        "--terrain",
+        "flat",
+        "--variant",
+        "kivi",
+        "--max-minutes",
+        "30",
+    )
     print(f"torchrun 2 x kivi: {elapsed:.1f} s")
     reports = _reports(tmp_path / "sync", 2)
     assert reports[0]["terrain_digest"] == reports[1]["terrain_digest"] == "flat"
@@ -158,19 +186,21 @@ def _free_port() -> int:
 
 
 def _synthetic_worker(rank: int, world: int, port: int, out_dir: str, reduce_estimator: bool) -> None:
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
-                      WORLD_SIZE=str(world))
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world)
+    )
     torch.set_num_threads(1)
     torch.manual_seed(rank)
     import torch.distributed as dist
+    from synthetic_vec_env import SyntheticVecEnv
 
     from learning import make_runner
     from learning.distributed import all_reduce_mean, state_digest, tensor_digest
-    from synthetic_vec_env import SyntheticVecEnv
 
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=rank)
-    runner = make_runner(env, "kivi", log_dir=os.path.join(out_dir, "run"), save_interval=100,
-                         estimator_train={"num_learning_epochs": 2})
+    runner = make_runner(
+        env, "kivi", log_dir=os.path.join(out_dir, "run"), save_interval=100, estimator_train={"num_learning_epochs": 2}
+    )
     assert dist.is_initialized() and dist.get_backend() == "gloo"
     assert runner.cfg["multi_gpu"] == {"global_rank": rank, "local_rank": rank, "world_size": world}
     assert runner.alg.est_trainer.world_size == world
@@ -189,8 +219,12 @@ def _synthetic_worker(rank: int, world: int, port: int, out_dir: str, reduce_est
     initial = digests()
     runner.learn(2)
     reduced = all_reduce_mean({"a": float(rank), "b": float("nan") if rank == 0 else 5.0, f"only{rank}": 1.0})
-    report = {"initial": initial, "final": digests(), "reduced": reduced,
-              "saved": [os.path.basename(p) for p in runner.saved_checkpoints]}
+    report = {
+        "initial": initial,
+        "final": digests(),
+        "reduced": reduced,
+        "saved": [os.path.basename(p) for p in runner.saved_checkpoints],
+    }
     with open(os.path.join(out_dir, f"rank{rank}.json"), "w") as f:
         json.dump(report, f)
     dist.barrier()
@@ -200,8 +234,13 @@ def _synthetic_worker(rank: int, world: int, port: int, out_dir: str, reduce_est
 def _spawn_synthetic(tmp_path: Path, reduce_estimator: bool) -> list[dict]:
     import torch.multiprocessing as mp
 
-    mp.start_processes(_synthetic_worker, args=(2, _free_port(), str(tmp_path), reduce_estimator), nprocs=2,
-                       join=True, start_method="spawn")
+    mp.start_processes(
+        _synthetic_worker,
+        args=(2, _free_port(), str(tmp_path), reduce_estimator),
+        nprocs=2,
+        join=True,
+        start_method="spawn",
+    )
     return [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
 
 

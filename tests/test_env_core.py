@@ -65,8 +65,9 @@ def test_zero_gains_collapse():
     env = make_env(
         num_envs=2,
         robot=RobotCfg(kp=0.0, kd=0.0),
-        termination=TerminationCfg(terminate_on_base_contact=False, terminate_on_thigh_contact=False,
-                                   max_roll=math.pi, max_pitch=math.pi),
+        termination=TerminationCfg(
+            terminate_on_base_contact=False, terminate_on_thigh_contact=False, max_roll=math.pi, max_pitch=math.pi
+        ),
     )
     z_start = env.base_pos[:, 2].clone()
     run(env, STEPS_PER_S)
@@ -165,9 +166,13 @@ def test_diverged_state_is_terminated_before_it_poisons_rewards(env4):
 def test_solver_capacity_overflow_is_counted():
     # A collapsed robot (no PD) lies on the ground with many contacts: 16 constraint rows per world overflow.
     env = make_env(
-        num_envs=2, njmax=16, nconmax=8, robot=RobotCfg(kp=0.0, kd=0.0),
-        termination=TerminationCfg(terminate_on_base_contact=False, terminate_on_thigh_contact=False,
-                                   max_roll=math.pi, max_pitch=math.pi),
+        num_envs=2,
+        njmax=16,
+        nconmax=8,
+        robot=RobotCfg(kp=0.0, kd=0.0),
+        termination=TerminationCfg(
+            terminate_on_base_contact=False, terminate_on_thigh_contact=False, max_roll=math.pi, max_pitch=math.pi
+        ),
     )
     counts = [int(env.step(torch.zeros(2, 12))[3]["log"]["Solver/overflow_worlds"]) for _ in range(50)]
     assert max(counts) == 2
@@ -223,8 +228,11 @@ def test_spawn_heading_range():
     from sim.newton_env import TerrainSceneCfg
     from sim.newton_env.quaternion import roll_pitch_yaw
 
-    cfg = EnvCfg(sim=SimCfg(num_envs=3), randomization=RandomizationCfg.nominal(),
-                 terrain=TerrainSceneCfg(spawn_yaw_range=(0.3, 0.3)))
+    cfg = EnvCfg(
+        sim=SimCfg(num_envs=3),
+        randomization=RandomizationCfg.nominal(),
+        terrain=TerrainSceneCfg(spawn_yaw_range=(0.3, 0.3)),
+    )
     env = KiViEnv(cfg)
     _, _, yaw = roll_pitch_yaw(env.base_quat)
     assert torch.allclose(yaw, torch.full((3,), 0.3), atol=1e-5)

@@ -39,7 +39,9 @@ def test_robot_rests_on_every_terrain_type(terrain_env):
     clearance = feet[..., 2] - surface - lite3.FOOT_RADIUS
     for k, name in enumerate(types):
         assert np.all(np.abs(clearance[k]) < 0.01), f"{name}: feet neither sink nor float, got {clearance[k]}"
-        base_above = env.base_pos[k, 2].item() - env.terrain.height_at(env.base_pos[k, 0].item(), env.base_pos[k, 1].item())
+        base_above = env.base_pos[k, 2].item() - env.terrain.height_at(
+            env.base_pos[k, 0].item(), env.base_pos[k, 1].item()
+        )
         assert 0.15 < base_above < 0.35, f"{name}: base height above ground {base_above}"
 
 
@@ -52,7 +54,8 @@ def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
     p = env.sensors.scanner.num_base_points
     centre = obs["est_height_scan"][:, p // 2]
     base_h = env.base_pos[:, 2] - torch.as_tensor(
-        env.terrain.height_at(env.base_pos[:, 0].numpy(), env.base_pos[:, 1].numpy()), dtype=torch.float32)
+        env.terrain.height_at(env.base_pos[:, 0].numpy(), env.base_pos[:, 1].numpy()), dtype=torch.float32
+    )
     assert torch.allclose(centre, -base_h, atol=0.01)
     env.reset_buf[:] = False
     _, _, _, extras = env.step(torch.zeros(env.num_envs, 12))
@@ -97,7 +100,9 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
         assert (yaw[directional].abs() <= t.directional_yaw_range[1] + 1e-5).all(), yaw
         assert ((cmd[directional, 0] >= c.forward_lin_vel_x[0]) & (cmd[directional, 0] <= c.forward_lin_vel_x[1])).all()
         assert (cmd[directional, 1] == 0).all()
-        assert torch.allclose(cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5)
+        assert torch.allclose(
+            cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5
+        )
         other_yaw.append(yaw[~directional])
         other_cmd.append(cmd[~directional])
     other_yaw, other_cmd = torch.cat(other_yaw), torch.cat(other_cmd)
@@ -120,10 +125,12 @@ def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():
     the directional tiles off: every trial, gaps and walls ones included, keeps the constant command."""
     from sim.evaluation.eval_env import make_eval_env
 
-    terrain = generate_terrain(TerrainCfg(num_rows=2, num_cols=len(TERRAIN_TYPES), tile_size=4.0, border_size=1.0,
-                                          seed=1))
-    env = make_eval_env("blind", terrain, num_envs=len(TERRAIN_TYPES), seconds=1.0, command=(0.6, 0.0, 0.0),
-                        curriculum=True)
+    terrain = generate_terrain(
+        TerrainCfg(num_rows=2, num_cols=len(TERRAIN_TYPES), tile_size=4.0, border_size=1.0, seed=1)
+    )
+    env = make_eval_env(
+        "blind", terrain, num_envs=len(TERRAIN_TYPES), seconds=1.0, command=(0.6, 0.0, 0.0), curriculum=True
+    )
     assert env._directional_envs() is None
     env.reset()
     for _ in range(3):

@@ -27,11 +27,23 @@ def make(thighs=THIGHS, terminate_on_base=True, seed=0):
         reset=torch.zeros(N, dtype=torch.bool),
     )
     end = EpisodeEnd(
-        healthy=bufs["healthy"], contact_force=wp.from_torch(bufs["force"].view(-1, 3), dtype=wp.vec3),
-        rpy=bufs["rpy"], episode_length=bufs["episode_length"], overflow=bufs["overflow"],
-        in_contact=bufs["in_contact"], terminated=bufs["terminated"], time_out=bufs["time_out"], reset=bufs["reset"],
-        contact_threshold=1.0, base_body=BASE, terminate_on_base=terminate_on_base, thighs=thighs, max_roll=1.0,
-        max_pitch=0.8, max_episode_length=10, iteration_bits=ITER_BITS,
+        healthy=bufs["healthy"],
+        contact_force=wp.from_torch(bufs["force"].view(-1, 3), dtype=wp.vec3),
+        rpy=bufs["rpy"],
+        episode_length=bufs["episode_length"],
+        overflow=bufs["overflow"],
+        in_contact=bufs["in_contact"],
+        terminated=bufs["terminated"],
+        time_out=bufs["time_out"],
+        reset=bufs["reset"],
+        contact_threshold=1.0,
+        base_body=BASE,
+        terminate_on_base=terminate_on_base,
+        thighs=thighs,
+        max_roll=1.0,
+        max_pitch=0.8,
+        max_episode_length=10,
+        iteration_bits=ITER_BITS,
     )
     return end, bufs
 
@@ -51,8 +63,14 @@ def test_flags_and_counts_match_the_torch_formulas(thighs, on_base):
     assert torch.equal(b["terminated"], done) and torch.equal(b["time_out"], out)
     assert torch.equal(b["reset"], done | out)
     o = b["overflow"]
-    expected = [(~b["healthy"]).sum(), contact[:, BASE].sum(), out.sum(), done.sum(),
-                ((o & ~ITER_BITS) != 0).sum(), ((o & ITER_BITS) != 0).sum()]
+    expected = [
+        (~b["healthy"]).sum(),
+        contact[:, BASE].sum(),
+        out.sum(),
+        done.sum(),
+        ((o & ~ITER_BITS) != 0).sum(),
+        ((o & ITER_BITS) != 0).sum(),
+    ]
     assert counts.tolist() == [float(e) for e in expected]
     assert all(e > 0 for e in expected)  # every count is exercised by the random inputs
     assert len(COUNT_NAMES) == counts.numel()
@@ -68,10 +86,21 @@ def test_counts_are_a_new_tensor_per_step():
 def test_contact_array_of_the_wrong_size_is_refused():
     with pytest.raises(ValueError, match="contact forces for"):
         EpisodeEnd(
-            healthy=torch.ones(4, dtype=torch.bool), contact_force=wp.zeros(4 * 12, dtype=wp.vec3, device="cpu"),
-            rpy=torch.zeros(4, 3), episode_length=torch.zeros(4, dtype=torch.long),
-            overflow=torch.zeros(4, dtype=torch.int32), in_contact=torch.zeros(4, 13, dtype=torch.bool),
-            terminated=torch.zeros(4, dtype=torch.bool), time_out=torch.zeros(4, dtype=torch.bool),
-            reset=torch.zeros(4, dtype=torch.bool), contact_threshold=1.0, base_body=0, terminate_on_base=True,
-            thighs=(), max_roll=1.0, max_pitch=1.0, max_episode_length=10, iteration_bits=ITER_BITS,
+            healthy=torch.ones(4, dtype=torch.bool),
+            contact_force=wp.zeros(4 * 12, dtype=wp.vec3, device="cpu"),
+            rpy=torch.zeros(4, 3),
+            episode_length=torch.zeros(4, dtype=torch.long),
+            overflow=torch.zeros(4, dtype=torch.int32),
+            in_contact=torch.zeros(4, 13, dtype=torch.bool),
+            terminated=torch.zeros(4, dtype=torch.bool),
+            time_out=torch.zeros(4, dtype=torch.bool),
+            reset=torch.zeros(4, dtype=torch.bool),
+            contact_threshold=1.0,
+            base_body=0,
+            terminate_on_base=True,
+            thighs=(),
+            max_roll=1.0,
+            max_pitch=1.0,
+            max_episode_length=10,
+            iteration_bits=ITER_BITS,
         )

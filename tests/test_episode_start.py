@@ -34,10 +34,24 @@ def make(directional=None, spread=0.3, seed=0, **overrides):
         commanded_disp=torch.zeros(N, 2),
     )
     kw = dict(
-        generator=g, directional=directional, default_q=DEFAULT_Q, lower=LOWER, upper=UPPER,
-        bodies_per_world=BODIES, spread=spread, yaw_range=(-1.0, 2.0), directional_yaw_range=(-0.3, 0.3),
-        lift=0.05, thigh=lite3.THIGH_LENGTH, shank=lite3.SHANK_LENGTH, command_low=(-1.0, -0.5, -0.8),
-        command_high=(1.5, 0.5, 0.8), small_threshold=0.2, forward_vx=(0.3, 1.0), heading_gain=0.5, dt=0.02,
+        generator=g,
+        directional=directional,
+        default_q=DEFAULT_Q,
+        lower=LOWER,
+        upper=UPPER,
+        bodies_per_world=BODIES,
+        spread=spread,
+        yaw_range=(-1.0, 2.0),
+        directional_yaw_range=(-0.3, 0.3),
+        lift=0.05,
+        thigh=lite3.THIGH_LENGTH,
+        shank=lite3.SHANK_LENGTH,
+        command_low=(-1.0, -0.5, -0.8),
+        command_high=(1.5, 0.5, 0.8),
+        small_threshold=0.2,
+        forward_vx=(0.3, 1.0),
+        heading_gain=0.5,
+        dt=0.02,
     )
     kw.update(bufs)
     kw.update(overrides)

@@ -9,8 +9,9 @@ from learning.estimator.estimator import encode_distinct_frames, frame_sources, 
 from learning.variants import get_variant
 
 torch.set_num_threads(2)
-DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 12, 16),
-                     height_scan_dim=33, foot_scan_dim=20)
+DIMS = EstimatorDims(
+    obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 12, 16), height_scan_dim=33, foot_scan_dim=20
+)
 
 
 def _depth_held_for(period: torch.Tensor, T: int) -> torch.Tensor:

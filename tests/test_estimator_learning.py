@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from synthetic_vec_env import SyntheticVecEnv, velocity_target_check
 
 from learning.estimator import (
     Estimator,
@@ -13,7 +14,6 @@ from learning.estimator import (
     estimator_loss,
 )
 from learning.variants import get_variant, obs_groups_for
-from synthetic_vec_env import SyntheticVecEnv, velocity_target_check
 
 torch.set_num_threads(2)
 
@@ -66,8 +66,11 @@ def test_depth_storage_dtypes_roundtrip():
     est = Estimator(cfg, EstimatorDims.from_obs(env.get_observations(), obs_groups_for("kivi"), cfg))
     groups = {k: v[0] for k, v in obs_groups_for("kivi").items() if k.startswith("estimator_")}
     depth = env.get_observations()["depth"]
-    for dtype, tol, expected in (("float16", 1e-3, torch.float16), ("uint8", 0.5 / 255 + 1e-6, torch.uint8),
-                                 ("float32", 0.0, torch.float32)):
+    for dtype, tol, expected in (
+        ("float16", 1e-3, torch.float16),
+        ("uint8", 0.5 / 255 + 1e-6, torch.uint8),
+        ("float32", 0.0, torch.float32),
+    ):
         r = EstimatorRollout(4, 2, est.dims, groups, est.state_shape, dtype)
         r.record_obs(0, env.get_observations(), est.initial_state(4))
         assert r.depth.dtype == expected

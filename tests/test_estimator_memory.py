@@ -5,16 +5,17 @@ from __future__ import annotations
 import copy
 
 import torch
+from rsl_rl.algorithms import PPO
+from synthetic_vec_env import SyntheticVecEnv
 
 from learning import make_runner
 from learning.estimator import Estimator, EstimatorDims
 from learning.variants import get_variant
-from rsl_rl.algorithms import PPO
-from synthetic_vec_env import SyntheticVecEnv
 
 torch.set_num_threads(2)
-DIMS = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 12, 16),
-                     height_scan_dim=33, foot_scan_dim=20)
+DIMS = EstimatorDims(
+    obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, 12, 16), height_scan_dim=33, foot_scan_dim=20
+)
 
 
 def _depth_grad_from_later_loss(variant: str, dones: torch.Tensor | None = None) -> torch.Tensor:

@@ -129,8 +129,9 @@ def test_overlapped_estimator_update_runs_beside_ppos_update(monkeypatch):
     from learning import make_runner
 
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
-    runner = make_runner(env, "kivi", log_dir=None, device="cpu",
-                         estimator_train={"num_learning_epochs": 1, "overlap": True})
+    runner = make_runner(
+        env, "kivi", log_dir=None, device="cpu", estimator_train={"num_learning_epochs": 1, "overlap": True}
+    )
     seen = []
     ppo_update = PPO.update
 
@@ -183,8 +184,16 @@ def test_overlapped_graph_capture_beside_action_sampling_on_cuda():
     """The 1 epoch x 4 mini-batch graphed update captures during its first update, beside the rollout and PPO's
     update (at 4096 envs on an H100 that race made PPO's torch.normal raise "Offset increment outside graph capture"
     before the capture lock; whether this small run hits the race depends on timing, that it trains must hold)."""
-    runner = _kivi_runner({"num_learning_epochs": 1, "num_mini_batches": 4, "overlap": True, "overlap_priority": True,
-                           "cuda_graph": True}, device="cuda")
+    runner = _kivi_runner(
+        {
+            "num_learning_epochs": 1,
+            "num_mini_batches": 4,
+            "overlap": True,
+            "overlap_priority": True,
+            "cuda_graph": True,
+        },
+        device="cuda",
+    )
     runner.learn(num_learning_iterations=3)
     runner.alg.overlap.finish()
     assert runner.alg.est_trainer.graphed.captures >= 1

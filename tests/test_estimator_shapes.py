@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
+from synthetic_vec_env import SyntheticVecEnv
 
 from learning import make_runner, variant_names
 from learning.estimator import Estimator, EstimatorCfg, EstimatorDims
 from learning.variants import get_variant, obs_groups_for
-from synthetic_vec_env import SyntheticVecEnv
 
 torch.set_num_threads(2)
 P, K = 33, 5
@@ -68,8 +68,9 @@ def test_model_shapes(variant):
 @pytest.mark.parametrize("hw", [(48, 64), (58, 87), (12, 16)])
 def test_depth_resolutions(hw):
     cfg = get_variant("kivi")
-    dims = EstimatorDims(obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, *hw),
-                         height_scan_dim=P, foot_scan_dim=4 * K)
+    dims = EstimatorDims(
+        obs_dim=45, history_len=10, explicit_group_dim=11, depth_shape=(2, *hw), height_scan_dim=P, foot_scan_dim=4 * K
+    )
     est = Estimator(cfg, dims)
     tokens = est.visuospatial.depth_encoder(torch.rand(3, 2, *hw))
     assert tokens.shape == (3, 16, 32)
@@ -91,8 +92,9 @@ def test_pre_norm_layer_matches_torch_layer(heads):
     from learning.estimator.memory_transformer import pre_norm_layer
 
     torch.manual_seed(0)
-    layer = torch.nn.TransformerEncoderLayer(32, heads, dim_feedforward=128, dropout=0.0, activation="gelu",
-                                             batch_first=True, norm_first=True).double()
+    layer = torch.nn.TransformerEncoderLayer(
+        32, heads, dim_feedforward=128, dropout=0.0, activation="gelu", batch_first=True, norm_first=True
+    ).double()
     x = torch.randn(5, 20, 32, dtype=torch.float64, requires_grad=True)
     ours = pre_norm_layer(layer, x)
     ours.square().sum().backward()

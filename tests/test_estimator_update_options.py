@@ -1,5 +1,6 @@
 """The estimator update's options against the plain update: ``EstimatorTrainCfg.compile_scope`` (the
-torch.compile-d transformer step, or the whole compiled segment, gives the eager loss and gradients) and ``EstimatorTrainCfg.precision =
+torch.compile-d transformer step, or the whole compiled segment, gives the eager loss and gradients) and
+``EstimatorTrainCfg.precision =
 "bfloat16"`` (autocast gives the float32 loss and gradients to bfloat16 accuracy, keeps parameters, gradients and
 the loss float32, and trains)."""
 
@@ -9,6 +10,7 @@ import copy
 
 import pytest
 import torch
+import torch._inductor.config as inductor_config
 
 from learning.estimator import EstimatorTrainCfg
 from learning.estimator.trainer import EstimatorTrainer
@@ -30,7 +32,8 @@ def _loss_and_grads(trainer: EstimatorTrainer, batch: dict) -> tuple[torch.Tenso
 @pytest.mark.parametrize("scope", ["step", "sequence"])
 def test_compiled_update_gives_the_eager_loss_and_gradients(scope, monkeypatch):
     # Inductor draws the decoder's reparameterised sample with its own generator unless told to use eager's.
-    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)
+    # (imported at the top: ``torch._inductor.config`` is not an attribute until something imports it)
+    monkeypatch.setattr(inductor_config, "fallback_random", True)
     est, rollout = synthetic_rollout(4, 12, 5, "cpu")
     twin = copy.deepcopy(est)
     eager = EstimatorTrainer(est, EstimatorTrainCfg(num_mini_batches=1))
@@ -71,8 +74,9 @@ def test_bf16_autocast_matches_float32_to_bf16_accuracy():
 
 def test_bf16_update_trains_and_keeps_float32_parameters():
     est, rollout = synthetic_rollout(8, 12, 5, "cpu")
-    trainer = EstimatorTrainer(est, EstimatorTrainCfg(num_learning_epochs=1, num_mini_batches=1,
-                                                      learning_rate=3e-3, precision="bfloat16"))
+    trainer = EstimatorTrainer(
+        est, EstimatorTrainCfg(num_learning_epochs=1, num_mini_batches=1, learning_rate=3e-3, precision="bfloat16")
+    )
     first = trainer.update(rollout)["total"]
     for _ in range(8):
         last = trainer.update(rollout)["total"]

@@ -9,10 +9,9 @@ import os
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-import sim  # noqa: E402,F401
-
 import pytest  # noqa: E402
 
+import sim  # noqa: E402,F401
 from tests.conftest import load_script  # noqa: E402
 
 
@@ -23,8 +22,23 @@ def evaluate():
 
 def test_power_outputs(evaluate, kivi_ckpt, tmp_path):
     out = tmp_path / "power"
-    rc = evaluate.main(["power", "--checkpoint", f"kivi={kivi_ckpt}", "--variants", "kivi,gru", "--num-envs", "2",
-                        "--seconds", "1", "--device", "cpu", "--out", str(out)])
+    rc = evaluate.main(
+        [
+            "power",
+            "--checkpoint",
+            f"kivi={kivi_ckpt}",
+            "--variants",
+            "kivi,gru",
+            "--num-envs",
+            "2",
+            "--seconds",
+            "1",
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     png = out / "power.png"
     assert png.is_file() and png.stat().st_size > 1000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -43,8 +57,23 @@ def test_power_outputs(evaluate, kivi_ckpt, tmp_path):
 
 def test_scenarios_outputs(evaluate, kivi_ckpt, tmp_path):
     out = tmp_path / "scn"
-    rc = evaluate.main(["scenarios", "--checkpoint", str(kivi_ckpt.parent.parent), "--variants", "kivi,blind",
-                        "--num-envs", "2", "--seconds", "0.4", "--device", "cpu", "--out", str(out)])
+    rc = evaluate.main(
+        [
+            "scenarios",
+            "--checkpoint",
+            str(kivi_ckpt.parent.parent),
+            "--variants",
+            "kivi,blind",
+            "--num-envs",
+            "2",
+            "--seconds",
+            "0.4",
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     md = (out / "scenarios.md").read_text()
     assert "| Test | kivi | blind |" in md

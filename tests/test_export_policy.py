@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from synthetic_vec_env import SyntheticVecEnv
 from tensordict import TensorDict
 
 from learning import make_runner
 from learning.deploy import export_policy, load_policy, onnx_call, rollout_inputs, run_closed_loop, torch_call
-from synthetic_vec_env import SyntheticVecEnv
 
 ort = pytest.importorskip("onnxruntime")
 onnx = pytest.importorskip("onnx")
@@ -24,14 +24,22 @@ HW = (24, 32)
 STEPS = 5
 VARIANTS = ["kivi", "gru", "blind", "no_kin", "no_memory"]
 EXPECTED_IO = {  # (inputs, outputs) without the batch dim
-    "kivi": ({"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (3, 32), "is_first": ()},
-             {"actions": (12,), "memory_out": (3, 32), "history_out": (10, 45)}),
-    "no_kin": ({"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (3, 32), "is_first": ()},
-               {"actions": (12,), "memory_out": (3, 32), "history_out": (10, 45)}),
-    "gru": ({"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (64,), "is_first": ()},
-            {"actions": (12,), "memory_out": (64,), "history_out": (10, 45)}),
-    "no_memory": ({"obs": (45,), "history": (10, 45), "depth": (2, *HW), "is_first": ()},
-                  {"actions": (12,), "history_out": (10, 45)}),
+    "kivi": (
+        {"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (3, 32), "is_first": ()},
+        {"actions": (12,), "memory_out": (3, 32), "history_out": (10, 45)},
+    ),
+    "no_kin": (
+        {"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (3, 32), "is_first": ()},
+        {"actions": (12,), "memory_out": (3, 32), "history_out": (10, 45)},
+    ),
+    "gru": (
+        {"obs": (45,), "history": (10, 45), "depth": (2, *HW), "memory": (64,), "is_first": ()},
+        {"actions": (12,), "memory_out": (64,), "history_out": (10, 45)},
+    ),
+    "no_memory": (
+        {"obs": (45,), "history": (10, 45), "depth": (2, *HW), "is_first": ()},
+        {"actions": (12,), "history_out": (10, 45)},
+    ),
     "blind": ({"obs": (45,), "history": (10, 45), "is_first": ()}, {"actions": (12,), "history_out": (10, 45)}),
 }
 
@@ -55,8 +63,13 @@ def exported(request, tmp_path_factory):
     variant = request.param
     d = tmp_path_factory.mktemp(variant)
     ckpt = _make_checkpoint(variant, d / "model_0.pt")
-    res = export_policy(ckpt, onnx_path=str(d / "policy.onnx"), torchscript_path=str(d / "policy.pt"),
-                        json_path=str(d / "policy.json"), verify=False)
+    res = export_policy(
+        ckpt,
+        onnx_path=str(d / "policy.onnx"),
+        torchscript_path=str(d / "policy.pt"),
+        json_path=str(d / "policy.json"),
+        verify=False,
+    )
     return variant, ckpt, res
 
 
@@ -96,8 +109,9 @@ def test_onnx_and_torchscript_match_torch_closed_loop(exported):
     if graph.is_recurrent:
         assert np.abs(ref[1]["memory_out"] - ref[2]["memory_out"])[0].max() > 1e-4
     one = [{k: v[:1] for k, v in step.items()} for step in inputs]
-    errors_one = _max_err(run_closed_loop(torch_call(graph), graph, one),
-                          run_closed_loop(onnx_call(res.paths["onnx"]), graph, one))
+    errors_one = _max_err(
+        run_closed_loop(torch_call(graph), graph, one), run_closed_loop(onnx_call(res.paths["onnx"]), graph, one)
+    )
     assert all(e <= 1e-5 for e in errors_one.values()), errors_one
 
 
@@ -113,8 +127,11 @@ def test_graph_equals_actor_with_env_semantics(exported):
     for t, (step, out) in enumerate(zip(inputs, outs)):
         obs, first = torch.from_numpy(step["obs"]), torch.from_numpy(step["is_first"])
         fresh = obs.unsqueeze(1).expand(-1, graph.history_len, -1)
-        history = fresh if history is None else torch.where(
-            first.view(-1, 1, 1) != 0, fresh, torch.cat([history[:, 1:], obs.unsqueeze(1)], dim=1))
+        history = (
+            fresh
+            if history is None
+            else torch.where(first.view(-1, 1, 1) != 0, fresh, torch.cat([history[:, 1:], obs.unsqueeze(1)], dim=1))
+        )
         td = {"policy": obs, groups["estimator_history"]: history}
         if graph.use_vision:
             td[groups["estimator_depth"]] = torch.from_numpy(step["depth"])
@@ -144,8 +161,7 @@ def test_contract_sidecar(exported):
         assert "depth" not in c and c["rates"]["depth_hz"] is None and c["memory"]["kind"] == "none"
     else:
         assert c["rates"]["depth_hz"] == 10
-        assert (c["depth"]["near_m"], c["depth"]["far_m"], c["depth"]["height"], c["depth"]["width"]) == (
-            0.1, 2.0, *HW)
+        assert (c["depth"]["near_m"], c["depth"]["far_m"], c["depth"]["height"], c["depth"]["width"]) == (0.1, 2.0, *HW)
         assert c["depth"]["preprocess"]["kwargs"]["width"] == HW[1]
 
 

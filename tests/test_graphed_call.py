@@ -30,8 +30,10 @@ def _estimator(device: str) -> Estimator:
 
 def _inputs(n: int, device: str, seed: int):
     g = torch.Generator(device=device).manual_seed(seed)
-    return (torch.randn(n, DIMS.history_len, DIMS.obs_dim, generator=g, device=device),
-            torch.rand(n, *DIMS.depth_shape, generator=g, device=device))
+    return (
+        torch.randn(n, DIMS.history_len, DIMS.obs_dim, generator=g, device=device),
+        torch.rand(n, *DIMS.depth_shape, generator=g, device=device),
+    )
 
 
 def _estimator_steps_match(device: str, tol: float) -> GraphedCall:
@@ -80,8 +82,14 @@ def test_static_call_gives_the_plain_call():
 def _runner(graphed: bool, device: str = "cpu", **estimator_train):
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device=device)
-    return make_runner(env, "kivi", log_dir=None, device=device, algorithm_overrides={"cuda_graph_act": graphed},
-                       estimator_train={"num_learning_epochs": 1, **estimator_train})
+    return make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device=device,
+        algorithm_overrides={"cuda_graph_act": graphed},
+        estimator_train={"num_learning_epochs": 1, **estimator_train},
+    )
 
 
 def _train(runner) -> list[torch.Tensor]:
@@ -157,10 +165,20 @@ def test_captured_policy_step_beside_the_overlapped_graphed_updates_on_cuda():
     pytest.importorskip("warp", reason="the overlapped estimator update's priority stream is made through Warp")
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device="cuda")
-    runner = make_runner(env, "kivi", log_dir=None, device="cuda",
-                         algorithm_overrides={"cuda_graph_act": True, "cuda_graph_update": True},
-                         estimator_train={"num_learning_epochs": 1, "num_mini_batches": 4, "overlap": True,
-                                          "overlap_priority": True, "cuda_graph": True})
+    runner = make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device="cuda",
+        algorithm_overrides={"cuda_graph_act": True, "cuda_graph_update": True},
+        estimator_train={
+            "num_learning_epochs": 1,
+            "num_mini_batches": 4,
+            "overlap": True,
+            "overlap_priority": True,
+            "cuda_graph": True,
+        },
+    )
     _train(runner)
     assert runner.alg.graphed_act.captures == 1 and runner.alg.graphed_update.captures == 1
     for p in runner.alg._raw_actor.parameters():
@@ -172,8 +190,11 @@ def test_a_failed_capture_names_what_was_captured_on_cuda():
     """A function that cannot be captured (a host read of a device value) fails with the name given, the
     capture's own error chained."""
     call = GraphedCall(lambda x: (x * float(x.sum()),), "the test function (train without --its-flag)", warmup_steps=0)
-    with pytest.raises(RuntimeError, match=r"capturing the test function \(train without --its-flag\) as a CUDA "
-                                           r"graph failed") as info:
+    with pytest.raises(
+        RuntimeError,
+        match=r"capturing the test function \(train without --its-flag\) as a CUDA "
+        r"graph failed",
+    ) as info:
         call(torch.ones(4, device="cuda"))
     assert info.value.__cause__ is not None
     assert call.captures == 0

@@ -23,8 +23,14 @@ def _runner(graphed: bool, device: str = "cpu", **algorithm):
     torch.manual_seed(0)  # the same initial weights for both twins
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device=device)
     overrides = {"cuda_graph_update": graphed, **algorithm}
-    return make_runner(env, "kivi", log_dir=None, device=device, algorithm_overrides=overrides,
-                       estimator_train={"num_learning_epochs": 1})
+    return make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device=device,
+        algorithm_overrides=overrides,
+        estimator_train={"num_learning_epochs": 1},
+    )
 
 
 def _rollout(runner) -> None:
@@ -69,8 +75,13 @@ def _train_twins(eager, graphed, updates: int, rel: float) -> list[float]:
         assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=rel), f"update {u + 1}"
         assert isinstance(graphed.alg.learning_rate, float)
         for a, b in zip(_ppo_params(eager), _ppo_params(graphed)):
-            torch.testing.assert_close(b, a, rtol=rel, atol=rel,  # float32 vs float64 learning rate
-                                       msg=lambda m, u=u: f"parameters after update {u + 1}: {m}")
+            torch.testing.assert_close(
+                b,
+                a,
+                rtol=rel,
+                atol=rel,  # float32 vs float64 learning rate
+                msg=lambda m, u=u: f"parameters after update {u + 1}: {m}",
+            )
         assert graphed.alg.storage.step == 0  # cleared, as rsl-rl's update leaves it
         rates.append(eager.alg.learning_rate)
     return rates
@@ -236,9 +247,20 @@ def test_captured_update_beside_an_overlapped_graphed_estimator_on_cuda():
     pytest.importorskip("warp", reason="the overlapped estimator update's priority stream is made through Warp")
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0, device="cuda")
-    runner = make_runner(env, "kivi", log_dir=None, device="cuda", algorithm_overrides={"cuda_graph_update": True},
-                         estimator_train={"num_learning_epochs": 1, "num_mini_batches": 4, "overlap": True,
-                                          "overlap_priority": True, "cuda_graph": True})
+    runner = make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device="cuda",
+        algorithm_overrides={"cuda_graph_update": True},
+        estimator_train={
+            "num_learning_epochs": 1,
+            "num_mini_batches": 4,
+            "overlap": True,
+            "overlap_priority": True,
+            "cuda_graph": True,
+        },
+    )
     runner.learn(num_learning_iterations=3)
     runner.alg.overlap.finish()
     assert runner.alg.graphed_update.captures == 1 and runner.alg.est_trainer.graphed.captures >= 1

@@ -49,18 +49,23 @@ def test_in_place_statistics_are_rsl_rls():
 
 
 def _normalizer_stds(alg) -> list[torch.Tensor]:
-    return [m._std.clone() for m in list(alg._raw_actor.modules()) + list(alg._raw_critic.modules())
-            if isinstance(m, EmpiricalNormalization)]
+    return [
+        m._std.clone()
+        for m in list(alg._raw_actor.modules()) + list(alg._raw_critic.modules())
+        if isinstance(m, EmpiricalNormalization)
+    ]
 
 
 @pytest.mark.parametrize("variant", variant_names())
 @pytest.mark.parametrize("overlap", [False, True], ids=["sequential", "overlapped"])
 def test_training_keeps_every_graph_read_tensor_in_place(variant, overlap, tmp_path):
     torch.manual_seed(0)
-    env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64) if variant in ("kivi", "blind") else (24, 32),
-                          max_episode_length=16, seed=0)
-    runner = make_runner(env, variant, log_dir=None, device="cpu",
-                         estimator_train={"num_learning_epochs": 1, "overlap": overlap})
+    env = SyntheticVecEnv(
+        num_envs=8, depth_hw=(48, 64) if variant in ("kivi", "blind") else (24, 32), max_episode_length=16, seed=0
+    )
+    runner = make_runner(
+        env, variant, log_dir=None, device="cpu", estimator_train={"num_learning_epochs": 1, "overlap": overlap}
+    )
     alg = runner.alg
     reads = GraphReads(actor=alg._raw_actor, critic=alg._raw_critic)  # (the acting estimator is the actor's)
     reads.check("the test")  # records every parameter's and buffer's storage
@@ -89,8 +94,11 @@ def test_graph_reads_name_what_was_rebound():
     net[1]._std = torch.ones(1, 4)  # what rsl-rl's normaliser did
     net[0].bias.data = torch.zeros(4)
     assert reads.moved() == ["model.0.bias", "model.1._std"]
-    with pytest.raises(RuntimeError, match=r"the test graph: 2 tensor\(s\) it reads were rebound to new storage since "
-                                           r"its capture \(model\.0\.bias, model\.1\._std\)"):
+    with pytest.raises(
+        RuntimeError,
+        match=r"the test graph: 2 tensor\(s\) it reads were rebound to new storage since "
+        r"its capture \(model\.0\.bias, model\.1\._std\)",
+    ):
         reads.check("the test graph")
     reads.clear()  # a new capture records the new bindings
     reads.check("the test graph")
@@ -111,8 +119,11 @@ def test_graph_reads_name_a_rebound_optimizer_tensor():
     opt.state[bias]["step"] = opt.state[bias]["step"].clone()  # what a checkpoint save did before a202fe6
     opt.param_groups[0]["lr"] = torch.tensor(2e-3)
     assert reads.moved() == ["adam.param_groups[0].lr", "adam.state[1].step"]
-    with pytest.raises(RuntimeError, match=r"2 tensor\(s\) it reads were rebound.*adam\.param_groups\[0\]\.lr, "
-                                           r"adam\.state\[1\]\.step\)"):
+    with pytest.raises(
+        RuntimeError,
+        match=r"2 tensor\(s\) it reads were rebound.*adam\.param_groups\[0\]\.lr, "
+        r"adam\.state\[1\]\.step\)",
+    ):
         reads.check("the test graph")
     reads.clear()
     reads.check("the test graph")
@@ -134,8 +145,14 @@ def test_static_paths_refuse_a_rebound_tensor(graph):
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
     option = {"act": "cuda_graph_act", "update": "cuda_graph_update"}[graph]
-    runner = make_runner(env, "kivi", log_dir=None, device="cpu", algorithm_overrides={option: True},
-                         estimator_train={"num_learning_epochs": 1})
+    runner = make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device="cpu",
+        algorithm_overrides={option: True},
+        estimator_train={"num_learning_epochs": 1},
+    )
     runner.learn(num_learning_iterations=1)  # past every warm-up: the bindings are recorded
     _rebind_a_normalizer_std(runner.alg)
     what = {"act": r"the policy step \(KiViPPO cuda_graph_act", "update": r"PPO's mini-batch step"}[graph]
@@ -146,8 +163,13 @@ def test_static_paths_refuse_a_rebound_tensor(graph):
 def test_static_estimator_step_refuses_a_rebound_tensor():
     torch.manual_seed(0)
     env = SyntheticVecEnv(num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0)
-    runner = make_runner(env, "kivi", log_dir=None, device="cpu",
-                         estimator_train={"num_learning_epochs": 2, "num_mini_batches": 2, "cuda_graph": True})
+    runner = make_runner(
+        env,
+        "kivi",
+        log_dir=None,
+        device="cpu",
+        estimator_train={"num_learning_epochs": 2, "num_mini_batches": 2, "cuda_graph": True},
+    )
     runner.learn(num_learning_iterations=1)  # 4 gradient steps: past the warm-up of 3
     est = runner.alg.est_trainer.estimator
     est.history_normalizer._std = est.history_normalizer._std.clone()

@@ -7,9 +7,9 @@ import os
 
 import pytest
 import torch
+from synthetic_vec_env import SyntheticVecEnv
 
 from learning import CheckpointMismatchError, make_runner, make_train_cfg
-from synthetic_vec_env import SyntheticVecEnv
 
 torch.set_num_threads(2)
 VARIANTS = ["kivi", "no_kin", "no_memory", "gru", "blind"]
@@ -110,7 +110,12 @@ def test_train_cfg_defaults():
     assert cfg["num_steps_per_env"] == 24 and alg["num_learning_epochs"] == 5 and alg["num_mini_batches"] == 4
     assert alg["learning_rate"] == 1e-3 and alg["desired_kl"] == 0.01 and alg["schedule"] == "adaptive"
     assert (alg["gamma"], alg["lam"], alg["clip_param"], alg["entropy_coef"], alg["max_grad_norm"]) == (
-        0.99, 0.95, 0.2, 0.01, 1.0)
+        0.99,
+        0.95,
+        0.2,
+        0.01,
+        1.0,
+    )
     assert cfg["actor"]["distribution_cfg"]["init_std"] == 1.0 and cfg["actor"]["obs_normalization"]
     assert cfg["actor"]["hidden_dims"] == [512, 256, 128] and cfg["critic"]["hidden_dims"] == [512, 256, 128]
     assert alg["estimator_cfg"]["learning_rate"] == 1e-3 and alg["estimator_cfg"]["depth_dtype"] == "float16"
@@ -172,12 +177,25 @@ def test_a_logged_value_outside_the_envs_range_stops_the_run(tmp_path):
     captured graph incrementing freed memory made a count of worlds 1e8); outside, the run stops and names the entry."""
     from learning.episode_logger import LoggedValueOutOfRange
 
-    ok = make_runner(_RangedEnv(1e6, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0), "kivi",
-                     log_dir=str(tmp_path / "ok"), device="cpu", **FAST)
+    ok = make_runner(
+        _RangedEnv(1e6, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0),
+        "kivi",
+        log_dir=str(tmp_path / "ok"),
+        device="cpu",
+        **FAST,
+    )
     assert ok.logger.log_ranges == {"/synthetic/terrain_abs": (0.0, 1e6)}
     ok.learn(num_learning_iterations=1)
-    bad = make_runner(_RangedEnv(-1.0, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0), "kivi",
-                      log_dir=str(tmp_path / "bad"), device="cpu", **FAST)
-    with pytest.raises(LoggedValueOutOfRange, match=r"the env logged /synthetic/terrain_abs = [0-9.e+-]+ at rollout "
-                                                     r"step 0, outside \[0, -1\]"):
+    bad = make_runner(
+        _RangedEnv(-1.0, num_envs=8, depth_hw=(48, 64), max_episode_length=16, seed=0),
+        "kivi",
+        log_dir=str(tmp_path / "bad"),
+        device="cpu",
+        **FAST,
+    )
+    with pytest.raises(
+        LoggedValueOutOfRange,
+        match=r"the env logged /synthetic/terrain_abs = [0-9.e+-]+ at rollout "
+        r"step 0, outside \[0, -1\]",
+    ):
         bad.learn(num_learning_iterations=1)

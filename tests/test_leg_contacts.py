@@ -4,11 +4,11 @@ GJK / MPR contacts on rough ground (the env's standing robots: tests/test_collis
 
 import math
 
+import newton
 import numpy as np
 import pytest
 import warp as wp
 
-import newton
 from sim.newton_env.leg_contacts import LegHeightfieldContacts
 
 R = 0.022  # sphere radius, m (the Lite3 foot's)
@@ -35,8 +35,15 @@ def _model(heights: np.ndarray, shapes: list[tuple]) -> newton.Model:
     b = newton.ModelBuilder()
     b.rigid_gap = GAP
     zmin, zmax = float(heights.min()), float(heights.max())  # Newton maps the data's own range onto these
-    hf = newton.Heightfield(data=heights.astype(np.float32), nrow=nrow, ncol=ncol, hx=DX * (ncol - 1) / 2,
-                            hy=DX * (nrow - 1) / 2, min_z=zmin, max_z=zmax)
+    hf = newton.Heightfield(
+        data=heights.astype(np.float32),
+        nrow=nrow,
+        ncol=ncol,
+        hx=DX * (ncol - 1) / 2,
+        hy=DX * (nrow - 1) / 2,
+        min_z=zmin,
+        max_z=zmax,
+    )
     b.add_shape_heightfield(xform=wp.transform_identity(), heightfield=hf)
     for kind, pos, quat in shapes:
         body = b.add_body(xform=wp.transform(wp.vec3(*pos), wp.quat(*quat)))
@@ -59,8 +66,9 @@ def _contacts(model: newton.Model, pipeline: bool) -> list[list[tuple[float, np.
         contacts = collision.contacts()
         collision.collide(state, contacts)
     else:
-        collision = newton.CollisionPipeline(model, rigid_contact_max=4096,
-                                             shape_pairs_filtered=legs.pipeline_shape_pairs())
+        collision = newton.CollisionPipeline(
+            model, rigid_contact_max=4096, shape_pairs_filtered=legs.pipeline_shape_pairs()
+        )
         contacts = collision.contacts()
         collision.collide(state, contacts)
         n = int(contacts.rigid_contact_count.numpy()[0])
@@ -100,15 +108,19 @@ ALONG_X = _axis_quat((0, 1, 0), math.pi / 2)  # a capsule's z axis along world x
 
 
 def test_flat_ground_gives_one_face_contact_per_sphere_within_the_gap():
-    shapes = [("sphere", (-0.3, 0.0, R + 0.003), UP), ("sphere", (-0.2, 0.02, R + 0.003), UP),
-              ("sphere", (-0.4, 0.15, R + 0.02), UP), ("sphere", (-0.3, -0.15, -0.01), UP)]
+    shapes = [
+        ("sphere", (-0.3, 0.0, R + 0.003), UP),
+        ("sphere", (-0.2, 0.02, R + 0.003), UP),
+        ("sphere", (-0.4, 0.15, R + 0.02), UP),
+        ("sphere", (-0.3, -0.15, -0.01), UP),
+    ]
     got = _contacts(_model(_step_heights(), shapes), pipeline=False)
     for i in (0, 1):  # 3 mm above: one contact (not one per neighbouring triangle), straight up
         assert len(got[i]) == 1, got[i]
         sep, n, _ = got[i][0]
         assert sep == pytest.approx(0.003, abs=1e-5) and n == pytest.approx([0, 0, 1], abs=1e-5)
     assert got[2] == []  # 20 mm above: beyond the pair's 10 mm gap
-    (sep, n, _), = got[3]  # centre 10 mm under the surface: pushed up, a radius + 10 mm deep
+    ((sep, n, _),) = got[3]  # centre 10 mm under the surface: pushed up, a radius + 10 mm deep
     assert sep == pytest.approx(-0.01 - R, abs=1e-5) and n == pytest.approx([0, 0, 1], abs=1e-5)
 
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-import sim  # noqa: E402,F401
-
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+import sim  # noqa: E402,F401
 from tests.conftest import load_script  # noqa: E402
 
 
@@ -23,8 +22,26 @@ def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):
     from pxr import Usd
 
     video, usd = tmp_path / "v" / "out.mp4", tmp_path / "out.usda"
-    rc = play.main(["--checkpoint", str(kivi_ckpt), "--num-envs", "2", "--seconds", "0.4", "--device", "cpu",
-                    "--video", str(video), "--usd", str(usd), "--fps", "25", "--collision", "mujoco"])
+    rc = play.main(
+        [
+            "--checkpoint",
+            str(kivi_ckpt),
+            "--num-envs",
+            "2",
+            "--seconds",
+            "0.4",
+            "--device",
+            "cpu",
+            "--video",
+            str(video),
+            "--usd",
+            str(usd),
+            "--fps",
+            "25",
+            "--collision",
+            "mujoco",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "collision mujoco" in text and "env 1: distance" in text and "terrain level" in text and "falls" in text
@@ -51,8 +68,12 @@ def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):
     assert orange.sum() > 50, "the robot's base (orange) is not visible in the chase camera"
     stage = Usd.Stage.Open(str(usd))
     assert stage.GetEndTimeCode() >= expected - 1
-    sampled = [a for p in stage.Traverse() for a in p.GetAttributes()
-               if a.GetName().startswith("xformOp") and a.GetNumTimeSamples() >= expected]
+    sampled = [
+        a
+        for p in stage.Traverse()
+        for a in p.GetAttributes()
+        if a.GetName().startswith("xformOp") and a.GetNumTimeSamples() >= expected
+    ]
     assert sampled, "no time-sampled transforms in the USD"
 
 
@@ -73,7 +94,7 @@ def test_chase_camera_robot_differs_from_terrain():
     diff = np.abs(with_robot - terrain_only).sum(axis=2) > 30
     assert diff.sum() > 200, "robot pixels do not differ from the terrain"
     h, w = diff.shape
-    assert diff[h // 4:, w // 4: 3 * w // 4].sum() > 0.8 * diff.sum()  # and the robot is in the middle
+    assert diff[h // 4 :, w // 4 : 3 * w // 4].sum() > 0.8 * diff.sum()  # and the robot is in the middle
 
 
 def test_bad_inputs(play, kivi_ckpt, tmp_path, capsys):

@@ -22,8 +22,12 @@ def test_samples_cover_the_table():
     r.sample(torch.ones(4096, dtype=torch.bool))
     p = r.params
     for values, (lo, hi) in (
-        (p.payload, cfg.payload_kg), (p.com_shift, cfg.com_shift_m), (p.kp_factor, cfg.kp_factor),
-        (p.kd_factor, cfg.kd_factor), (p.static_friction, cfg.static_friction), (p.dynamic_friction, cfg.dynamic_friction),
+        (p.payload, cfg.payload_kg),
+        (p.com_shift, cfg.com_shift_m),
+        (p.kp_factor, cfg.kp_factor),
+        (p.kd_factor, cfg.kd_factor),
+        (p.static_friction, cfg.static_friction),
+        (p.dynamic_friction, cfg.dynamic_friction),
     ):
         assert values.min() >= lo and values.max() <= hi
         span = hi - lo

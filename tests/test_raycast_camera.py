@@ -98,15 +98,30 @@ def test_backends_agree_on_stairs_rough_box():
     scene = rough_stairs_box_scene()
     n = 8
     g = torch.Generator().manual_seed(0)
-    pos = torch.stack([torch.rand(n, generator=g) * 3.5 - 1.5, torch.rand(n, generator=g) * 2.0 - 1.0,
-                       torch.full((n,), 0.0)], 1)
+    pos = torch.stack(
+        [torch.rand(n, generator=g) * 3.5 - 1.5, torch.rand(n, generator=g) * 2.0 - 1.0, torch.full((n,), 0.0)], 1
+    )
     pos[:, 2] = torch.from_numpy(scene.height_at(pos[:, 0].numpy(), pos[:, 1].numpy()).astype(np.float32)) + 0.3
     # random yaw plus some roll / pitch of the base
     ang = (torch.rand(n, 3, generator=g) - 0.5) * torch.tensor([0.4, 0.4, 6.28])
     half = 0.5 * ang
-    cr, sr, cp, sp, cy, sy = half[:, 0].cos(), half[:, 0].sin(), half[:, 1].cos(), half[:, 1].sin(), half[:, 2].cos(), half[:, 2].sin()
-    quat = torch.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                        cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], 1)
+    cr, sr, cp, sp, cy, sy = (
+        half[:, 0].cos(),
+        half[:, 0].sin(),
+        half[:, 1].cos(),
+        half[:, 1].sin(),
+        half[:, 2].cos(),
+        half[:, 2].sin(),
+    )
+    quat = torch.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        1,
+    )
     out = {}
     for backend in ("heightfield", "mesh"):
         cam = DepthCamera(DepthCameraCfg(backend=backend, far=3.0), scene, n, DEV)

@@ -87,9 +87,17 @@ def test_manager_weights_by_dt_and_logs_episode_sums():
 
 def test_paper_weights_table():
     assert PAPER_REWARD_WEIGHTS == {
-        "tracking_lin_vel": 3.0, "tracking_ang_vel": 1.5, "lin_vel_z": -0.1, "ang_vel_xy": -0.05,
-        "joint_acc": -2.5e-7, "joint_power": -2e-5, "joint_torque": -1e-5, "power_distribution": -2e-7,
-        "collision": -1.0, "action_rate": -0.01, "smoothness": -0.01,
+        "tracking_lin_vel": 3.0,
+        "tracking_ang_vel": 1.5,
+        "lin_vel_z": -0.1,
+        "ang_vel_xy": -0.05,
+        "joint_acc": -2.5e-7,
+        "joint_power": -2e-5,
+        "joint_torque": -1e-5,
+        "power_distribution": -2e-7,
+        "collision": -1.0,
+        "action_rate": -0.01,
+        "smoothness": -0.01,
     }
 
 

@@ -87,9 +87,8 @@ def test_newton_imports_the_usd_with_radians_and_limits():
 
 
 def test_default_pose_puts_feet_under_hips():
-    import warp as wp
-
     import newton
+    import warp as wp
 
     builder = newton.ModelBuilder()
     builder.add_usd(str(USD), floating=True, enable_self_collisions=False)

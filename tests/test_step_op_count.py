@@ -12,7 +12,16 @@ def test_step_op_count(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result == json.loads(out.read_text())
     parts = result["env_step_ops_by_part"]
-    for name in ("actions", "state", "terminations", "rewards", "curriculum_and_log", "resets", "observations", "sensors"):
+    for name in (
+        "actions",
+        "state",
+        "terminations",
+        "rewards",
+        "curriculum_and_log",
+        "resets",
+        "observations",
+        "sensors",
+    ):
         assert parts[name] > 0, name  # every part of the step runs torch ops; the physics graph runs none
     assert "physics" not in parts
     assert abs(sum(parts.values()) - result["env_step_ops"]) < 0.5

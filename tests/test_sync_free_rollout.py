@@ -6,17 +6,25 @@ from __future__ import annotations
 import pytest
 import torch
 from rsl_rl.utils.logger import Logger
+from synthetic_vec_env import SyntheticVecEnv
 
 from learning import make_runner, make_train_cfg
 from learning.episode_logger import DeferredEpisodeLogger
-from synthetic_vec_env import SyntheticVecEnv
 
 torch.set_num_threads(2)
 
 
 def _logger(cls, n: int):
-    logger = cls(log_dir=None, cfg=make_train_cfg("kivi"), env_cfg={}, num_envs=n, is_distributed=False,
-                 gpu_world_size=1, gpu_global_rank=0, device="cpu")
+    logger = cls(
+        log_dir=None,
+        cfg=make_train_cfg("kivi"),
+        env_cfg={},
+        num_envs=n,
+        is_distributed=False,
+        gpu_world_size=1,
+        gpu_global_rank=0,
+        device="cpu",
+    )
     logger.writer = object()  # process_env_step records only with a writer; the steps below never write
     return logger
 
@@ -24,7 +32,7 @@ def _logger(cls, n: int):
 def test_deferred_logger_matches_rsl_rl_logger():
     n, g = 16, torch.Generator().manual_seed(0)
     ref, deferred = _logger(Logger, n), _logger(DeferredEpisodeLogger, n)
-    for it in range(3):
+    for _ in range(3):
         flushed = list(deferred.rewbuffer)
         for step in range(24):
             rewards = torch.randn(n, generator=g)
@@ -131,8 +139,10 @@ def test_log_range_check_names_the_entry_and_step():
 
     counts = torch.tensor([0.0, 3.0, 1.0])
     ranges = {"Count/a": (0.0, 4.0), "Count/b": (0.0, 4.0), "Level": (0.0, 9.0)}
-    steps = [{"Count/a": counts[0], "Count/b": counts[1], "Level": torch.tensor(2.5), "Other": torch.tensor(1e9)},
-             {"Count/a": counts[2], "Count/b": torch.tensor(4, dtype=torch.long), "Level": 9.0}]
+    steps = [
+        {"Count/a": counts[0], "Count/b": counts[1], "Level": torch.tensor(2.5), "Other": torch.tensor(1e9)},
+        {"Count/a": counts[2], "Count/b": torch.tensor(4, dtype=torch.long), "Level": 9.0},
+    ]
     check_log_ranges(steps, ranges)  # in range (unranged entries are not checked)
     check_log_ranges([], ranges)
     overflow = torch.tensor(1101004800, dtype=torch.long)  # float 20.0's bits read as int64 (an H100 run's log)

@@ -11,8 +11,9 @@ ROWS, COLS, TILE = 4, 6, 4.0
 
 @pytest.fixture(scope="module")
 def terrain():
-    return generate_terrain(TerrainCfg(num_rows=ROWS, num_cols=COLS, tile_size=TILE, border_size=0.5,
-                                       obstacle_types=(), seed=1))
+    return generate_terrain(
+        TerrainCfg(num_rows=ROWS, num_cols=COLS, tile_size=TILE, border_size=0.5, obstacle_types=(), seed=1)
+    )
 
 
 def test_assignment(terrain):
@@ -90,8 +91,9 @@ def test_mean_level_per_type(terrain):
 
 def test_env_type_name_is_its_columns_type():
     # 8 columns: stairs and slope get two each, so the per-column list differs from TERRAIN_TYPES' order.
-    terrain = generate_terrain(TerrainCfg(num_rows=2, num_cols=8, tile_size=TILE, border_size=0.5,
-                                          obstacle_types=(), seed=1))
+    terrain = generate_terrain(
+        TerrainCfg(num_rows=2, num_cols=8, tile_size=TILE, border_size=0.5, obstacle_types=(), seed=1)
+    )
     cur = TerrainCurriculum(terrain, num_envs=16, device="cpu", seed=0)
     names = [cur.env_type_name(e) for e in range(16)]
     assert names == [terrain.tile_type_names[c] for c in cur.cols.tolist()]

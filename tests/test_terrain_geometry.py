@@ -13,8 +13,17 @@ LEVELS = (0.0, 0.5, 1.0)
 @pytest.fixture(scope="module")
 def flat_cfg():
     # 3 rows (d = 0, 0.5, 1) x 8 columns: stairs and slope get two columns (up, down); no obstacles.
-    return TerrainCfg(num_rows=3, num_cols=8, tile_size=TILE, horizontal_scale=HS, vertical_scale=VS,
-                      border_size=1.0, type_proportions=(2, 1, 1, 2, 1, 1), obstacle_types=(), seed=3)
+    return TerrainCfg(
+        num_rows=3,
+        num_cols=8,
+        tile_size=TILE,
+        horizontal_scale=HS,
+        vertical_scale=VS,
+        border_size=1.0,
+        type_proportions=(2, 1, 1, 2, 1, 1),
+        obstacle_types=(),
+        seed=3,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +42,7 @@ def _cols(terrain, t):
 def _profile_x(terrain, r, c):
     """Heights along x through the tile centre, the tile's own samples plus the shared far edge."""
     i0, i1, j0, _ = terrain.tile_index_range(r, c)
-    return terrain.heights[i0:i1 + 1, j0 + terrain.tile_cells // 2].astype(np.float64)
+    return terrain.heights[i0 : i1 + 1, j0 + terrain.tile_cells // 2].astype(np.float64)
 
 
 def _runs(mask):
@@ -68,7 +77,7 @@ def test_layout(terrain, flat_cfg):
             assert z == pytest.approx(float(terrain.height_at(x, y)), abs=1e-6)
             i0, _, j0, _ = terrain.tile_index_range(r, c)
             ic, jc = i0 + n // 2, j0 + n // 2
-            pad = terrain.heights[ic - half:ic + half + 1, jc - half:jc + half + 1]
+            pad = terrain.heights[ic - half : ic + half + 1, jc - half : jc + half + 1]
             assert np.all(pad == pad[0, 0]), (r, c)
 
 
@@ -112,7 +121,7 @@ def test_platform_heights(terrain, r):
     for diff in (np.diff(h, axis=0), np.diff(h, axis=1)):
         assert np.all(np.isclose(np.abs(diff), 0) | np.isclose(np.abs(diff), levels[1]))
     # A block sits in the lane ahead of the spawn (+x).
-    assert _profile_x(terrain, r, c)[terrain.tile_cells // 2:].max() == pytest.approx(levels[1])
+    assert _profile_x(terrain, r, c)[terrain.tile_cells // 2 :].max() == pytest.approx(levels[1])
 
 
 @pytest.mark.parametrize("r", range(3))
@@ -143,7 +152,7 @@ def test_wall_heights_and_corridor(terrain, r):
     assert set(np.round(p / VS).astype(int)) <= {0, int(round(p.max() / VS))}
     # Corridor: across y at the tile edge (away from the spawn bay), clear width between the side walls.
     i0, _, j0, j1 = terrain.tile_index_range(r, c)
-    across = terrain.heights[i0 + 1, j0:j1 + 1]
+    across = terrain.heights[i0 + 1, j0 : j1 + 1]
     side = _table("walls", "side_wall_height", d)
     walls = _runs(np.abs(across - side) <= VS)
     assert len(walls) == 2
@@ -234,8 +243,9 @@ def test_obstacles_in_the_path_spawn_clear_and_height():
     the spawn square; tall ones 0.5-1.0 m above their ground (details: test_terrain_obstacles.py)."""
     cfg = TerrainCfg(num_rows=3, num_cols=6, tile_size=TILE, border_size=0.5, seed=5)
     t = generate_terrain(cfg)
-    ref = generate_terrain(TerrainCfg(num_rows=3, num_cols=6, tile_size=TILE, border_size=0.5, seed=5,
-                                      obstacle_types=()))
+    ref = generate_terrain(
+        TerrainCfg(num_rows=3, num_cols=6, tile_size=TILE, border_size=0.5, seed=5, obstacle_types=())
+    )
     n = t.tile_cells
     clear = int(round(PARAM_TABLE["spawn"]["clear_size"].easy / 2 / HS))
     inner = PARAM_TABLE["obstacles"]["inner_radius"].easy
@@ -253,7 +263,7 @@ def test_obstacles_in_the_path_spawn_clear_and_height():
                 assert np.all(diff == 0)
                 continue
             # The spawn square stays untouched; centres at least inner_radius out (along x on gaps / walls).
-            assert not diff[n // 2 - clear:n // 2 + clear + 1, n // 2 - clear:n // 2 + clear + 1].any()
+            assert not diff[n // 2 - clear : n // 2 + clear + 1, n // 2 - clear : n // 2 + clear + 1].any()
             for o in obs:
                 dx, dy = o["x"] - TILE / 2, o["y"] - TILE / 2
                 if t.tile_type_names[c] in ("gaps", "walls"):
@@ -296,8 +306,15 @@ def test_bad_input_names_the_field():
 
 
 def test_param_overrides_and_column_shares():
-    cfg = TerrainCfg(num_rows=2, num_cols=4, tile_size=TILE, types=("stairs", "gaps"), type_proportions=(3, 1),
-                     params={"stairs": {"step_height": (0.10, 0.10)}}, obstacle_types=())
+    cfg = TerrainCfg(
+        num_rows=2,
+        num_cols=4,
+        tile_size=TILE,
+        types=("stairs", "gaps"),
+        type_proportions=(3, 1),
+        params={"stairs": {"step_height": (0.10, 0.10)}},
+        obstacle_types=(),
+    )
     t = generate_terrain(cfg)
     assert t.tile_type_names == ["stairs", "stairs", "stairs", "gaps"]
     assert all(t.tile_params[r][0]["step_height"] == pytest.approx(0.10) for r in range(2))

@@ -18,17 +18,18 @@ R = 0.05
 
 def _asymmetric_terrain():
     """A 2 m tile (+0.5 m border) at 0.05 m; quadrant heights differ so x/y swaps and flips are visible."""
-    t = generate_terrain(TerrainCfg(num_rows=1, num_cols=1, tile_size=2.0, border_size=0.5, types=("slope",),
-                                    obstacle_types=(), seed=0))
+    t = generate_terrain(
+        TerrainCfg(num_rows=1, num_cols=1, tile_size=2.0, border_size=0.5, types=("slope",), obstacle_types=(), seed=0)
+    )
     hs = t.horizontal_scale
     x = t.origin[0] + np.arange(t.heights.shape[0]) * hs
     y = t.origin[1] + np.arange(t.heights.shape[1]) * hs
     gx, gy = np.meshgrid(x, y, indexing="ij")
     h = np.zeros_like(gx)
-    h[(gx >= 1.0) & (gy < 1.0)] = 0.20   # +x / -y quadrant high
-    h[(gx < 1.0) & (gy >= 1.0)] = 0.10   # -x / +y quadrant medium
+    h[(gx >= 1.0) & (gy < 1.0)] = 0.20  # +x / -y quadrant high
+    h[(gx < 1.0) & (gy >= 1.0)] = 0.10  # -x / +y quadrant medium
     h[(gx >= 1.0) & (gy >= 1.0)] = 0.05  # +x / +y low step
-    h[gx >= 2.2] = 0.30                  # a terrace along x (beyond the tile, inside the border)
+    h[gx >= 2.2] = 0.30  # a terrace along x (beyond the tile, inside the border)
     t.heights = np.round(h / t.vertical_scale).astype(np.float32) * np.float32(t.vertical_scale)
     return t
 

@@ -18,8 +18,16 @@ HALF_WIDTH = 0.15  # m, half the width of the path a walking Lite3 body sweeps (
 
 
 def _cfg(seed, rows=ROWS, **kw):
-    return TerrainCfg(num_rows=rows, num_cols=2 * len(TERRAIN_TYPES), tile_size=TILE, horizontal_scale=HS,
-                      vertical_scale=VS, border_size=0.5, seed=seed, **kw)
+    return TerrainCfg(
+        num_rows=rows,
+        num_cols=2 * len(TERRAIN_TYPES),
+        tile_size=TILE,
+        horizontal_scale=HS,
+        vertical_scale=VS,
+        border_size=0.5,
+        seed=seed,
+        **kw,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -94,8 +102,8 @@ def test_directional_obstacles_lie_on_the_walk_along_x(tops):
         if name not in DIRECTIONAL_TYPES:
             continue
         n, m = t.tile_cells, t.tile_obstacle_mask(1, c)
-        assert m[n // 2:n // 2 + k + 1, n // 2].any(), f"{name}: nothing ahead on the centre line"
-        assert m[n // 2 - k:n // 2, n // 2].any(), f"{name}: nothing behind on the centre line"
+        assert m[n // 2 : n // 2 + k + 1, n // 2].any(), f"{name}: nothing ahead on the centre line"
+        assert m[n // 2 - k : n // 2, n // 2].any(), f"{name}: nothing behind on the centre line"
         p = t.tile_params[1][c]
         for o in p["obstacles"]:
             dx, dy = o["x"] - TILE / 2, o["y"] - TILE / 2
@@ -249,9 +257,25 @@ def test_footprint_clear_distance():
 
 def test_terrain_without_mask_defaults_to_none_marked(pair):
     t, _ = pair
-    fields = {k: getattr(t, k) for k in ("heights", "horizontal_scale", "vertical_scale", "origin", "tile_size",
-                                         "num_rows", "num_cols", "border_cells", "tile_origins", "tile_type_names",
-                                         "tile_type_ids", "tile_difficulty", "tile_params", "cfg")}
+    fields = {
+        k: getattr(t, k)
+        for k in (
+            "heights",
+            "horizontal_scale",
+            "vertical_scale",
+            "origin",
+            "tile_size",
+            "num_rows",
+            "num_cols",
+            "border_cells",
+            "tile_origins",
+            "tile_type_names",
+            "tile_type_ids",
+            "tile_difficulty",
+            "tile_params",
+            "cfg",
+        )
+    }
     bare = Terrain(**fields)
     assert bare.obstacle_mask.shape == t.heights.shape and not bare.obstacle_mask.any()
     with pytest.raises(ValueError, match="obstacle_mask"):

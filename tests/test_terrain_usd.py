@@ -18,8 +18,17 @@ SCRIPT = os.path.join(ROOT, "scripts", "export_terrain.py")
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    t = generate_terrain(TerrainCfg(num_rows=2, num_cols=3, tile_size=2.0, horizontal_scale=0.1, border_size=0.5,
-                                    types=("stairs", "gaps", "walls"), seed=2))
+    t = generate_terrain(
+        TerrainCfg(
+            num_rows=2,
+            num_cols=3,
+            tile_size=2.0,
+            horizontal_scale=0.1,
+            border_size=0.5,
+            types=("stairs", "gaps", "walls"),
+            seed=2,
+        )
+    )
     path = str(tmp_path_factory.mktemp("usd") / "terrain.usda")
     info = export_terrain_usd(t, path)
     return t, path, info
@@ -52,7 +61,7 @@ def test_usd_prims_and_triangles(exported):
     assert prim.GetAttribute("kivi:step_height").Get() == pytest.approx(t.tile_params[1][0]["step_height"])
     pts = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
     i0, i1, j0, j1 = t.tile_index_range(1, 0)
-    np.testing.assert_allclose(pts[:, 2], t.heights[i0:i1 + 1, j0:j1 + 1].ravel(), atol=1e-6)
+    np.testing.assert_allclose(pts[:, 2], t.heights[i0 : i1 + 1, j0 : j1 + 1].ravel(), atol=1e-6)
     np.testing.assert_allclose(pts[:, 2], t.height_at(pts[:, 0], pts[:, 1]), atol=1e-5)
     assert pts[:, 0].min() == pytest.approx(2.0) and pts[:, 0].max() == pytest.approx(4.0)
 
@@ -77,8 +86,24 @@ def _run(*args):
 
 def test_script_writes_and_reports(tmp_path):
     out = tmp_path / "t.usda"
-    r = _run("--out", str(out), "--rows", "1", "--cols", "2", "--tile-size", "2", "--resolution", "0.1",
-             "--border", "0.5", "--types", "rough,slope", "--seed", "4")
+    r = _run(
+        "--out",
+        str(out),
+        "--rows",
+        "1",
+        "--cols",
+        "2",
+        "--tile-size",
+        "2",
+        "--resolution",
+        "0.1",
+        "--border",
+        "0.5",
+        "--types",
+        "rough,slope",
+        "--seed",
+        "4",
+    )
     assert r.returncode == 0, r.stderr
     assert str(out) in r.stdout and "triangles" in r.stdout
     nx, ny = 1 * 20 + 10 + 1, 2 * 20 + 10 + 1

@@ -28,12 +28,29 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     # no-op here) through the static-buffer step (--estimator-cuda-graph: eager on CPU; it loads the eager run's
     # estimator optimizer state) and PPO's static-buffer update (--ppo-cuda-graph: eager on CPU, from the eager
     # run's Adam state): its checkpoint holds the finished update.
-    assert train.main(_args(tmp_path / "resumed", "--max-iterations", "1", "--resume", str(last),
-                            "--collision-interval", "4", "--estimator-overlap", "priority",
-                            "--estimator-cuda-graph", "--ppo-cuda-graph")) == 0
+    assert (
+        train.main(
+            _args(
+                tmp_path / "resumed",
+                "--max-iterations",
+                "1",
+                "--resume",
+                str(last),
+                "--collision-interval",
+                "4",
+                "--estimator-overlap",
+                "priority",
+                "--estimator-cuda-graph",
+                "--ppo-cuda-graph",
+            )
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "resumed" in out and "1 iterations" not in out
-    assert "collision=newton every 4 substeps (contact gap 0.005 m, feet 0.035 m, analytic)" in out  # feet: by the interval
+    assert (
+        "collision=newton every 4 substeps (contact gap 0.005 m, feet 0.035 m, analytic)" in out
+    )  # feet: by the interval
     resumed = [torch.load(p, weights_only=False) for p in (tmp_path / "resumed" / "kivi").glob("model_*.pt")]
     newest = max(resumed, key=lambda s: s["iter"])
     assert newest["iter"] == 3 and newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["overlap"] is True
@@ -41,11 +58,15 @@ def test_train_resume_and_refuse_other_variant(tmp_path, capsys):
     assert newest["kivi"]["config"]["algorithm"]["estimator_cfg"]["cuda_graph"] is True
     assert newest["kivi"]["config"]["algorithm"]["cuda_graph_update"] is True
     assert all(isinstance(g["lr"], float) for g in newest["optimizer_state_dict"]["param_groups"])
-    assert not any(torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
-                   for k in saved["actor_state_dict"] if k.startswith("mlp.")), "PPO's update changed the actor"
+    assert not any(
+        torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
+        for k in saved["actor_state_dict"]
+        if k.startswith("mlp.")
+    ), "PPO's update changed the actor"
     est_keys = [k for k in saved["actor_state_dict"] if k.startswith("estimator.") and "normalizer" not in k]
-    assert est_keys and any(not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k])
-                            for k in est_keys), "the background update finished before the save"
+    assert est_keys and any(
+        not torch.equal(saved["actor_state_dict"][k], newest["actor_state_dict"][k]) for k in est_keys
+    ), "the background update finished before the save"
 
     # refused from its metadata before the env is built, as one line (tests/test_bad_input.py has the other cases)
     with pytest.raises(SystemExit, match="--resume: checkpoint variant 'kivi' != requested 'no_memory'"):
@@ -76,9 +97,23 @@ def test_time_budget_stops_after_a_saved_chunk(tmp_path, capsys):
     --estimator-epochs/--estimator-mini-batches/--estimator-compile/--estimator-bf16 reach the algorithm and the
     checkpoint's config (the chunk trains through the torch.compile-d transformer step under bfloat16 autocast);
     --collision mujoco reaches the env (MuJoCo-Warp's own collisions, not the default)."""
-    args = _args(tmp_path, "--max-iterations", "6", "--save-interval", "2", "--max-minutes", "0.0001",
-                 "--estimator-epochs", "1", "--estimator-mini-batches", "2", "--estimator-compile", "--estimator-bf16",
-                 "--collision", "mujoco")
+    args = _args(
+        tmp_path,
+        "--max-iterations",
+        "6",
+        "--save-interval",
+        "2",
+        "--max-minutes",
+        "0.0001",
+        "--estimator-epochs",
+        "1",
+        "--estimator-mini-batches",
+        "2",
+        "--estimator-compile",
+        "--estimator-bf16",
+        "--collision",
+        "mujoco",
+    )
     assert train.main(args) == 0
     out = capsys.readouterr().out
     assert "time budget" in out and "collision=mujoco" in out

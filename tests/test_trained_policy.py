@@ -53,8 +53,25 @@ def test_committed_checkpoint_resumes_training_on_cpu(tmp_path):
 
     train = load_script("train")
     with pytest.warns(UserWarning, match="state of 4096 envs loaded into 4"):
-        assert train.main(["--device", "cpu", "--num-envs", "4", "--terrain", "default", "--max-iterations", "1",
-                           "--resume", str(CHECKPOINT), "--log-dir", str(tmp_path)]) == 0
+        assert (
+            train.main(
+                [
+                    "--device",
+                    "cpu",
+                    "--num-envs",
+                    "4",
+                    "--terrain",
+                    "default",
+                    "--max-iterations",
+                    "1",
+                    "--resume",
+                    str(CHECKPOINT),
+                    "--log-dir",
+                    str(tmp_path),
+                ]
+            )
+            == 0
+        )
     saved = [torch.load(p, weights_only=False) for p in (tmp_path / "kivi").glob("model_*.pt")]
     start = torch.load(CHECKPOINT, weights_only=False, map_location="cpu")["iter"]
     assert max(s["iter"] for s in saved) == start + 1

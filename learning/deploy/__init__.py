@@ -44,8 +44,9 @@ def _quiet_loggers() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
-def rollout_inputs(graph: PolicyGraph, steps: int = 5, batch: int = 2, seed: int = 0,
-                   reset_at: tuple[int, ...] = (0, 3)) -> list[dict[str, np.ndarray]]:
+def rollout_inputs(
+    graph: PolicyGraph, steps: int = 5, batch: int = 2, seed: int = 0, reset_at: tuple[int, ...] = (0, 3)
+) -> list[dict[str, np.ndarray]]:
     """Random per-step inputs ``obs``, ``depth``, ``is_first`` (float32) for a ``steps``-long closed-loop check;
     ``is_first`` = 1 at ``reset_at`` for every row (row 1 also at step 2 when batch > 1)."""
     g = torch.Generator().manual_seed(seed)
@@ -62,8 +63,9 @@ def rollout_inputs(graph: PolicyGraph, steps: int = 5, batch: int = 2, seed: int
     return out
 
 
-def run_closed_loop(call, graph: PolicyGraph, steps_inputs: list[dict[str, np.ndarray]],
-                    seed: int = 1) -> list[dict[str, np.ndarray]]:
+def run_closed_loop(
+    call, graph: PolicyGraph, steps_inputs: list[dict[str, np.ndarray]], seed: int = 1
+) -> list[dict[str, np.ndarray]]:
     """Run ``call(feeds: dict[name, ndarray]) -> list[ndarray]`` (outputs in ``graph.output_names`` order) for the
     given steps, feeding ``memory_out`` / ``history_out`` back; step 0 starts from random memory and history."""
     g = torch.Generator().manual_seed(seed)
@@ -86,10 +88,12 @@ def run_closed_loop(call, graph: PolicyGraph, steps_inputs: list[dict[str, np.nd
 
 def torch_call(module):
     """Adapter of a torch / TorchScript graph to :func:`run_closed_loop`'s ``call``."""
+
     def call(feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         with torch.no_grad():
             res = module(*[torch.from_numpy(np.ascontiguousarray(v)) for v in feeds.values()])
         return [r.numpy() for r in res]
+
     return call
 
 
@@ -105,6 +109,7 @@ def onnx_call(path: str):
 
     def call(feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         return sess.run(names, feeds)
+
     return call
 
 
@@ -116,8 +121,14 @@ def max_closed_loop_error(graph: PolicyGraph, call, steps: int = 5) -> float:
     return float(max(np.abs(r[k] - o[k]).max() for r, o in zip(ref, got) for k in graph.output_names))
 
 
-def export_policy(checkpoint: str, onnx_path: str | None = None, torchscript_path: str | None = None,
-                  json_path: str | None = None, verify: bool = True, opset: int = 18) -> ExportResult:
+def export_policy(
+    checkpoint: str,
+    onnx_path: str | None = None,
+    torchscript_path: str | None = None,
+    json_path: str | None = None,
+    verify: bool = True,
+    opset: int = 18,
+) -> ExportResult:
     """Load ``checkpoint`` (no env), export the graph to the given paths and write the JSON contract.
 
     With ``verify`` the exported files are run for 5 closed-loop steps (memory/history fed back, resets in between)
@@ -150,10 +161,12 @@ def export_policy(checkpoint: str, onnx_path: str | None = None, torchscript_pat
             result.max_abs_error["onnx"] = max_closed_loop_error(graph, onnx_call(onnx_path))
         if torchscript_path is not None:
             result.max_abs_error["torchscript"] = max_closed_loop_error(
-                graph, torch_call(torch.jit.load(str(torchscript_path))))
+                graph, torch_call(torch.jit.load(str(torchscript_path)))
+            )
     files = {k: os.path.basename(v) for k, v in result.paths.items()}
-    result.contract = build_contract(graph, loaded.variant, files=files, checkpoint=os.path.abspath(checkpoint),
-                                     iteration=loaded.iteration)
+    result.contract = build_contract(
+        graph, loaded.variant, files=files, checkpoint=os.path.abspath(checkpoint), iteration=loaded.iteration
+    )
     if result.max_abs_error:
         result.contract["verification"] = {"closed_loop_steps": 5, "max_abs_error_vs_torch": result.max_abs_error}
     if json_path is not None:

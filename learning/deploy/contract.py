@@ -46,17 +46,29 @@ def _env_defaults() -> dict:
     cam = DepthCameraCfg()
     sensor = DepthSensorCfg()
     lat = DepthDisturbanceCfg.train().latency
-    return {"lite3": lite3, "sim": sim_cfg, "commands": CommandsCfg(), "robot": robot, "obs": obs, "cam": cam,
-            "sensor": sensor,
-            "latency": lat}
+    return {
+        "lite3": lite3,
+        "sim": sim_cfg,
+        "commands": CommandsCfg(),
+        "robot": robot,
+        "obs": obs,
+        "cam": cam,
+        "sensor": sensor,
+        "latency": lat,
+    }
 
 
 def _io(names, shapes, docs) -> list[dict]:
     return [{"name": n, "shape": ["B", *shapes[n]], "dtype": "float32", "description": docs[n]} for n in names]
 
 
-def build_contract(graph: PolicyGraph, variant: str, files: dict[str, str] | None = None,
-                   checkpoint: str | None = None, iteration: int | None = None) -> dict:
+def build_contract(
+    graph: PolicyGraph,
+    variant: str,
+    files: dict[str, str] | None = None,
+    checkpoint: str | None = None,
+    iteration: int | None = None,
+) -> dict:
     """The JSON-serialisable deployment contract of ``graph`` (see docs/DEPLOYMENT.md)."""
     d = _env_defaults()
     lite3, sim_cfg, robot, obs_cfg, cam, sensor = d["lite3"], d["sim"], d["robot"], d["obs"], d["cam"], d["sensor"]
@@ -65,17 +77,37 @@ def build_contract(graph: PolicyGraph, variant: str, files: dict[str, str] | Non
     default_pos = [lite3.DEFAULT_JOINT_POS[n.split("_")[1]] for n in joints]
     s_w, s_qd, s_c = obs_cfg.ang_vel_scale, obs_cfg.joint_vel_scale, list(obs_cfg.command_scale)
     layout = [
-        {"name": "ang_vel", "slice": [0, 3], "scale": [s_w] * 3,
-         "description": "base angular velocity in the base frame (rad/s) * scale (IMU gyro)"},
-        {"name": "projected_gravity", "slice": [3, 6], "scale": [1.0] * 3,
-         "description": "unit gravity direction in the base frame, (0, 0, -1) when level"},
-        {"name": "command", "slice": [6, 9], "scale": s_c,
-         "description": "velocity command (vx m/s, vy m/s, yaw rate rad/s) in the base frame * scale"},
-        {"name": "joint_pos", "slice": [9, 21], "scale": [1.0] * 12,
-         "description": "q - default_joint_pos (rad), joint order 'joints.names'"},
+        {
+            "name": "ang_vel",
+            "slice": [0, 3],
+            "scale": [s_w] * 3,
+            "description": "base angular velocity in the base frame (rad/s) * scale (IMU gyro)",
+        },
+        {
+            "name": "projected_gravity",
+            "slice": [3, 6],
+            "scale": [1.0] * 3,
+            "description": "unit gravity direction in the base frame, (0, 0, -1) when level",
+        },
+        {
+            "name": "command",
+            "slice": [6, 9],
+            "scale": s_c,
+            "description": "velocity command (vx m/s, vy m/s, yaw rate rad/s) in the base frame * scale",
+        },
+        {
+            "name": "joint_pos",
+            "slice": [9, 21],
+            "scale": [1.0] * 12,
+            "description": "q - default_joint_pos (rad), joint order 'joints.names'",
+        },
         {"name": "joint_vel", "slice": [21, 33], "scale": [s_qd] * 12, "description": "qd (rad/s) * scale"},
-        {"name": "last_action", "slice": [33, 45], "scale": [1.0] * 12,
-         "description": "a_{t-1}: previous 'actions' output (clipped to +-action_clip), zeros at episode start"},
+        {
+            "name": "last_action",
+            "slice": [33, 45],
+            "scale": [1.0] * 12,
+            "description": "a_{t-1}: previous 'actions' output (clipped to +-action_clip), zeros at episode start",
+        },
     ]
     contract = {
         "format": CONTRACT_FORMAT,
@@ -86,11 +118,13 @@ def build_contract(graph: PolicyGraph, variant: str, files: dict[str, str] | Non
         "inputs": _io(graph.input_names, graph.input_shapes, _INPUT_DOC),
         "outputs": _io(graph.output_names, graph.output_shapes, _OUTPUT_DOC),
         "feedback": ({"memory_out": "memory"} if graph.is_recurrent else {}) | {"history_out": "history"},
-        "memory": {"kind": graph.memory_kind,
-                   "shape": list(graph.state_shape) if graph.state_shape is not None else None,
-                   "reset": "inside the graph where is_first != 0 (learned tokens / zero GRU hidden)"},
+        "memory": {
+            "kind": graph.memory_kind,
+            "shape": list(graph.state_shape) if graph.state_shape is not None else None,
+            "reset": "inside the graph where is_first != 0 (learned tokens / zero GRU hidden)",
+        },
         "normalization": "rsl-rl empirical normalisers (actor obs and estimator history) are baked into the graph: "
-                         "feed raw scaled observations",
+        "feed raw scaled observations",
         "rates": {
             "policy_hz": round(1.0 / policy_dt, 6),
             "depth_hz": round(1.0 / (policy_dt * sensor.update_period), 6) if graph.use_vision else None,
@@ -100,36 +134,58 @@ def build_contract(graph: PolicyGraph, variant: str, files: dict[str, str] | Non
         },
         "control": {
             "law": "tau = clip(kp * (default_joint_pos + action_scale * a - q) - kd * qd, -effort_limit, effort_limit)",
-            "kp": robot["kp"], "kd": robot["kd"],
-            "action_scale": robot["action_scale"], "action_clip": robot["action_clip"],
+            "kp": robot["kp"],
+            "kd": robot["kd"],
+            "action_scale": robot["action_scale"],
+            "action_clip": robot["action_clip"],
             "effort_limit": [lite3.EFFORT_LIMITS[n.split("_")[1]] for n in joints],
             "position_limits": [list(lite3.POSITION_LIMITS[n.split("_")[1]]) for n in joints],
         },
         "joints": {"order": "FL, FR, HL, HR x (HipX, HipY, Knee)", "names": joints, "default_pos": default_pos},
         "observation": {"dim": graph.obs_dim, "history_length": graph.history_len, "layout": layout},
         "command_ranges_trained": {
-            "lin_vel_x": list(d["commands"].lin_vel_x), "lin_vel_y": list(d["commands"].lin_vel_y),
-            "ang_vel_yaw": list(d["commands"].ang_vel_yaw), "stand_below_speed": d["commands"].small_command_threshold,
+            "lin_vel_x": list(d["commands"].lin_vel_x),
+            "lin_vel_y": list(d["commands"].lin_vel_y),
+            "ang_vel_yaw": list(d["commands"].ang_vel_yaw),
+            "stand_below_speed": d["commands"].small_command_threshold,
         },
     }
     if graph.use_vision:
         c, h, w = graph.depth_shape  # type: ignore[misc]
         contract["depth"] = {
-            "frames": c, "height": h, "width": w, "order": "older first",
-            "near_m": cam.near, "far_m": cam.far,
+            "frames": c,
+            "height": h,
+            "width": w,
+            "order": "older first",
+            "near_m": cam.near,
+            "far_m": cam.far,
             "normalization": "(clip(depth_m, near, far) - near) / (far - near); holes filled before the clip",
             "raw": {"sensor": "RealSense D435i", "width": 848, "height": 480, "units": "mm (uint16), 0 = no data"},
-            "preprocess": {"function": "sim.raycast_depth.preprocess.preprocess_depth_cv",
-                           "kwargs": {"near": cam.near, "far": cam.far, "width": w, "height": h,
-                                      "hole_fill": "nearest", "interpolation": "area"}},
+            "preprocess": {
+                "function": "sim.raycast_depth.preprocess.preprocess_depth_cv",
+                "kwargs": {
+                    "near": cam.near,
+                    "far": cam.far,
+                    "width": w,
+                    "height": h,
+                    "hole_fill": "nearest",
+                    "interpolation": "area",
+                },
+            },
             "update_period_steps": sensor.update_period,
             "latency_steps_trained": {"base": sensor.latency, "random_extra_max": d["latency"].max_extra_steps},
-            "camera": {"hfov_deg": cam.hfov_deg, "vfov_deg": cam.vfov_deg, "pos_offset_m": list(cam.pos_offset),
-                       "pitch_down_deg": cam.pitch_deg},
+            "camera": {
+                "hfov_deg": cam.hfov_deg,
+                "vfov_deg": cam.vfov_deg,
+                "pos_offset_m": list(cam.pos_offset),
+                "pitch_down_deg": cam.pitch_deg,
+            },
         }
         if (h, w) != (cam.height, cam.width):
-            contract["depth"]["note"] = (f"checkpoint depth {w}x{h} differs from the DepthCameraCfg default "
-                                         f"{cam.width}x{cam.height}: the checkpoint's resolution is used")
+            contract["depth"]["note"] = (
+                f"checkpoint depth {w}x{h} differs from the DepthCameraCfg default "
+                f"{cam.width}x{cam.height}: the checkpoint's resolution is used"
+            )
     _check_finite(contract)
     return contract
 

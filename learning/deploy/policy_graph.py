@@ -60,8 +60,10 @@ class PolicyGraph(nn.Module):
         self.is_recurrent = self.state_shape is not None
 
         self.input_names = ["obs", "history"]
-        self.input_shapes: dict[str, tuple[int, ...]] = {"obs": (self.obs_dim,),
-                                                         "history": (self.history_len, self.obs_dim)}
+        self.input_shapes: dict[str, tuple[int, ...]] = {
+            "obs": (self.obs_dim,),
+            "history": (self.history_len, self.obs_dim),
+        }
         if self.use_vision:
             self.input_names.append("depth")
             self.input_shapes["depth"] = self.depth_shape  # type: ignore[assignment]
@@ -180,8 +182,11 @@ def load_policy(path: str, map_location: str = "cpu", trust: bool | None = None)
     if "actor_state_dict" not in ckpt:
         raise _fail(path, "has no 'actor_state_dict'")
     cfg = meta["config"]
-    if not isinstance(cfg, dict) or not isinstance(cfg.get("obs_groups"), dict) or not isinstance(
-            meta["obs_shapes"], dict):
+    if (
+        not isinstance(cfg, dict)
+        or not isinstance(cfg.get("obs_groups"), dict)
+        or not isinstance(meta["obs_shapes"], dict)
+    ):
         raise _fail(path, f"'{META_KEY}' metadata has no usable 'config.obs_groups' / 'obs_shapes'")
     actor_cfg = dict(cfg.get("actor", {}))
     if actor_cfg.get("class_name") != ACTOR_CLASS:
@@ -204,8 +209,11 @@ def load_policy(path: str, map_location: str = "cpu", trust: bool | None = None)
     hist_shape = shapes[obs_groups["estimator_history"][0]]
     actor_groups = obs_groups["actor"]
     if len(actor_groups) != 1 or shapes[actor_groups[0]] != hist_shape[-1:]:
-        raise _fail(path, f"the deploy graph needs the actor to read exactly the history step o_t {hist_shape[-1:]}, "
-                          f"got actor groups {actor_groups} with shapes {[shapes[g] for g in actor_groups]}")
+        raise _fail(
+            path,
+            f"the deploy graph needs the actor to read exactly the history step o_t {hist_shape[-1:]}, "
+            f"got actor groups {actor_groups} with shapes {[shapes[g] for g in actor_groups]}",
+        )
     obs = TensorDict({g: torch.zeros(1, *s) for g, s in shapes.items()}, batch_size=[1])
     state = ckpt["actor_state_dict"]
     actor_class, kwargs = resolve_class(actor_cfg)

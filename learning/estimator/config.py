@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 
 import torch
-
 from tensordict import TensorDict
 
 #: Observation sets (keys of rsl-rl's ``obs_groups``) the estimator reads, each mapped to exactly one env group.
@@ -68,8 +67,14 @@ class EstimatorCfg:
             raise ValueError(f"EstimatorCfg.memory must be one of {MEMORY_KINDS}, got '{self.memory}'")
         if not self.use_vision and (self.memory != "none" or self.fused_kinesthetic):
             raise ValueError("EstimatorCfg: use_vision=False requires memory='none' and fused_kinesthetic=False")
-        for name in ("kin_hidden_dims", "fused_kin_hidden_dims", "decoder_hidden_dims", "proprio_token_hidden_dims",
-                     "cnn_channels", "visual_grid"):
+        for name in (
+            "kin_hidden_dims",
+            "fused_kin_hidden_dims",
+            "decoder_hidden_dims",
+            "proprio_token_hidden_dims",
+            "cnn_channels",
+            "visual_grid",
+        ):
             setattr(self, name, tuple(getattr(self, name)))
 
     @property
@@ -163,16 +168,19 @@ class EstimatorTrainCfg:
         if self.depth_dtype not in ("float16", "uint8", "float32"):
             raise ValueError(f"EstimatorTrainCfg.depth_dtype must be float16/uint8/float32, got '{self.depth_dtype}'")
         if self.compile_scope not in COMPILE_SCOPES:
-            raise ValueError(f"EstimatorTrainCfg.compile_scope must be one of {COMPILE_SCOPES}, "
-                             f"got '{self.compile_scope}'")
+            raise ValueError(
+                f"EstimatorTrainCfg.compile_scope must be one of {COMPILE_SCOPES}, got '{self.compile_scope}'"
+            )
         if self.precision not in PRECISIONS:
             raise ValueError(f"EstimatorTrainCfg.precision must be one of {sorted(PRECISIONS)}, got '{self.precision}'")
         for name in ("cuda_graph", "overlap", "overlap_priority"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EstimatorTrainCfg.{name} must be a bool, got {getattr(self, name)!r}")
         if self.cuda_graph and self.compile_scope != "none":
-            raise ValueError("EstimatorTrainCfg.cuda_graph and compile_scope are exclusive (got compile_scope="
-                             f"'{self.compile_scope}')")
+            raise ValueError(
+                "EstimatorTrainCfg.cuda_graph and compile_scope are exclusive (got compile_scope="
+                f"'{self.compile_scope}')"
+            )
         for name in ("num_learning_epochs", "num_mini_batches"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -204,8 +212,10 @@ class EstimatorDims:
         groups = {}
         for set_name in cfg.required_sets:
             if set_name not in obs_groups:
-                raise KeyError(f"obs_groups is missing the estimator set '{set_name}' (e.g. "
-                               f"['{DEFAULT_ESTIMATOR_GROUPS[set_name]}'])")
+                raise KeyError(
+                    f"obs_groups is missing the estimator set '{set_name}' (e.g. "
+                    f"['{DEFAULT_ESTIMATOR_GROUPS[set_name]}'])"
+                )
             if len(obs_groups[set_name]) != 1:
                 raise ValueError(f"obs_groups['{set_name}'] must name exactly one group, got {obs_groups[set_name]}")
             groups[set_name] = obs_groups[set_name][0]
@@ -213,19 +223,24 @@ class EstimatorDims:
         def shape(set_name: str, rank: int) -> tuple[int, ...]:
             s = tuple(obs[groups[set_name]].shape[1:])
             if len(s) != rank:
-                raise ValueError(f"obs group '{groups[set_name]}' (set '{set_name}') must have {rank} non-batch "
-                                 f"dims, got shape {s}")
+                raise ValueError(
+                    f"obs group '{groups[set_name]}' (set '{set_name}') must have {rank} non-batch dims, got shape {s}"
+                )
             return s
 
         hist_len, obs_dim = shape("estimator_history", 2)
         (next_dim,) = shape("estimator_next_obs", 1)
         if next_dim != obs_dim:
-            raise ValueError(f"obs group '{groups['estimator_next_obs']}' width {next_dim} != history step width "
-                             f"{obs_dim} of '{groups['estimator_history']}'")
+            raise ValueError(
+                f"obs group '{groups['estimator_next_obs']}' width {next_dim} != history step width "
+                f"{obs_dim} of '{groups['estimator_history']}'"
+            )
         (explicit_dim,) = shape("estimator_explicit", 1)
         if cfg.explicit_dim > explicit_dim:
-            raise ValueError(f"EstimatorCfg.explicit_dim {cfg.explicit_dim} > width {explicit_dim} of obs group "
-                             f"'{groups['estimator_explicit']}'")
+            raise ValueError(
+                f"EstimatorCfg.explicit_dim {cfg.explicit_dim} > width {explicit_dim} of obs group "
+                f"'{groups['estimator_explicit']}'"
+            )
         dims = cls(obs_dim=obs_dim, history_len=hist_len, explicit_group_dim=explicit_dim)
         if cfg.use_vision:
             dims.depth_shape = shape("estimator_depth", 3)  # type: ignore[assignment]

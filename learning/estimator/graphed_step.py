@@ -128,8 +128,11 @@ class GraphedGradStep:
 
         def forward() -> dict[str, torch.Tensor]:
             # index_select: its backward is an index_add_ (capturable), where ``encoded[index]``'s sorts the index
-            visual = (torch.index_select(est.visuospatial.depth_encoder(self.frames), 0, self.frame_index)
-                      if self.vision else None)
+            visual = (
+                torch.index_select(est.visuospatial.depth_encoder(self.frames), 0, self.frame_index)
+                if self.vision
+                else None
+            )
             return est.forward_tokens(self.h, visual, self.state, self.dones, self.T, decode=True)[0]
 
         total, terms = tr.loss_of(forward, self.batch, self.device.type, cache_casts=False)

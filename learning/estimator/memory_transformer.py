@@ -18,7 +18,9 @@ def pre_norm_layer(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.
     attn = layer.self_attn
     heads = attn.num_heads
     h = F.layer_norm(x, (d,), layer.norm1.weight, layer.norm1.bias, layer.norm1.eps)
-    q, k, v = F.linear(h, attn.in_proj_weight, attn.in_proj_bias).view(B, S, 3, heads, d // heads).permute(2, 0, 3, 1, 4)
+    q, k, v = (
+        F.linear(h, attn.in_proj_weight, attn.in_proj_bias).view(B, S, 3, heads, d // heads).permute(2, 0, 3, 1, 4)
+    )
     a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, S, d)
     x = x + F.linear(a, attn.out_proj.weight, attn.out_proj.bias)
     h = F.layer_norm(x, (d,), layer.norm2.weight, layer.norm2.bias, layer.norm2.eps)

@@ -54,10 +54,14 @@ class OverlappedEstimatorUpdate:
     :meth:`take_losses` returns the loss terms of the last finished update once.
     """
 
-    def __init__(self, acting: Estimator, rollout: EstimatorRollout, cfg: EstimatorTrainCfg, world_size: int = 1) -> None:
+    def __init__(
+        self, acting: Estimator, rollout: EstimatorRollout, cfg: EstimatorTrainCfg, world_size: int = 1
+    ) -> None:
         if world_size > 1:
-            raise ValueError("EstimatorTrainCfg.overlap needs a single process: a background update's gradient "
-                             "all-reduce would interleave with the main thread's collectives")
+            raise ValueError(
+                "EstimatorTrainCfg.overlap needs a single process: a background update's gradient "
+                "all-reduce would interleave with the main thread's collectives"
+            )
         self.acting = acting
         self.learner = copy.deepcopy(acting)
         self.learner.train()

@@ -23,15 +23,18 @@ class EstimatorTrainer:
     through :class:`learning.estimator.graphed_step.GraphedGradStep` (static buffers, one captured CUDA graph).
     """
 
-    def __init__(self, estimator: Estimator, cfg: EstimatorTrainCfg, world_size: int = 1,
-                 grad_reduce_bucket_mb: float = 25) -> None:
+    def __init__(
+        self, estimator: Estimator, cfg: EstimatorTrainCfg, world_size: int = 1, grad_reduce_bucket_mb: float = 25
+    ) -> None:
         self.estimator = estimator
         self.cfg = cfg
         self.world_size = world_size
         self.grad_reduce_bucket_mb = grad_reduce_bucket_mb
         if cfg.cuda_graph and world_size > 1:
-            raise ValueError("EstimatorTrainCfg.cuda_graph needs a single process (the gradient all-reduce of "
-                             "several processes is not captured)")
+            raise ValueError(
+                "EstimatorTrainCfg.cuda_graph needs a single process (the gradient all-reduce of "
+                "several processes is not captured)"
+            )
         self.capturable = cfg.cuda_graph and next(estimator.parameters()).device.type == "cuda"
         self.optimizer = torch.optim.Adam(estimator.parameters(), lr=cfg.learning_rate, capturable=self.capturable)
         self.graphed: GraphedGradStep | None = None
@@ -48,17 +51,31 @@ class EstimatorTrainer:
     def loss_on(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Forward one mini-batch of segments and return ``(total loss, terms)``; the loss is computed in float32
         (outputs of an autocast forward pass are cast back)."""
-        return self.loss_of(lambda: self.estimator.forward_sequence(
-            batch["history"], batch["depth"], batch["initial_state"], batch["dones"], decode=True,
-            step_fn=self.step_fn, tokens_fn=self.tokens_fn,
-        )[0], batch, batch["history"].device.type)
+        return self.loss_of(
+            lambda: self.estimator.forward_sequence(
+                batch["history"],
+                batch["depth"],
+                batch["initial_state"],
+                batch["dones"],
+                decode=True,
+                step_fn=self.step_fn,
+                tokens_fn=self.tokens_fn,
+            )[0],
+            batch,
+            batch["history"].device.type,
+        )
 
-    def loss_of(self, forward, targets: dict, device_type: str, cache_casts: bool = True
-                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def loss_of(
+        self, forward, targets: dict, device_type: str, cache_casts: bool = True
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """``(total loss, terms)`` of the outputs ``forward()`` returns, run under this trainer's autocast
         (``cache_casts=False`` inside a CUDA graph capture), cast back to float32 for the loss."""
-        with torch.autocast(device_type, dtype=self.autocast_dtype or torch.float32,
-                            enabled=self.autocast_dtype is not None, cache_enabled=cache_casts):
+        with torch.autocast(
+            device_type,
+            dtype=self.autocast_dtype or torch.float32,
+            enabled=self.autocast_dtype is not None,
+            cache_enabled=cache_casts,
+        ):
             out = forward()
         if self.autocast_dtype is not None:
             out = {k: v.float() for k, v in out.items()}

@@ -64,7 +64,9 @@ class VisuospatialModule(nn.Module):
         self.foot_encoder = MLP(self.fused_dim, cfg.foot_latent_dim, h, "elu")
         self.foot_decoder = MLP(cfg.foot_latent_dim, dims.foot_scan_dim, h, "elu")
         self._state_shape: tuple[int, ...] | None = {
-            "tokens": (num_memory, d), "gru": (cfg.gru_hidden_dim,), "none": None
+            "tokens": (num_memory, d),
+            "gru": (cfg.gru_hidden_dim,),
+            "none": None,
         }[cfg.memory]
 
     @property

@@ -117,10 +117,12 @@ def make_eval_env(
     """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
 
     Commands are the constant ``command`` (vx, vy, yaw rate; never resampled within ``seconds``), episodes are
-    longer than ``seconds`` (no time-out inside a trial), the spawn is ``terrain.tile_origins`` (unless ``curriculum``: the training curriculum's tiles);
+    longer than ``seconds`` (no time-out inside a trial), the spawn is ``terrain.tile_origins`` (unless
+    ``curriculum``: the training curriculum's tiles);
     thigh contact does not terminate (a fall is base contact / attitude > 1 rad / non-finite state).
     ``randomize``: the training domain randomization (gives every trial its own robot); camera shake follows
-    ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default), ``collision_interval``:
+    ``disturbances.shake``. ``collision``: ``SimCfg.collision`` ("mujoco" or "newton"; None: its default),
+    ``collision_interval``:
     ``SimCfg.collision_interval``, ``contact_gap`` / ``foot_contact_gap`` / ``speculative_gap_max`` /
     ``leg_collider``: the ``SimCfg`` fields of those names (m; None: their defaults).
     """
@@ -136,18 +138,37 @@ def make_eval_env(
     rand = RandomizationCfg(enabled=randomize, camera_shake_deg=(-shake, shake))
     long = float(seconds) + 10.0
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=num_envs, device=device, seed=seed, collision_interval=collision_interval,
-                   contact_gap=contact_gap, foot_contact_gap=foot_contact_gap,
-                   speculative_gap_max=speculative_gap_max,
-                   **({"collision": collision} if collision else {}),
-                   **({"leg_collider": leg_collider} if leg_collider else {})),
-        commands=CommandsCfg(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_yaw=(wz, wz), resample_time_s=long,
-                             small_command_threshold=0.0, heading_command=False, forward_share=0.0,
-                             standing_share=0.0),  # the constant command, never steered
+        sim=SimCfg(
+            num_envs=num_envs,
+            device=device,
+            seed=seed,
+            collision_interval=collision_interval,
+            contact_gap=contact_gap,
+            foot_contact_gap=foot_contact_gap,
+            speculative_gap_max=speculative_gap_max,
+            **({"collision": collision} if collision else {}),
+            **({"leg_collider": leg_collider} if leg_collider else {}),
+        ),
+        commands=CommandsCfg(
+            lin_vel_x=(vx, vx),
+            lin_vel_y=(vy, vy),
+            ang_vel_yaw=(wz, wz),
+            resample_time_s=long,
+            small_command_threshold=0.0,
+            heading_command=False,
+            forward_share=0.0,
+            standing_share=0.0,
+        ),  # the constant command, never steered
         termination=TerminationCfg(episode_length_s=long, terminate_on_thigh_contact=False),
-        terrain=TerrainSceneCfg(kind="flat", spawn_yaw_range=(-yaw_jitter, yaw_jitter)) if terrain is None else TerrainSceneCfg(
-            kind="generated", curriculum=curriculum, spawn_spread=spawn_spread, spawn_yaw_range=(-yaw_jitter, yaw_jitter),
-            directional_types=()),  # every trial keeps the constant command and the +-yaw_jitter heading
+        terrain=TerrainSceneCfg(kind="flat", spawn_yaw_range=(-yaw_jitter, yaw_jitter))
+        if terrain is None
+        else TerrainSceneCfg(
+            kind="generated",
+            curriculum=curriculum,
+            spawn_spread=spawn_spread,
+            spawn_yaw_range=(-yaw_jitter, yaw_jitter),
+            directional_types=(),
+        ),  # every trial keeps the constant command and the +-yaw_jitter heading
         randomization=rand,
         sensors=sensors,
     )

@@ -59,8 +59,9 @@ def _meta(ckpt: dict, path: Path) -> dict:
         raise EvalInputError(f"checkpoint {path} has no 'kivi' metadata (not saved by KiViRunner)")
     known = known_variants()
     if meta["variant"] not in known:
-        raise EvalInputError(f"checkpoint {path} is of an unknown variant {meta['variant']!r}; known variants: "
-                             f"{', '.join(known)}")
+        raise EvalInputError(
+            f"checkpoint {path} is of an unknown variant {meta['variant']!r}; known variants: {', '.join(known)}"
+        )
     return meta
 
 
@@ -92,8 +93,9 @@ def discover(directory: Path, trust: bool | None = None) -> dict[str, Path]:
     return found
 
 
-def resolve_checkpoints(specs: list[str] | None, variants: list[str],
-                        trust: bool | None = None) -> dict[str, Path | None]:
+def resolve_checkpoints(
+    specs: list[str] | None, variants: list[str], trust: bool | None = None
+) -> dict[str, Path | None]:
     """Map every requested variant to a checkpoint path or None (= not trained).
 
     Raises:
@@ -108,7 +110,9 @@ def resolve_checkpoints(specs: list[str] | None, variants: list[str],
         if sep and not Path(spec).exists():
             name, path = name.strip(), Path(rest.strip())
             if name not in known:
-                raise EvalInputError(f"--checkpoint {spec}: unknown variant '{name}'; known variants: {', '.join(known)}")
+                raise EvalInputError(
+                    f"--checkpoint {spec}: unknown variant '{name}'; known variants: {', '.join(known)}"
+                )
             if not path.is_file():
                 raise EvalInputError(f"--checkpoint {spec}: checkpoint file {path} does not exist")
             got = read_meta(path, trust)["variant"]

@@ -33,8 +33,16 @@ def power_terrain(seed: int = 0, rows: int = 4, cols: int = 2, tile_size: float 
     the rows)."""
     from terrains import TerrainCfg, generate_terrain
 
-    cfg = TerrainCfg(num_rows=rows, num_cols=cols, tile_size=tile_size, border_size=2.0, types=("rough",),
-                     obstacle_types=(), params={"rough": {"amplitude": (0.05, 0.08)}}, seed=seed)
+    cfg = TerrainCfg(
+        num_rows=rows,
+        num_cols=cols,
+        tile_size=tile_size,
+        border_size=2.0,
+        types=("rough",),
+        obstacle_types=(),
+        params={"rough": {"amplitude": (0.05, 0.08)}},
+        seed=seed,
+    )
     terrain = generate_terrain(cfg)
     terrain.tile_origins = terrain.tile_origins[:1].copy()  # spawn at row 0 (first row of each column)
     return terrain
@@ -52,12 +60,30 @@ def _stats(x: np.ndarray) -> dict:
     return dict(mean=float(x.mean()), peak=float(x.max()), p95=float(np.percentile(x, 95)))
 
 
-def evaluate_power_variant(variant: str, path, num_envs: int, seconds: float, vx: float, device: str,
-                           seed: int = 0, terrain=None, warmup_s: float = 1.0) -> dict:
+def evaluate_power_variant(
+    variant: str,
+    path,
+    num_envs: int,
+    seconds: float,
+    vx: float,
+    device: str,
+    seed: int = 0,
+    terrain=None,
+    warmup_s: float = 1.0,
+) -> dict:
     """Run one variant; returns its summary and time series (``time_s``, ``power_w``, ``power_var``)."""
     terrain = terrain if terrain is not None else power_terrain(seed)
-    env = make_eval_env(variant, terrain, num_envs, seconds, command=(vx, 0.0, 0.0),
-                        disturbances=corrupted_vision_cfg(), device=device, seed=seed, spawn_spread=0.5)
+    env = make_eval_env(
+        variant,
+        terrain,
+        num_envs,
+        seconds,
+        command=(vx, 0.0, 0.0),
+        disturbances=corrupted_vision_cfg(),
+        device=device,
+        seed=seed,
+        spawn_spread=0.5,
+    )
     policy = load_policy(env, variant, path, device)
     steps = max(1, int(round(seconds / env.dt)))
     warm = min(int(round(max(warmup_s, 0.0) / env.dt)), steps // 2)
@@ -79,17 +105,43 @@ def evaluate_power_variant(variant: str, path, num_envs: int, seconds: float, vx
     dist = tracker.distance().cpu().numpy()
     ps, vs = _stats(P), _stats(V)
     return dict(
-        variant=variant, status="ok", checkpoint=str(path), iteration=policy.iteration, num_envs=num_envs,
-        seconds=steps * env.dt, steps=steps, warmup_s=warm * env.dt, falls=int(tracker.fallen.sum()),
+        variant=variant,
+        status="ok",
+        checkpoint=str(path),
+        iteration=policy.iteration,
+        num_envs=num_envs,
+        seconds=steps * env.dt,
+        steps=steps,
+        warmup_s=warm * env.dt,
+        falls=int(tracker.fallen.sum()),
         mean_distance_m=float(dist.mean()),
-        power_mean_w=ps["mean"], power_peak_w=ps["peak"], power_p95_w=ps["p95"],
-        power_var_mean=vs["mean"], power_var_peak=vs["peak"], power_var_p95=vs["p95"],
+        power_mean_w=ps["mean"],
+        power_peak_w=ps["peak"],
+        power_p95_w=ps["p95"],
+        power_var_mean=vs["mean"],
+        power_var_peak=vs["peak"],
+        power_var_p95=vs["p95"],
         series=dict(time_s=[(k + 1) * env.dt for k in range(steps)], power_w=p_series, power_var=v_series),
     )
 
 
-SUMMARY_FIELDS = ("variant", "status", "checkpoint", "iteration", "num_envs", "seconds", "warmup_s", "falls", "mean_distance_m",
-                  "power_mean_w", "power_peak_w", "power_p95_w", "power_var_mean", "power_var_peak", "power_var_p95")
+SUMMARY_FIELDS = (
+    "variant",
+    "status",
+    "checkpoint",
+    "iteration",
+    "num_envs",
+    "seconds",
+    "warmup_s",
+    "falls",
+    "mean_distance_m",
+    "power_mean_w",
+    "power_peak_w",
+    "power_p95_w",
+    "power_var_mean",
+    "power_var_peak",
+    "power_var_p95",
+)
 
 
 def not_trained(variant: str) -> dict:

@@ -33,7 +33,9 @@ class TrialTracker:
         fell = dones.bool() & ~time_outs.bool()
         new_fall = fell & self.alive
         ok = self.alive & ~fell
-        self.last_pos = torch.where(ok[:, None], self.env.base_pos, torch.where(new_fall[:, None], self._prev, self.last_pos))
+        self.last_pos = torch.where(
+            ok[:, None], self.env.base_pos, torch.where(new_fall[:, None], self._prev, self.last_pos)
+        )
         self.max_x = torch.where(ok, torch.maximum(self.max_x, self.env.base_pos[:, 0]), self.max_x)
         self.fell_step = torch.where(new_fall, torch.full_like(self.fell_step, self.steps), self.fell_step)
         self.alive = ok

@@ -17,8 +17,9 @@ HS = 0.05
 VS = 0.005
 
 
-def rough_noise(shape: tuple[int, int], amplitude: float, rng: np.random.Generator, cell: float = 0.2,
-                hs: float = HS) -> np.ndarray:
+def rough_noise(
+    shape: tuple[int, int], amplitude: float, rng: np.random.Generator, cell: float = 0.2, hs: float = HS
+) -> np.ndarray:
     """Bilinear-interpolated uniform noise in ``[-amplitude, amplitude]`` on a ``cell``-m coarse grid (like the
     generator's 'rough' tile)."""
     nx, ny = shape
@@ -93,13 +94,30 @@ class FieldBuilder:
         j = int(round((spawn[1] - self.y0) / self.hs))
         origins = np.array([[[spawn[0], spawn[1], float(h[i, j])]]], dtype=np.float32)
         # TerrainCfg only carries metadata here (tile_size = field length, a multiple of the scale).
-        cells = (self.heights.shape[0] - 1)
-        cfg = TerrainCfg(num_rows=1, num_cols=1, tile_size=cells * self.hs, horizontal_scale=self.hs,
-                         vertical_scale=VS, border_size=0.0, types=(type_name,), obstacle_types=())
+        cells = self.heights.shape[0] - 1
+        cfg = TerrainCfg(
+            num_rows=1,
+            num_cols=1,
+            tile_size=cells * self.hs,
+            horizontal_scale=self.hs,
+            vertical_scale=VS,
+            border_size=0.0,
+            types=(type_name,),
+            obstacle_types=(),
+        )
         return Terrain(
-            heights=h, horizontal_scale=self.hs, vertical_scale=VS, origin=(self.x0, self.y0),
-            tile_size=cells * self.hs, num_rows=1, num_cols=1, border_cells=0, tile_origins=origins,
-            tile_type_names=[type_name], tile_type_ids=np.array([TERRAIN_TYPES.index(type_name)], dtype=np.int64),
+            heights=h,
+            horizontal_scale=self.hs,
+            vertical_scale=VS,
+            origin=(self.x0, self.y0),
+            tile_size=cells * self.hs,
+            num_rows=1,
+            num_cols=1,
+            border_cells=0,
+            tile_origins=origins,
+            tile_type_names=[type_name],
+            tile_type_ids=np.array([TERRAIN_TYPES.index(type_name)], dtype=np.int64),
             tile_difficulty=np.array([difficulty], dtype=np.float32),
-            tile_params=[[dict(type=type_name, features=self.features)]], cfg=cfg,
+            tile_params=[[dict(type=type_name, features=self.features)]],
+            cfg=cfg,
         )

@@ -81,15 +81,24 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         f = FieldBuilder(_length(cfg, 8.0))
         edge, h = 1.5, cfg.platform_height
         f.platform(edge, h)
-        return Scenario(name, f"no fall; end: base x >= {edge + 0.5:.1f} m and base z >= {h:.2f} + {STANDING_CLEARANCE} m "
-                              f"(on the {h:.2f} m platform)", f.finish("platforms"),
-                        info=dict(edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE))
+        return Scenario(
+            name,
+            f"no fall; end: base x >= {edge + 0.5:.1f} m and base z >= {h:.2f} + {STANDING_CLEARANCE} m "
+            f"(on the {h:.2f} m platform)",
+            f.finish("platforms"),
+            info=dict(edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
+        )
     if name == "obstacle":
         f = FieldBuilder(_length(cfg, 8.0))
         box = f.box((2.2, 0.0), (0.4, 0.6), 0.6)
         far = box["x_range"][1]
-        return Scenario(name, f"no fall; no collision with the 0.4x0.6x0.6 m box at x=2.2 m (margin {COLLISION_MARGIN} m); "
-                              f"end: base x >= {far + 0.3:.1f} m", f.finish("walls"), info=dict(box=box, goal_x=far + 0.3))
+        return Scenario(
+            name,
+            f"no fall; no collision with the 0.4x0.6x0.6 m box at x=2.2 m (margin {COLLISION_MARGIN} m); "
+            f"end: base x >= {far + 0.3:.1f} m",
+            f.finish("walls"),
+            info=dict(box=box, goal_x=far + 0.3),
+        )
     if name == "tall_grass":
         f = FieldBuilder(_length(cfg, 10.0))
         grass, edge, h = (0.5, 5.0), 5.5, 0.15
@@ -97,19 +106,28 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         f.platform(edge, h)
         f.flatten_pad()
         hook = region_tall_grass_hook(grass, seed=cfg.seed)
-        return Scenario(name, f"no fall; tall grass over rough x in [{grass[0]}, {grass[1]}] m; end: base x >= {edge + 0.5} m "
-                              f"and z >= {h} + {STANDING_CLEARANCE} m (on the {h} m platform)", f.finish("rough"),
-                        depth_hook=hook, info=dict(grass_x=list(grass), edge_x=edge, height=h, goal_x=edge + 0.5,
-                                                   goal_z=h + STANDING_CLEARANCE))
+        return Scenario(
+            name,
+            f"no fall; tall grass over rough x in [{grass[0]}, {grass[1]}] m; end: base x >= {edge + 0.5} m "
+            f"and z >= {h} + {STANDING_CLEARANCE} m (on the {h} m platform)",
+            f.finish("rough"),
+            depth_hook=hook,
+            info=dict(grass_x=list(grass), edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
+        )
     if name == "blocked_camera":
         f = FieldBuilder(_length(cfg, 10.0))
         f.rough((0.5, f.x[-1] + 1.0), 0.04, rng)
         f.flatten_pad()
         dist = DepthDisturbanceCfg(full_block=FullBlockCfg(prob=1.0, value="near"))
         min_progress = BLOCKED_MIN_PROGRESS * abs(cfg.vx) * cfg.seconds
-        return Scenario(name, f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded; "
-                              f"forward progress >= {min_progress:.1f} m ({BLOCKED_MIN_PROGRESS:.0%} of vx * T)",
-                        f.finish("rough"), disturbances=dist, info=dict(min_progress=min_progress))
+        return Scenario(
+            name,
+            f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded; "
+            f"forward progress >= {min_progress:.1f} m ({BLOCKED_MIN_PROGRESS:.0%} of vx * T)",
+            f.finish("rough"),
+            disturbances=dist,
+            info=dict(min_progress=min_progress),
+        )
     raise ValueError(f"unknown scenario '{name}'; known: {', '.join(SCENARIOS)}")
 
 
@@ -149,18 +167,29 @@ def _collision_points(env) -> torch.Tensor:
 
 def _quat_to_mat(q) -> np.ndarray:
     x, y, z, w = (float(v) for v in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
     """Run the trials of one scenario for one variant; returns counts and per-trial details."""
-    env = make_eval_env(variant, scn.terrain, cfg.num_trials, cfg.seconds, command=(cfg.vx, 0.0, 0.0),
-                        disturbances=scn.disturbances, device=cfg.device, seed=cfg.seed, spawn_spread=0.1,
-                        depth_hook=scn.depth_hook if variant != "blind" else None)
+    env = make_eval_env(
+        variant,
+        scn.terrain,
+        cfg.num_trials,
+        cfg.seconds,
+        command=(cfg.vx, 0.0, 0.0),
+        disturbances=scn.disturbances,
+        device=cfg.device,
+        seed=cfg.seed,
+        spawn_spread=0.1,
+        depth_hook=scn.depth_hook if variant != "blind" else None,
+    )
     policy = load_policy(env, variant, path, cfg.device)
     steps = max(1, int(round(cfg.seconds / env.dt)))
     collided = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
@@ -171,9 +200,13 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
             return
         p = _collision_points(env)
         m = COLLISION_MARGIN
-        inside = ((p[..., 0] > box["x_range"][0] - m) & (p[..., 0] < box["x_range"][1] + m)
-                  & (p[..., 1] > box["y_range"][0] - m) & (p[..., 1] < box["y_range"][1] + m)
-                  & (p[..., 2] < box["top"] + m)).any(dim=1)
+        inside = (
+            (p[..., 0] > box["x_range"][0] - m)
+            & (p[..., 0] < box["x_range"][1] + m)
+            & (p[..., 1] > box["y_range"][0] - m)
+            & (p[..., 1] < box["y_range"][1] + m)
+            & (p[..., 2] < box["top"] + m)
+        ).any(dim=1)
         collided.logical_or_(inside & (alive | (tracker.fell_step == k)))
 
     tracker = run_policy(env, policy, steps, on_step)
@@ -188,13 +221,24 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
         ok &= (pos[:, 0] - tracker.start_pos[:, 0]) >= scn.info["min_progress"]
     dist = tracker.distance()
     return dict(
-        scenario=scn.name, variant=variant, status="ok", checkpoint=str(path), iteration=policy.iteration,
-        successes=int(ok.sum()), trials=int(env.num_envs), falls=int(fell.sum()),
+        scenario=scn.name,
+        variant=variant,
+        status="ok",
+        checkpoint=str(path),
+        iteration=policy.iteration,
+        successes=int(ok.sum()),
+        trials=int(env.num_envs),
+        falls=int(fell.sum()),
         collisions=int(collided.sum()) if box is not None else None,
-        mean_distance_m=float(dist.mean()), seconds=steps * env.dt, criterion=scn.criterion,
-        per_trial=dict(success=ok.cpu().tolist(), fell=fell.cpu().tolist(),
-                       final_x=[round(float(v), 3) for v in pos[:, 0].cpu()],
-                       final_z=[round(float(v), 3) for v in pos[:, 2].cpu()]),
+        mean_distance_m=float(dist.mean()),
+        seconds=steps * env.dt,
+        criterion=scn.criterion,
+        per_trial=dict(
+            success=ok.cpu().tolist(),
+            fell=fell.cpu().tolist(),
+            final_x=[round(float(v), 3) for v in pos[:, 0].cpu()],
+            final_z=[round(float(v), 3) for v in pos[:, 2].cpu()],
+        ),
     )
 
 
@@ -211,16 +255,19 @@ def markdown_table(results: list[dict], variants: list[str], scenarios: list[str
     return "\n".join(lines) + "\n"
 
 
-def write_scenario_outputs(results: list[dict], variants: list[str], scenarios: list[str], criteria: dict,
-                           out_dir: Path, meta: dict) -> dict[str, Path]:
+def write_scenario_outputs(
+    results: list[dict], variants: list[str], scenarios: list[str], criteria: dict, out_dir: Path, meta: dict
+) -> dict[str, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = dict(md=out_dir / "scenarios.md", json=out_dir / "scenarios.json")
     table = markdown_table(results, variants, scenarios)
     crit = "\n".join(f"- **{TITLES[s]}**: {criteria[s]}" for s in scenarios)
     ckpts = {r["variant"]: (r["checkpoint"], r["iteration"]) for r in results if r.get("status") == "ok"}
     used = "\n".join(f"- {v}: `{c}` (iteration {it})" for v, (c, it) in ckpts.items()) or "- none (no trained variant)"
-    paths["md"].write_text(f"{table}\nSuccess criteria (trials = parallel envs, {meta.get('seconds')} s, "
-                           f"vx = {meta.get('vx')} m/s):\n\n{crit}\n\nCheckpoints:\n\n{used}\n")
+    paths["md"].write_text(
+        f"{table}\nSuccess criteria (trials = parallel envs, {meta.get('seconds')} s, "
+        f"vx = {meta.get('vx')} m/s):\n\n{crit}\n\nCheckpoints:\n\n{used}\n"
+    )
     with open(paths["json"], "w") as f:
         json.dump(dict(meta=meta, criteria=criteria, table=table, results=results), f, indent=1)
     return paths

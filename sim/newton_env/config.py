@@ -56,7 +56,8 @@ class SimCfg:
     foot_contact_gap: float | None = None
     """m, contact gap of the four foot spheres, the shapes that land at speed (a foot-terrain pair is detected within
     ``foot_contact_gap + contact_gap``). None: ``contact_gap + 0.01 x (collision_interval - 1)``, 10 mm more for
-    every substep without a collision pass (a foot landing at up to 2 m/s; 0.005 m at k = 1, 0.035 m at k = 4). Why (``benchmarks/collision_divergence.py``, the
+    every substep without a collision pass (a foot landing at up to 2 m/s; 0.005 m at k = 1, 0.035 m at k = 4).
+    Why (``benchmarks/collision_divergence.py``, the
     2140-iteration policy, 64 envs x 500 steps, CPU): at k = 4 with every gap at 0.005 m the feet on smooth ground
     sink deeper (99th percentile 24.2 mm against 12.1 mm at k = 1); every gap at 0.02 m restores it (12.6 mm) but
     3.5x the triangle pairs make a pass 2.7x dearer (13.0 ms of collision per policy step, 15.7 at k = 1, 4.8 at k =
@@ -82,43 +83,90 @@ class SimCfg:
     step) but leaves more contacts (43 instead of 32 per standing robot) for MuJoCo-Warp's solver and capacity."""
     collision: str = "newton"
     """Collision detection: "newton" (Newton's ``CollisionPipeline`` before every ``collision_interval``-th substep;
-    its contacts are handed to MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver step: 2.3x the stepping rate
+    its contacts are handed to MuJoCo-Warp's constraint solver) or "mujoco" (MuJoCo-Warp's own, inside the solver
+    step: 2.3x the stepping rate
     with random actions on an H100, but contacts metres deep where a foot touches a step's side on the large
     heightfield, 2.2 diverged worlds per policy step of 4096 in training; Newton's: none)."""
 
     def __post_init__(self) -> None:
-        _require(isinstance(self.num_envs, int) and self.num_envs > 0, self, "num_envs", "must be an int > 0", self.num_envs)
+        _require(
+            isinstance(self.num_envs, int) and self.num_envs > 0, self, "num_envs", "must be an int > 0", self.num_envs
+        )
         _require(self.physics_dt > 0, self, "physics_dt", "must be > 0", self.physics_dt)
-        _require(isinstance(self.decimation, int) and self.decimation >= 1, self, "decimation", "must be an int >= 1", self.decimation)
+        _require(
+            isinstance(self.decimation, int) and self.decimation >= 1,
+            self,
+            "decimation",
+            "must be an int >= 1",
+            self.decimation,
+        )
         dev = str(self.device)
-        _require(dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"), self, "device", "must be 'cpu', 'cuda' or 'cuda:N'", self.device)
-        _require(self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval)
-        _require(self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision)
-        _require(isinstance(self.collision_interval, int) and self.collision_interval >= 1
-                 and self.decimation % self.collision_interval == 0, self, "collision_interval",
-                 f"must be an int >= 1 that divides decimation ({self.decimation})", self.collision_interval)
-        _require(self.leg_collider in ("analytic", "pipeline"), self, "leg_collider",
-                 "must be 'analytic' or 'pipeline'", self.leg_collider)
-        _require(self.contact_reduction or self.collision == "newton", self, "contact_reduction",
-                 "can be turned off for collision='newton' only", self.contact_reduction)
-        _require(self.collision_interval == 1 or self.collision == "newton", self, "collision_interval",
-                 "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
-                 self.collision_interval)
+        _require(
+            dev == "cpu" or dev == "cuda" or dev.startswith("cuda:"),
+            self,
+            "device",
+            "must be 'cpu', 'cuda' or 'cuda:N'",
+            self.device,
+        )
+        _require(
+            self.model_update_interval >= 1, self, "model_update_interval", "must be >= 1", self.model_update_interval
+        )
+        _require(
+            self.collision in ("mujoco", "newton"), self, "collision", "must be 'mujoco' or 'newton'", self.collision
+        )
+        _require(
+            isinstance(self.collision_interval, int)
+            and self.collision_interval >= 1
+            and self.decimation % self.collision_interval == 0,
+            self,
+            "collision_interval",
+            f"must be an int >= 1 that divides decimation ({self.decimation})",
+            self.collision_interval,
+        )
+        _require(
+            self.leg_collider in ("analytic", "pipeline"),
+            self,
+            "leg_collider",
+            "must be 'analytic' or 'pipeline'",
+            self.leg_collider,
+        )
+        _require(
+            self.contact_reduction or self.collision == "newton",
+            self,
+            "contact_reduction",
+            "can be turned off for collision='newton' only",
+            self.contact_reduction,
+        )
+        _require(
+            self.collision_interval == 1 or self.collision == "newton",
+            self,
+            "collision_interval",
+            "applies to collision='newton' only (MuJoCo-Warp collides inside every solver step)",
+            self.collision_interval,
+        )
         if self.contact_gap is None:
             self.contact_gap = 0.01 if self.collision == "mujoco" else 0.005
         if self.foot_contact_gap is None:
-            self.foot_contact_gap = (self.contact_gap if self.collision == "mujoco" else
-                                     round(self.contact_gap + 0.01 * (self.collision_interval - 1), 9))
+            self.foot_contact_gap = (
+                self.contact_gap
+                if self.collision == "mujoco"
+                else round(self.contact_gap + 0.01 * (self.collision_interval - 1), 9)
+            )
         if self.nconmax is None:
             # the closed-form leg contacts give a foot 3 at most, whatever its gap
-            widest = self.contact_gap if self.leg_collider == "analytic" else max(self.contact_gap,
-                                                                                   self.foot_contact_gap)
+            widest = (
+                self.contact_gap if self.leg_collider == "analytic" else max(self.contact_gap, self.foot_contact_gap)
+            )
             self.nconmax = 48 if self.collision == "mujoco" else (128 if widest <= 0.005 else 256)
         _require(self.contact_gap >= 0.0, self, "contact_gap", "must be >= 0", self.contact_gap)
         _require(self.foot_contact_gap >= 0.0, self, "foot_contact_gap", "must be >= 0", self.foot_contact_gap)
-        _require(self.speculative_gap_max is None or (self.collision == "newton" and self.speculative_gap_max >= 0.0),
-                 self, "speculative_gap_max", "must be None or >= 0 (m), with collision='newton'",
-                 self.speculative_gap_max)
+        _require(
+            self.speculative_gap_max is None or (self.collision == "newton" and self.speculative_gap_max >= 0.0),
+            self,
+            "speculative_gap_max",
+            "must be None or >= 0 (m), with collision='newton'",
+            self.speculative_gap_max,
+        )
         _require(self.njmax > 0 and self.nconmax > 0, self, "njmax/nconmax", "must be > 0", (self.njmax, self.nconmax))
 
     @property
@@ -187,14 +235,24 @@ class CommandsCfg:
     def __post_init__(self) -> None:
         for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw", "forward_lin_vel_x", "heading_range"):
             _check_range(self, name, getattr(self, name))
-        _require(self.forward_lin_vel_x[0] > 0, self, "forward_lin_vel_x", "must be forward (low > 0)",
-                 self.forward_lin_vel_x)
+        _require(
+            self.forward_lin_vel_x[0] > 0,
+            self,
+            "forward_lin_vel_x",
+            "must be forward (low > 0)",
+            self.forward_lin_vel_x,
+        )
         _require(self.heading_gain >= 0, self, "heading_gain", "must be >= 0", self.heading_gain)
         _require(self.resample_time_s > 0, self, "resample_time_s", "must be > 0", self.resample_time_s)
         for name in ("forward_share", "standing_share"):
             _require(0.0 <= getattr(self, name) <= 1.0, self, name, "must be in [0, 1]", getattr(self, name))
-        _require(self.forward_share + self.standing_share <= 1.0, self, "forward_share + standing_share",
-                 "must be <= 1", self.forward_share + self.standing_share)
+        _require(
+            self.forward_share + self.standing_share <= 1.0,
+            self,
+            "forward_share + standing_share",
+            "must be <= 1",
+            self.forward_share + self.standing_share,
+        )
 
 
 @dataclass
@@ -212,7 +270,13 @@ class TerminationCfg:
 
     def __post_init__(self) -> None:
         _require(self.episode_length_s > 0, self, "episode_length_s", "must be > 0", self.episode_length_s)
-        _require(0 < self.max_roll <= math.pi and 0 < self.max_pitch <= math.pi, self, "max_roll/max_pitch", "must be in (0, pi]", (self.max_roll, self.max_pitch))
+        _require(
+            0 < self.max_roll <= math.pi and 0 < self.max_pitch <= math.pi,
+            self,
+            "max_roll/max_pitch",
+            "must be in (0, pi]",
+            (self.max_roll, self.max_pitch),
+        )
 
 
 @dataclass

@@ -100,8 +100,19 @@ class DerivedState:
             (m, world), ``foot_force`` (N, world) ``(N, F, 3)``.
     """
 
-    def __init__(self, joint_q, joint_qd, body_q, body_force, feet: tuple[int, ...], num_envs: int,
-                 max_joint_speed: float, max_base_speed: float, device: torch.device, **outputs: torch.Tensor) -> None:
+    def __init__(
+        self,
+        joint_q,
+        joint_qd,
+        body_q,
+        body_force,
+        feet: tuple[int, ...],
+        num_envs: int,
+        max_joint_speed: float,
+        max_base_speed: float,
+        device: torch.device,
+        **outputs: torch.Tensor,
+    ) -> None:
         n = num_envs
         self.device = device
         self.max_joint_speed, self.max_base_speed = float(max_joint_speed), float(max_base_speed)
@@ -127,7 +138,9 @@ class DerivedState:
     def update(self, check_health: bool) -> None:
         """One launch on torch's current stream (ordered with the torch ops around it)."""
         wp.launch(
-            derived_state_kernel, dim=self.num_envs,
+            derived_state_kernel,
+            dim=self.num_envs,
             inputs=[*self.inputs, int(check_health), self.max_joint_speed, self.max_base_speed, *self.outputs],
-            device=self.inputs[0].device, stream=warp_stream(self.device),
+            device=self.inputs[0].device,
+            stream=warp_stream(self.device),
         )

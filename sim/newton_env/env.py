@@ -10,15 +10,15 @@ from __future__ import annotations
 import math
 from contextlib import nullcontext
 
+import mujoco_warp
+import newton
 import numpy as np
 import torch
 import warp as wp
+from newton.sensors import SensorContact
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-import mujoco_warp
-import newton
-from newton.sensors import SensorContact
 from sim import lite3
 from sim.newton_env.config import EnvCfg
 from sim.newton_env.derived_state import DerivedState
@@ -44,7 +44,8 @@ class KiViEnv(VecEnv):
     """Vectorized Lite3 env. Public torch views (``N = num_envs``), refreshed every ``step``:
 
     - ``joint_pos``, ``joint_vel`` ``(N, 12)`` rad, rad/s (canonical joint order)
-    - ``base_pos`` ``(N, 3)`` m world; ``base_quat`` ``(N, 4)`` xyzw; ``base_lin_vel``/``base_ang_vel`` ``(N, 3)`` base frame
+    - ``base_pos`` ``(N, 3)`` m world; ``base_quat`` ``(N, 4)`` xyzw; ``base_lin_vel``/``base_ang_vel`` ``(N, 3)``
+      base frame
     - ``projected_gravity`` ``(N, 3)``; ``foot_pos`` ``(N, 4, 3)`` m world; ``foot_forces`` ``(N, 4, 3)`` N world
     - ``torques`` ``(N, 12)`` N m (last substep); ``actions``, ``last_actions`` ``(N, 12)``; ``commands`` ``(N, 3)``
     """
@@ -75,7 +76,9 @@ class KiViEnv(VecEnv):
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
         self.reward_manager = RewardManager(self.rewards_cfg, self.num_envs, self.dt, self.device)
-        self.randomizer = DomainRandomizer(self.rand_cfg, self.num_envs, sim.physics_dt, sim.decimation, self.device, self.generator)
+        self.randomizer = DomainRandomizer(
+            self.rand_cfg, self.num_envs, sim.physics_dt, sim.decimation, self.device, self.generator
+        )
 
         self.profiler = None  # sim.newton_env.profiling.StepProfiler to time the parts of step()
         self.graph = None
@@ -128,11 +131,14 @@ class KiViEnv(VecEnv):
             if cfg.sim.leg_collider == "analytic" and self.terrain is not None:
                 legs = self.layout.foot_shapes + self.layout.shank_shapes
                 self.leg_contacts = LegHeightfieldContacts(
-                    self.model, world_shape_index(self.layout, cfg.sim.num_envs, legs).ravel())
+                    self.model, world_shape_index(self.layout, cfg.sim.num_envs, legs).ravel()
+                )
                 pairs = {"shape_pairs_filtered": self.leg_contacts.pipeline_shape_pairs()}
             self.collision_pipeline = newton.CollisionPipeline(
-                self.model, rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
-                reduce_contacts=cfg.sim.contact_reduction, speculative_contact_gap_max=cfg.sim.speculative_gap_max,
+                self.model,
+                rigid_contact_max=cfg.sim.nconmax * cfg.sim.num_envs,
+                reduce_contacts=cfg.sim.contact_reduction,
+                speculative_contact_gap_max=cfg.sim.speculative_gap_max,
                 **pairs,
             )
             self.contacts = self.collision_pipeline.contacts()
@@ -192,10 +198,22 @@ class KiViEnv(VecEnv):
         """``(N,) bool``: this step's state was finite and below the divergence bounds (else zeroed and reset)."""
         t = self.cfg.termination
         self._derived = DerivedState(
-            self.state.joint_q, self.state.joint_qd, self.state.body_q, self.contact_sensor.total_force,
-            L.foot_bodies, n, t.max_joint_speed, t.max_base_speed, dev, healthy=self.healthy,
-            lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, gravity_b=self.projected_gravity,
-            rpy=self.base_rpy, foot_pos=self.foot_pos, foot_force=self.foot_forces,
+            self.state.joint_q,
+            self.state.joint_qd,
+            self.state.body_q,
+            self.contact_sensor.total_force,
+            L.foot_bodies,
+            n,
+            t.max_joint_speed,
+            t.max_base_speed,
+            dev,
+            healthy=self.healthy,
+            lin_vel_b=self.base_lin_vel,
+            ang_vel_b=self.base_ang_vel,
+            gravity_b=self.projected_gravity,
+            rpy=self.base_rpy,
+            foot_pos=self.foot_pos,
+            foot_force=self.foot_forces,
         )
         self.last_joint_vel = self._step_buffers[3]
         self.joint_acc = self._step_buffers[4]
@@ -244,7 +262,11 @@ class KiViEnv(VecEnv):
         from terrains import TerrainCurriculum
 
         return TerrainCurriculum(
-            self.terrain, self.num_envs, self.device, seed=self.cfg.sim.seed, max_init_level=self.cfg.terrain.max_init_level
+            self.terrain,
+            self.num_envs,
+            self.device,
+            seed=self.cfg.sim.seed,
+            max_init_level=self.cfg.terrain.max_init_level,
         )
 
     def _make_directional_envs(self) -> torch.Tensor | None:
@@ -295,30 +317,60 @@ class KiViEnv(VecEnv):
     def _make_episode_start(self) -> EpisodeStart:
         t, c, L = self.cfg.terrain, self.cfg.commands, self.layout
         return EpisodeStart(
-            generator=self.generator, directional=self._directional, default_q=self.default_joint_pos,
-            lower=self.joint_lower, upper=self.joint_upper, joint_q=self.state.joint_q, joint_qd=self.state.joint_qd,
-            zeroed=self._step_buffers, contact_force=self.contact_sensor.total_force,
-            bodies_per_world=L.bodies_per_world, episode_length=self._episode_length, spawn_pos=self.spawn_pos,
-            commands=self.commands, rpy=self.base_rpy, reset_mask=self._reset_mask_ext[: self.num_envs],
-            spread=t.spawn_spread, yaw_range=t.spawn_yaw_range, directional_yaw_range=t.directional_yaw_range,
-            lift=lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin, thigh=lite3.THIGH_LENGTH,
-            shank=lite3.SHANK_LENGTH, command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
-            command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]), small_threshold=c.small_command_threshold,
-            forward_vx=c.forward_lin_vel_x, heading_gain=c.heading_gain, heading=self.heading_target,
-            commanded_disp=self.commanded_disp, dt=self.dt, heading_range=c.heading_range,
-            forward_share=c.forward_share, standing_share=c.standing_share, heading_command=c.heading_command,
+            generator=self.generator,
+            directional=self._directional,
+            default_q=self.default_joint_pos,
+            lower=self.joint_lower,
+            upper=self.joint_upper,
+            joint_q=self.state.joint_q,
+            joint_qd=self.state.joint_qd,
+            zeroed=self._step_buffers,
+            contact_force=self.contact_sensor.total_force,
+            bodies_per_world=L.bodies_per_world,
+            episode_length=self._episode_length,
+            spawn_pos=self.spawn_pos,
+            commands=self.commands,
+            rpy=self.base_rpy,
+            reset_mask=self._reset_mask_ext[: self.num_envs],
+            spread=t.spawn_spread,
+            yaw_range=t.spawn_yaw_range,
+            directional_yaw_range=t.directional_yaw_range,
+            lift=lite3.FOOT_RADIUS + self.cfg.robot.spawn_height_margin,
+            thigh=lite3.THIGH_LENGTH,
+            shank=lite3.SHANK_LENGTH,
+            command_low=(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]),
+            command_high=(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]),
+            small_threshold=c.small_command_threshold,
+            forward_vx=c.forward_lin_vel_x,
+            heading_gain=c.heading_gain,
+            heading=self.heading_target,
+            commanded_disp=self.commanded_disp,
+            dt=self.dt,
+            heading_range=c.heading_range,
+            forward_share=c.forward_share,
+            standing_share=c.standing_share,
+            heading_command=c.heading_command,
         )
 
     def _make_episode_end(self) -> EpisodeEnd:
         t = self.cfg.termination
         return EpisodeEnd(
-            healthy=self.healthy, contact_force=self.contact_sensor.total_force, rpy=self.base_rpy,
-            episode_length=self._episode_length, overflow=self._overflow, in_contact=self._in_contact,
-            terminated=self._terminated, time_out=self.time_out_buf, reset=self.reset_buf,
-            contact_threshold=t.contact_force_threshold, base_body=self.layout.base_body,
+            healthy=self.healthy,
+            contact_force=self.contact_sensor.total_force,
+            rpy=self.base_rpy,
+            episode_length=self._episode_length,
+            overflow=self._overflow,
+            in_contact=self._in_contact,
+            terminated=self._terminated,
+            time_out=self.time_out_buf,
+            reset=self.reset_buf,
+            contact_threshold=t.contact_force_threshold,
+            base_body=self.layout.base_body,
             terminate_on_base=t.terminate_on_base_contact,
             thighs=tuple(self.layout.thigh_bodies) if t.terminate_on_thigh_contact else (),
-            max_roll=t.max_roll, max_pitch=t.max_pitch, max_episode_length=self.max_episode_length,
+            max_roll=t.max_roll,
+            max_pitch=t.max_pitch,
+            max_episode_length=self.max_episode_length,
             iteration_bits=ITERATION_LIMIT_BITS,
         )
 
@@ -361,15 +413,31 @@ class KiViEnv(VecEnv):
                 pd_torque_kernel,
                 dim=(self.num_envs, 12),
                 inputs=[
-                    self.state.joint_q, self.state.joint_qd, self._wp_action, self._wp_prev_action, self._wp_default_q,
-                    self._wp_kp, self._wp_kd, self._wp_effort, self._wp_delay, cfg.robot.action_scale, k,
-                    L.coords_per_world, L.dofs_per_world, 7, 6,
+                    self.state.joint_q,
+                    self.state.joint_qd,
+                    self._wp_action,
+                    self._wp_prev_action,
+                    self._wp_default_q,
+                    self._wp_kp,
+                    self._wp_kd,
+                    self._wp_effort,
+                    self._wp_delay,
+                    cfg.robot.action_scale,
+                    k,
+                    L.coords_per_world,
+                    L.dofs_per_world,
+                    7,
+                    6,
                 ],
                 outputs=[self.control.joint_f, self._wp_torque],
                 device=self.wp_device,
             )
             self.solver.step(
-                self.state, self.state, self.control, self.contacts, cfg.sim.physics_dt,
+                self.state,
+                self.state,
+                self.control,
+                self.contacts,
+                cfg.sim.physics_dt,
                 observables=self.observables if k == dec - 1 else None,
             )
         self.contact_sensor.update(self.state, self.contacts, observables=self.observables)
@@ -428,9 +496,15 @@ class KiViEnv(VecEnv):
         with section("rewards"):
             rewards = self.reward_manager.compute(
                 RewardState(
-                    lin_vel_b=self.base_lin_vel, ang_vel_b=self.base_ang_vel, command=self.commands,
-                    joint_vel=self.joint_vel, joint_acc=self.joint_acc, torque=self.torques, action=self.actions,
-                    prev_action=self.last_actions, prev_prev_action=self.last_last_actions,
+                    lin_vel_b=self.base_lin_vel,
+                    ang_vel_b=self.base_ang_vel,
+                    command=self.commands,
+                    joint_vel=self.joint_vel,
+                    joint_acc=self.joint_acc,
+                    torque=self.torques,
+                    action=self.actions,
+                    prev_action=self.last_actions,
+                    prev_prev_action=self.last_last_actions,
                     body_in_contact=self._in_contact[:, self._non_feet],
                 )
             )
@@ -460,7 +534,9 @@ class KiViEnv(VecEnv):
     def episode_length_buf(self, value: torch.Tensor) -> None:
         # In place: rsl-rl's ``learn(init_at_random_ep_len=True)`` assigns a new tensor, which would leave the
         # kernels' views on the old one (every episode would then still end on the same step).
-        self._episode_length.copy_(torch.as_tensor(value, device=self.device).to(torch.long).expand_as(self._episode_length))
+        self._episode_length.copy_(
+            torch.as_tensor(value, device=self.device).to(torch.long).expand_as(self._episode_length)
+        )
 
     @property
     def _resample_steps(self) -> int:
@@ -593,7 +669,9 @@ class KiViEnv(VecEnv):
         self._body_inv_mass[:, b] = torch.where(mask, 1.0 / mass, self._body_inv_mass[:, b])
         self._body_com[:, b] = torch.where(m2, self._nominal_base_com + p.com_shift, self._body_com[:, b])
         self._body_inertia[:, b] = torch.where(m3, self._nominal_base_inertia * scale, self._body_inertia[:, b])
-        self._body_inv_inertia[:, b] = torch.where(m3, self._nominal_base_inv_inertia / scale, self._body_inv_inertia[:, b])
+        self._body_inv_inertia[:, b] = torch.where(
+            m3, self._nominal_base_inv_inertia / scale, self._body_inv_inertia[:, b]
+        )
         mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
         torch.where(m2, mu, self._robot_shape_mu, out=self._robot_shape_mu)
 
@@ -605,7 +683,9 @@ class KiViEnv(VecEnv):
             with self._section("resets/model_push"):
                 self._write_model_params(self._model_pending)
                 self._model_pending.zero_()
-                self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+                self.solver.notify_model_changed(
+                    newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+                )
             self._model_dirty = False
 
     def _resample_commands(self, mask: torch.Tensor) -> None:

@@ -88,22 +88,46 @@ class EpisodeEnd:
         thighs: local body indices that terminate on contact (empty: none).
     """
 
-    def __init__(self, *, healthy: torch.Tensor, contact_force: wp.array, rpy: torch.Tensor,
-                 episode_length: torch.Tensor, overflow: torch.Tensor, in_contact: torch.Tensor,
-                 terminated: torch.Tensor, time_out: torch.Tensor, reset: torch.Tensor, contact_threshold: float,
-                 base_body: int, terminate_on_base: bool, thighs: tuple[int, ...], max_roll: float,
-                 max_pitch: float, max_episode_length: int, iteration_bits: int) -> None:
+    def __init__(
+        self,
+        *,
+        healthy: torch.Tensor,
+        contact_force: wp.array,
+        rpy: torch.Tensor,
+        episode_length: torch.Tensor,
+        overflow: torch.Tensor,
+        in_contact: torch.Tensor,
+        terminated: torch.Tensor,
+        time_out: torch.Tensor,
+        reset: torch.Tensor,
+        contact_threshold: float,
+        base_body: int,
+        terminate_on_base: bool,
+        thighs: tuple[int, ...],
+        max_roll: float,
+        max_pitch: float,
+        max_episode_length: int,
+        iteration_bits: int,
+    ) -> None:
         n, b = in_contact.shape
         self.device, self.num_envs = in_contact.device, n
         if contact_force.shape[0] != n * b:
             raise ValueError(f"EpisodeEnd: {contact_force.shape[0]} contact forces for {n} envs x {b} bodies")
         wpdev = contact_force.device
         self.inputs = [
-            wp.from_torch(healthy, dtype=wp.bool), contact_force.reshape((n, b)), float(contact_threshold),
-            int(base_body), int(terminate_on_base), wp.array(list(thighs), dtype=wp.int32, device=wpdev),
-            wp.from_torch(rpy, dtype=wp.vec3), float(max_roll), float(max_pitch),
-            wp.from_torch(episode_length, dtype=wp.int64), wp.int64(max_episode_length),
-            wp.from_torch(overflow, dtype=wp.int32), int(iteration_bits),
+            wp.from_torch(healthy, dtype=wp.bool),
+            contact_force.reshape((n, b)),
+            float(contact_threshold),
+            int(base_body),
+            int(terminate_on_base),
+            wp.array(list(thighs), dtype=wp.int32, device=wpdev),
+            wp.from_torch(rpy, dtype=wp.vec3),
+            float(max_roll),
+            float(max_pitch),
+            wp.from_torch(episode_length, dtype=wp.int64),
+            wp.int64(max_episode_length),
+            wp.from_torch(overflow, dtype=wp.int32),
+            int(iteration_bits),
         ]
         self.outputs = [wp.from_torch(t, dtype=wp.bool) for t in (in_contact, terminated, time_out, reset)]
 
@@ -112,7 +136,10 @@ class EpisodeEnd:
         values of different steps never alias)."""
         counts = torch.zeros(len(COUNT_NAMES), device=self.device)
         wp.launch(
-            episode_end_kernel, dim=self.num_envs, inputs=[*self.inputs, *self.outputs, wp.from_torch(counts)],
-            device=self.inputs[1].device, stream=warp_stream(self.device),
+            episode_end_kernel,
+            dim=self.num_envs,
+            inputs=[*self.inputs, *self.outputs, wp.from_torch(counts)],
+            device=self.inputs[1].device,
+            stream=warp_stream(self.device),
         )
         return counts

@@ -2,7 +2,8 @@
 the velocity commands (``resample_commands_kernel``), instead of ~55 torch ops per env step.
 
 One thread per env; the envs outside the mask are not touched (the heading steering and the commanded displacement
-of ``resample_commands_kernel`` excepted, which run for every env). Random draws come from Warp's per-thread RNG, seeded by one draw
+of ``resample_commands_kernel`` excepted, which run for every env). Random draws come from Warp's per-thread RNG,
+seeded by one draw
 from the env's torch generator per launch, so the env seed still fixes every episode.
 """
 
@@ -189,27 +190,63 @@ class EpisodeStart:
         dt: policy step (s), for ``commanded_disp``.
     """
 
-    def __init__(self, *, generator: torch.Generator, directional: torch.Tensor | None, default_q: torch.Tensor,
-                 lower: torch.Tensor, upper: torch.Tensor, joint_q: wp.array, joint_qd: wp.array,
-                 zeroed: torch.Tensor, contact_force: wp.array, bodies_per_world: int, episode_length: torch.Tensor,
-                 spawn_pos: torch.Tensor, commands: torch.Tensor, rpy: torch.Tensor, reset_mask: torch.Tensor,
-                 spread: float, yaw_range: tuple[float, float], directional_yaw_range: tuple[float, float],
-                 lift: float, thigh: float, shank: float, command_low: tuple[float, float, float],
-                 command_high: tuple[float, float, float], small_threshold: float,
-                 forward_vx: tuple[float, float], heading_gain: float, heading: torch.Tensor,
-                 commanded_disp: torch.Tensor, dt: float, heading_range: tuple[float, float] = (-3.14159265, 3.14159265),
-                 forward_share: float = 0.0, standing_share: float = 0.0, heading_command: bool = False) -> None:
+    def __init__(
+        self,
+        *,
+        generator: torch.Generator,
+        directional: torch.Tensor | None,
+        default_q: torch.Tensor,
+        lower: torch.Tensor,
+        upper: torch.Tensor,
+        joint_q: wp.array,
+        joint_qd: wp.array,
+        zeroed: torch.Tensor,
+        contact_force: wp.array,
+        bodies_per_world: int,
+        episode_length: torch.Tensor,
+        spawn_pos: torch.Tensor,
+        commands: torch.Tensor,
+        rpy: torch.Tensor,
+        reset_mask: torch.Tensor,
+        spread: float,
+        yaw_range: tuple[float, float],
+        directional_yaw_range: tuple[float, float],
+        lift: float,
+        thigh: float,
+        shank: float,
+        command_low: tuple[float, float, float],
+        command_high: tuple[float, float, float],
+        small_threshold: float,
+        forward_vx: tuple[float, float],
+        heading_gain: float,
+        heading: torch.Tensor,
+        commanded_disp: torch.Tensor,
+        dt: float,
+        heading_range: tuple[float, float] = (-3.14159265, 3.14159265),
+        forward_share: float = 0.0,
+        standing_share: float = 0.0,
+        heading_command: bool = False,
+    ) -> None:
         n = spawn_pos.shape[0]
         self.device, self.generator, self.num_envs = spawn_pos.device, generator, n
         if zeroed.dim() != 3 or zeroed.shape[1:] != (n, 12) or not zeroed.is_contiguous():
-            raise ValueError(f"EpisodeStart: zeroed must be a contiguous (K, {n}, 12) tensor, got {tuple(zeroed.shape)}")
+            raise ValueError(
+                f"EpisodeStart: zeroed must be a contiguous (K, {n}, 12) tensor, got {tuple(zeroed.shape)}"
+            )
         if directional is None:
             directional = torch.zeros(0, dtype=torch.bool, device=self.device)
         self._keep = [directional.contiguous(), *(t.float().contiguous() for t in (default_q, lower, upper))]
         self.directional = wp.from_torch(self._keep[0], dtype=wp.bool)
         self.joint_consts = [wp.from_torch(t) for t in self._keep[1:]]
-        self.pose_params = [float(spread), wp.vec2(*yaw_range), wp.vec2(*directional_yaw_range), float(lift),
-                            float(thigh), float(shank), int(bodies_per_world)]
+        self.pose_params = [
+            float(spread),
+            wp.vec2(*yaw_range),
+            wp.vec2(*directional_yaw_range),
+            float(lift),
+            float(thigh),
+            float(shank),
+            int(bodies_per_world),
+        ]
         self.pose_out = [
             wp.from_torch(spawn_pos, dtype=wp.vec3),
             joint_q.reshape((n, joint_q.shape[0] // n)),
@@ -220,12 +257,23 @@ class EpisodeStart:
             wp.from_torch(reset_mask, dtype=wp.bool),
         ]
         if heading.shape != (n,) or commanded_disp.shape != (n, 2):
-            raise ValueError(f"EpisodeStart: heading must be ({n},) and commanded_disp ({n}, 2), got "
-                             f"{tuple(heading.shape)} and {tuple(commanded_disp.shape)}")
-        self.command_params = [wp.vec3(*command_low), wp.vec3(*command_high), float(small_threshold),
-                               wp.vec2(*forward_vx), wp.vec2(*heading_range), float(forward_share),
-                               float(standing_share), int(bool(heading_command)), float(heading_gain), float(dt),
-                               wp.from_torch(rpy)]
+            raise ValueError(
+                f"EpisodeStart: heading must be ({n},) and commanded_disp ({n}, 2), got "
+                f"{tuple(heading.shape)} and {tuple(commanded_disp.shape)}"
+            )
+        self.command_params = [
+            wp.vec3(*command_low),
+            wp.vec3(*command_high),
+            float(small_threshold),
+            wp.vec2(*forward_vx),
+            wp.vec2(*heading_range),
+            float(forward_share),
+            float(standing_share),
+            int(bool(heading_command)),
+            float(heading_gain),
+            float(dt),
+            wp.from_torch(rpy),
+        ]
         self.commands = wp.from_torch(commands, dtype=wp.vec3)
         self.command_out = [self.commands, wp.from_torch(heading), wp.from_torch(commanded_disp, dtype=wp.vec2)]
 
@@ -233,19 +281,36 @@ class EpisodeStart:
         """Reset the envs of ``mask (N,) bool`` to ``spawn (N, 3)`` surface points (m) with joints
         ``default * joint_factor (N, 12)``."""
         wp.launch(
-            reset_pose_kernel, dim=self.num_envs,
-            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), wp.from_torch(spawn.contiguous(), dtype=wp.vec3),
-                    self.directional, wp.from_torch(joint_factor.contiguous()), *self.joint_consts,
-                    warp_seed(self.device, self.generator), *self.pose_params, *self.pose_out],
-            device=self.pose_out[1].device, stream=warp_stream(self.device),
+            reset_pose_kernel,
+            dim=self.num_envs,
+            inputs=[
+                wp.from_torch(mask.contiguous(), dtype=wp.bool),
+                wp.from_torch(spawn.contiguous(), dtype=wp.vec3),
+                self.directional,
+                wp.from_torch(joint_factor.contiguous()),
+                *self.joint_consts,
+                warp_seed(self.device, self.generator),
+                *self.pose_params,
+                *self.pose_out,
+            ],
+            device=self.pose_out[1].device,
+            stream=warp_stream(self.device),
         )
 
     def resample_commands(self, mask: torch.Tensor) -> None:
         """New commands for the envs of ``mask (N,) bool``; heading steering and the commanded displacement of every
         env (call once per policy step, after the resets: it reads their ``reset_mask``)."""
         wp.launch(
-            resample_commands_kernel, dim=self.num_envs,
-            inputs=[wp.from_torch(mask.contiguous(), dtype=wp.bool), self.directional, self.pose_out[6],
-                    *self.command_params, warp_seed(self.device, self.generator), *self.command_out],
-            device=self.commands.device, stream=warp_stream(self.device),
+            resample_commands_kernel,
+            dim=self.num_envs,
+            inputs=[
+                wp.from_torch(mask.contiguous(), dtype=wp.bool),
+                self.directional,
+                self.pose_out[6],
+                *self.command_params,
+                warp_seed(self.device, self.generator),
+                *self.command_out,
+            ],
+            device=self.commands.device,
+            stream=warp_stream(self.device),
         )

@@ -34,10 +34,9 @@ segment's closest point is an end). At most 3 contacts per sphere, 7 per capsule
 
 from __future__ import annotations
 
+import newton
 import numpy as np
 import warp as wp
-
-import newton
 
 MAX_FACE_CONTACTS = wp.constant(2)  # after the closest, per sphere / capsule end
 NORMAL_MERGE_COS = wp.constant(0.95)  # kept contacts' normals differ by > 18 deg
@@ -141,8 +140,9 @@ def inside(w: wp.vec3) -> int:
 
 
 @wp.func
-def segment_point_closest_to_triangle(p: wp.vec3, q: wp.vec3, bp: wp.vec3, bq: wp.vec3, a: wp.vec3, b: wp.vec3,
-                                      c: wp.vec3, n: wp.vec3) -> wp.vec3:
+def segment_point_closest_to_triangle(
+    p: wp.vec3, q: wp.vec3, bp: wp.vec3, bq: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3
+) -> wp.vec3:
     """The point of segment ``p q`` (barycentric coordinates ``bp``, ``bq`` of its ends, affine along it) closest to
     triangle ``abc`` (unit normal ``n``): where it pierces the triangle, else the closest of its ends over the face
     (projection inside) and of its closest points to the three edges."""
@@ -278,8 +278,18 @@ class ContactOut:
 
 
 @wp.func
-def write_contact(out: ContactOut, terrain_shape: int, shape: int, X_bw: wp.transform, hf: Heightfield,
-                  margin_t: float, radius: float, core: wp.vec3, q: wp.vec3, n: wp.vec3):
+def write_contact(
+    out: ContactOut,
+    terrain_shape: int,
+    shape: int,
+    X_bw: wp.transform,
+    hf: Heightfield,
+    margin_t: float,
+    radius: float,
+    core: wp.vec3,
+    q: wp.vec3,
+    n: wp.vec3,
+):
     """Append one contact: terrain point ``q``, core point ``core`` and normal ``n`` in the heightfield's frame;
     point0 on the terrain (world frame, body -1), point1 the core point in the shape's body frame, offsets =
     (radius + margin) x normal."""
@@ -299,9 +309,22 @@ def write_contact(out: ContactOut, terrain_shape: int, shape: int, X_bw: wp.tran
 
 
 @wp.func
-def contact_pass(hf: Heightfield, kind: int, end_a: wp.vec3, end_b: wp.vec3, radius: float, margin_t: float,
-                 gap: float, k: int, kept0: wp.vec3, kept1: wp.vec3, end_normal_a: wp.vec3, end_sep_a: float,
-                 end_normal_b: wp.vec3, end_sep_b: float):
+def contact_pass(
+    hf: Heightfield,
+    kind: int,
+    end_a: wp.vec3,
+    end_b: wp.vec3,
+    radius: float,
+    margin_t: float,
+    gap: float,
+    k: int,
+    kept0: wp.vec3,
+    kept1: wp.vec3,
+    end_normal_a: wp.vec3,
+    end_sep_a: float,
+    end_normal_b: wp.vec3,
+    end_sep_b: float,
+):
     """One selection pass of core point kind ``kind`` over the cells within reach: (separation, normal, terrain
     point, core point, face candidates within the gap) of the closest candidate allowed at pass ``k`` (0: any
     feature; later: face contacts whose normals differ from ``kept0`` / ``kept1``; a capsule's middle: unlike its
@@ -420,10 +443,12 @@ def leg_heightfield_contacts_kernel(
     end_sep_b = no
     if kind == _MIDDLE:
         passes = 1
-        end_sep_a, end_normal_a, _qa, _ca, _fa = contact_pass(hf, _END_A, end_a, end_b, radius, margin_t, gap, 0, zero,
-                                                             zero, zero, no, zero, no)
-        end_sep_b, end_normal_b, _qb, _cb, _fb = contact_pass(hf, _END_B, end_a, end_b, radius, margin_t, gap, 0, zero,
-                                                             zero, zero, no, zero, no)
+        end_sep_a, end_normal_a, _qa, _ca, _fa = contact_pass(
+            hf, _END_A, end_a, end_b, radius, margin_t, gap, 0, zero, zero, zero, no, zero, no
+        )
+        end_sep_b, end_normal_b, _qb, _cb, _fb = contact_pass(
+            hf, _END_B, end_a, end_b, radius, margin_t, gap, 0, zero, zero, zero, no, zero, no
+        )
     X_bw = wp.transform_inverse(X_wb)
     kept0 = zero
     kept1 = zero
@@ -431,8 +456,22 @@ def leg_heightfield_contacts_kernel(
     for k in range(passes):
         if k > faces:  # each pass after the first finds one more of the first pass's face candidates at most
             break
-        best, best_n, best_q, best_c, found = contact_pass(hf, kind, end_a, end_b, radius, margin_t, gap, k, kept0,
-                                                           kept1, end_normal_a, end_sep_a, end_normal_b, end_sep_b)
+        best, best_n, best_q, best_c, found = contact_pass(
+            hf,
+            kind,
+            end_a,
+            end_b,
+            radius,
+            margin_t,
+            gap,
+            k,
+            kept0,
+            kept1,
+            end_normal_a,
+            end_sep_a,
+            end_normal_b,
+            end_sep_b,
+        )
         if best >= _NO_CONTACT:
             break
         if k == 0:
@@ -456,8 +495,10 @@ class LegHeightfieldContacts:
         bodies = model.shape_body.numpy()
         terrain = np.flatnonzero(types == int(newton.GeoType.HFIELD))
         if terrain.size != 1 or bodies[terrain[0]] != -1:
-            raise ValueError(f"LegHeightfieldContacts needs exactly one static heightfield shape; the model has "
-                             f"{terrain.size} heightfield shapes (bodies {bodies[terrain].tolist()})")
+            raise ValueError(
+                f"LegHeightfieldContacts needs exactly one static heightfield shape; the model has "
+                f"{terrain.size} heightfield shapes (bodies {bodies[terrain].tolist()})"
+            )
         shapes = np.asarray(shapes, dtype=np.int32).ravel()
         other = shapes[(types[shapes] != int(newton.GeoType.SPHERE)) & (types[shapes] != int(newton.GeoType.CAPSULE))]
         if other.size:
@@ -484,8 +525,10 @@ class LegHeightfieldContacts:
         t = self.terrain_shape
         drop = ((pairs[:, 0] == t) & mine[pairs[:, 1]]) | ((pairs[:, 1] == t) & mine[pairs[:, 0]])
         if drop.sum() != self.shapes.size:
-            raise ValueError(f"LegHeightfieldContacts: the model's contact pairs hold {int(drop.sum())} terrain pairs "
-                             f"of the {self.shapes.size} shapes, expected one each")
+            raise ValueError(
+                f"LegHeightfieldContacts: the model's contact pairs hold {int(drop.sum())} terrain pairs "
+                f"of the {self.shapes.size} shapes, expected one each"
+            )
         return wp.array(pairs[~drop], dtype=wp.vec2i, device=self.model.device)
 
     def launch(self, state: newton.State, contacts: newton.Contacts) -> None:
@@ -496,8 +539,19 @@ class LegHeightfieldContacts:
         wp.launch(
             leg_heightfield_contacts_kernel,
             dim=(self.shapes.size, 3),
-            inputs=[state.body_q, m.shape_body, m.shape_type, m.shape_transform, m.shape_scale, m.shape_gap,
-                    m.shape_margin, self._shapes, self.terrain_shape, self._hf, self._out],
+            inputs=[
+                state.body_q,
+                m.shape_body,
+                m.shape_type,
+                m.shape_transform,
+                m.shape_scale,
+                m.shape_gap,
+                m.shape_margin,
+                self._shapes,
+                self.terrain_shape,
+                self._hf,
+                self._out,
+            ],
             device=m.device,
         )
 

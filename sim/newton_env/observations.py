@@ -9,8 +9,8 @@ Groups (``N = num_envs``; see docs/ARCHITECTURE.md):
 |---------------------|------------------------|----------------------------------------------------------------|
 | ``policy``          | (N, 45)                | o_t with noise                                                 |
 | ``proprio_history`` | (N, H, 45)             | o^H: the last H o_t, oldest first (H = 10)                     |
-| ``critic``          | (N, 3 + 45 + 8 [+ P])  | [v_b, o_t noise-free, foot forces (|f_xy|, f_z) x 4 / (m g), base scan] |
-| ``est_explicit``    | (N, 11)                | e_t = [v_b (3), foot forces (8) / (m g)]; forces clipped to +-foot_force_clip |
+| ``critic``          | (N, 3 + 45 + 8 [+ P])  | [v_b, o_t noise-free, foot forces (|f_xy|, f_z) x 4 / mg, scan] |
+| ``est_explicit``    | (N, 11)                | e_t = [v_b (3), foot forces (8) / (m g)], clipped (foot_force_clip) |
 | ``depth``           | (N, 2, h, w)           | last two depth frames in [0, 1] (sensors on)                   |
 | ``est_height_scan`` | (N, P)                 | s_t base height scan, m (sensors on)                           |
 | ``est_foot_scan``   | (N, 4 K)               | F_t foot height scans, m (sensors on)                          |

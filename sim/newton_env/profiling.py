@@ -45,8 +45,11 @@ class StepProfiler:
         rows = self.table()
         total = rows["total"] or 1.0
         lines = ["| part of the step | ms / step | share |", "|---|---|---|"]
-        lines += [f"| {'&nbsp;&nbsp;' if '/' in k else ''}{k} | {v:.3f} | {100 * v / total:.0f} % |"
-                  for k, v in rows.items() if k != "total"]
+        lines += [
+            f"| {'&nbsp;&nbsp;' if '/' in k else ''}{k} | {v:.3f} | {100 * v / total:.0f} % |"
+            for k, v in rows.items()
+            if k != "total"
+        ]
         lines.append(f"| total | {rows['total']:.3f} | 100 % |")
         return "\n".join(lines)
 
@@ -108,6 +111,7 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
             wp.copy(live, copy)
 
     with wp.ScopedDevice(env.wp_device):
+
         def timed(launch, before=None) -> float:
             return 1e3 * seconds_per_call(launch, steps, device, repeats, before)
 
@@ -116,6 +120,7 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
         if collision_graph is not None:
             out["collision_ms"] = round(timed(lambda: wp.capture_launch(collision_graph)), 4)
         if env.leg_contacts is not None:  # the closed-form leg contacts' share of those passes
+
             def leg_pass() -> None:  # from an empty buffer, as after the pipeline's pass (no append past capacity)
                 env.contacts.rigid_contact_count.zero_()
                 env.leg_contacts.launch(env.state, env.contacts)
@@ -130,8 +135,12 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
             env.collide()
             count = int(pair_count.numpy()[0])
             capacity = int(pairs.shape[0])
-            out.update(triangle_pairs_per_world=round(count / env.num_envs, 1), triangle_pairs_max=count,
-                       triangle_pair_capacity=capacity, triangle_pairs_overflow=count > capacity)
+            out.update(
+                triangle_pairs_per_world=round(count / env.num_envs, 1),
+                triangle_pairs_max=count,
+                triangle_pair_capacity=capacity,
+                triangle_pairs_overflow=count > capacity,
+            )
         out["physics_ms"] = round(timed(lambda: wp.capture_launch(env.graph), before=restore), 4)
         out["collision_share"] = round(out["collision_ms"] / out["physics_ms"], 4)
         restore()
@@ -147,7 +156,9 @@ def physics_breakdown(env, steps: int, top: int = 25, repeats: int = 3) -> dict:
                 acc[1] += 1
             ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1][0])
             out["kernels_total_ms"] = round(sum(v[0] for v in per_kernel.values()) / steps, 4)
-            out["kernels"] = [{"name": name, "ms_per_step": round(ms / steps, 4), "launches_per_step": n / steps}
-                              for name, (ms, n) in ranked[:top]]
+            out["kernels"] = [
+                {"name": name, "ms_per_step": round(ms / steps, 4), "launches_per_step": n / steps}
+                for name, (ms, n) in ranked[:top]
+            ]
             restore()
     return out

@@ -27,7 +27,7 @@ def quat_from_yaw(yaw: torch.Tensor) -> torch.Tensor:
 
 
 def roll_pitch_yaw(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """ZYX Euler angles (rad) of quaternions ``(..., 4)`` xyzw of any non-zero norm (``s q`` gives the angles of ``q``)."""
+    """ZYX Euler angles (rad) of quaternions ``(..., 4)`` xyzw of any non-zero norm (``s q``: the angles of ``q``)."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     ww, xx, yy, zz = w * w, x * x, y * y, z * z
     n2 = (ww + xx + yy + zz).clamp_min(1.0e-30)

@@ -42,18 +42,29 @@ class RandomizationCfg:
     camera_shake_deg: tuple[float, float] = (-2.0, 2.0)
 
     def __post_init__(self) -> None:
-        for name in ("payload_kg", "kp_factor", "kd_factor", "com_shift_m", "static_friction", "dynamic_friction",
-                     "init_joint_pos_factor", "system_delay_s", "camera_shake_deg"):
+        for name in (
+            "payload_kg",
+            "kp_factor",
+            "kd_factor",
+            "com_shift_m",
+            "static_friction",
+            "dynamic_friction",
+            "init_joint_pos_factor",
+            "system_delay_s",
+            "camera_shake_deg",
+        ):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"RandomizationCfg.{name} must be (low, high) with low <= high, got {(lo, hi)}")
         if self.friction_applied not in ("static", "dynamic"):
-            raise ValueError(f"RandomizationCfg.friction_applied must be 'static' or 'dynamic', got {self.friction_applied!r}")
+            raise ValueError(
+                f"RandomizationCfg.friction_applied must be 'static' or 'dynamic', got {self.friction_applied!r}"
+            )
         if self.system_delay_s[0] < 0:
             raise ValueError(f"RandomizationCfg.system_delay_s must be >= 0, got {self.system_delay_s}")
 
     @classmethod
-    def nominal(cls) -> "RandomizationCfg":
+    def nominal(cls) -> RandomizationCfg:
         return cls(enabled=False)
 
 
@@ -94,8 +105,15 @@ class DomainRandomizer:
         # Per column of one (N, 31) table (and one uniform draw per reset): payload, com shift (3), kp (12), kd (12),
         # static and dynamic friction, delay (in substeps, before rounding); the parameters are views of it.
         delay = (cfg.system_delay_s[0] / physics_dt, cfg.system_delay_s[1] / physics_dt)
-        ranges = [(cfg.payload_kg, 1), (cfg.com_shift_m, 3), (cfg.kp_factor, 12), (cfg.kd_factor, 12),
-                  (cfg.static_friction, 1), (cfg.dynamic_friction, 1), (delay, 1)]
+        ranges = [
+            (cfg.payload_kg, 1),
+            (cfg.com_shift_m, 3),
+            (cfg.kp_factor, 12),
+            (cfg.kd_factor, 12),
+            (cfg.static_friction, 1),
+            (cfg.dynamic_friction, 1),
+            (delay, 1),
+        ]
         widths = [w for _, w in ranges]
         self._low = torch.tensor([lo for (lo, _), w in ranges for _ in range(w)], device=device)
         self._span = torch.tensor([hi - lo for (lo, hi), w in ranges for _ in range(w)], device=device)
@@ -103,16 +121,24 @@ class DomainRandomizer:
         self._table = torch.tensor([v for v, w in zip(nominal, widths) for _ in range(w)], device=device).repeat(n, 1)
         payload, com, kp, kd, sf, df, _ = self._table.split(widths, dim=1)
         self.params = RandomizedParams(
-            payload=payload[:, 0], com_shift=com, kp_factor=kp, kd_factor=kd, static_friction=sf[:, 0],
-            dynamic_friction=df[:, 0], delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
+            payload=payload[:, 0],
+            com_shift=com,
+            kp_factor=kp,
+            kd_factor=kd,
+            static_friction=sf[:, 0],
+            dynamic_friction=df[:, 0],
+            delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
         )
 
     def sample(self, mask: torch.Tensor) -> None:
         """Resample every parameter of the envs where ``mask`` (bool (N,)) is set (one uniform draw for all)."""
         if not self.cfg.enabled:
             return
-        u = torch.addcmul(self._low, self._span, torch.rand(self.num_envs, self._low.shape[0], generator=self.generator,
-                                                            device=self.device))
+        u = torch.addcmul(
+            self._low,
+            self._span,
+            torch.rand(self.num_envs, self._low.shape[0], generator=self.generator, device=self.device),
+        )
         torch.where(mask[:, None], u, self._table, out=self._table)
         delay = torch.round(self._table[:, -1]).clamp(0, self.max_delay).to(torch.int32)
         torch.where(mask, delay, self.params.delay_substeps, out=self.params.delay_substeps)

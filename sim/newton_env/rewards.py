@@ -19,8 +19,8 @@ phi(x) = exp(-||x||^2 / sigma). Every function takes a :class:`RewardState` and 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import torch
 
@@ -129,7 +129,9 @@ class RewardsCfg:
     def __post_init__(self) -> None:
         unknown = sorted(set(self.weights) - set(REWARD_FUNCTIONS))
         if unknown:
-            raise ValueError(f"RewardsCfg.weights: unknown reward terms {unknown}; known terms are {sorted(REWARD_FUNCTIONS)}")
+            raise ValueError(
+                f"RewardsCfg.weights: unknown reward terms {unknown}; known terms are {sorted(REWARD_FUNCTIONS)}"
+            )
         if self.tracking_sigma <= 0:
             raise ValueError(f"RewardsCfg.tracking_sigma must be > 0, got {self.tracking_sigma}")
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import newton
 import numpy as np
 import warp as wp
 
-import newton
 from sim import lite3
 from sim.newton_env.config import EnvCfg
 
@@ -44,7 +44,9 @@ def _robot_builder(cfg: EnvCfg) -> newton.ModelBuilder:
     names = tuple(label.rsplit("/", 1)[-1] for label in rb.joint_label)
     revolute = [n for n, t in zip(names, rb.joint_type) if t == newton.JointType.REVOLUTE]
     if tuple(revolute) != lite3.JOINT_NAMES:
-        raise ValueError(f"{cfg.robot.usd_path}: revolute joints {revolute} are not in the canonical order {lite3.JOINT_NAMES}")
+        raise ValueError(
+            f"{cfg.robot.usd_path}: revolute joints {revolute} are not in the canonical order {lite3.JOINT_NAMES}"
+        )
     # The PD law is explicit (sim.newton_env.pd_control): switch off the implicit drives of the asset.
     for i in range(len(rb.joint_target_ke)):
         rb.joint_target_ke[i] = 0.0

@@ -34,7 +34,7 @@ class SensorsCfg:
             raise ValueError(f"SensorsCfg.flat_resolution must be > 0, got {self.flat_resolution}")
 
     @classmethod
-    def clean(cls) -> "SensorsCfg":
+    def clean(cls) -> SensorsCfg:
         """Sensors without disturbances (tests, evaluation baselines)."""
         return cls(depth=DepthSensorCfg(disturbances=DepthDisturbanceCfg.none()))
 
@@ -58,7 +58,9 @@ class SensorSuite:
             half = 0.5 * terrain_cfg.flat_size
             n = int(round(terrain_cfg.flat_size / cfg.flat_resolution)) + 1
             heights = np.zeros((n, n), dtype=np.float32)
-            self.scene = RaycastScene.from_heightfield(heights, cfg.flat_resolution, (-half, -half), device=str(wp_device))
+            self.scene = RaycastScene.from_heightfield(
+                heights, cfg.flat_resolution, (-half, -half), device=str(wp_device)
+            )
         else:
             self.scene = RaycastScene.from_terrain(terrain, device=str(wp_device))
         self.depth_sensor = DepthSensor(cfg.depth, self.scene, num_envs, device=str(wp_device))
@@ -73,8 +75,14 @@ class SensorSuite:
         self.scanner.base_scan(base_pos, base_quat)
         self.scanner.foot_scan(foot_pos, base_quat)
 
-    def reset(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor, foot_pos: torch.Tensor,
-              compact: bool = False) -> None:
+    def reset(
+        self,
+        mask: torch.Tensor,
+        base_pos: torch.Tensor,
+        base_quat: torch.Tensor,
+        foot_pos: torch.Tensor,
+        compact: bool = False,
+    ) -> None:
         """Refill the depth buffer of the envs in ``mask`` from their new pose and refresh the scans
         (``compact``: the per-step path, see ``DepthSensor.reset_masked``)."""
         self.depth_sensor.reset_masked(mask, base_pos, base_quat, compact=compact)

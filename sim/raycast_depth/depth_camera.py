@@ -10,7 +10,6 @@ from .heightfield_raycast import heightfield_depth_kernel
 from .mesh_raycast import mesh_depth_kernel
 from .scene import RaycastScene, check_sensor_args
 
-
 _STREAMS: dict[int, wp.Stream] = {}
 
 
@@ -94,14 +93,26 @@ class DepthCamera:
         ids = self._all_ids_wp if env_ids is None else env_ids
         shake = self._shake_wp if shake_quat is None else shake_quat
         dim = (ids.shape[0], cfg.height, cfg.width)
-        common = [ids, base_pos, base_quat, shake, self._mount_pos, self._mount_quat, self._intr,
-                  cfg.near, cfg.far, cfg.near_value, depth]
+        common = [
+            ids,
+            base_pos,
+            base_quat,
+            shake,
+            self._mount_pos,
+            self._mount_quat,
+            self._intr,
+            cfg.near,
+            cfg.far,
+            cfg.near_value,
+            depth,
+        ]
         if cfg.backend == "heightfield":
             inputs = [sc.heights, sc.block_max, sc.block_size, sc.horizontal_scale, sc.origin_wp, *common]
             wp.launch(heightfield_depth_kernel, dim=dim, inputs=inputs, device=self.wp_device, stream=self._stream())
         else:
-            wp.launch(mesh_depth_kernel, dim=dim, inputs=[sc.mesh.id, *common], device=self.wp_device,
-                      stream=self._stream())
+            wp.launch(
+                mesh_depth_kernel, dim=dim, inputs=[sc.mesh.id, *common], device=self.wp_device, stream=self._stream()
+            )
 
     def _stream(self):
         return warp_stream(self.device)

@@ -142,9 +142,7 @@ class DepthSensor:
         self._step = s + 1
         return self.frames
 
-    def reset(
-        self, env_ids: torch.Tensor | None, base_pos: torch.Tensor, base_quat: torch.Tensor
-    ) -> torch.Tensor:
+    def reset(self, env_ids: torch.Tensor | None, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:
         """Re-render ``env_ids`` (None = all) at their new pose and fill their ring and both frames with it.
 
         Also redraws their random latency. Other envs are untouched. Returns ``frames``.
@@ -174,7 +172,8 @@ class DepthSensor:
         Ring, frames and latency of unmasked envs are untouched. ``compact=False``: one render launch over all envs
         (unmasked ones exit at once), disturbances and writes over all N envs (exact for any mask).
         ``compact=True`` (the env's per-step resets, where few envs reset): the first ``reset_capacity`` masked envs
-        (by index) are rendered, disturbed and scattered back, so the cost scales with the capacity, not N; masked envs beyond it keep their frames and are counted in ``reset_overflow``. Returns ``frames``.
+        (by index) are rendered, disturbed and scattered back, so the cost scales with the capacity, not N; masked
+        envs beyond it keep their frames and are counted in ``reset_overflow``. Returns ``frames``.
         """
         n = self.num_envs
         if mask.shape != (n,) or mask.dtype != torch.bool:

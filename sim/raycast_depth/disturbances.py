@@ -1,7 +1,8 @@
 """Depth-image disturbances for training randomisation and evaluation (on device, no host sync).
 
 Every disturbance has a per-env probability ``prob`` (drawn per render) and a strength; strength 0 (or prob 0)
-is the identity. Image-space ones are applied by ``apply_disturbances`` (two Warp kernels); camera shake (a pose perturbation, used
+is the identity. Image-space ones are applied by ``apply_disturbances`` (two Warp kernels); camera shake (a pose
+perturbation, used
 in the ray kernel) and latency (a delivery delay) are sampled by ``sample_shake_quat`` / ``sample_latency`` and
 used by ``DepthSensor``.
 """
@@ -158,18 +159,24 @@ class DepthDisturbanceCfg:
     tall_grass: TallGrassCfg = field(default_factory=TallGrassCfg)
 
     def __post_init__(self):
-        for name, typ in (("noise", NoiseCfg), ("shake", ShakeCfg), ("occlusion", OcclusionCfg),
-                          ("dropout", DropoutCfg), ("full_block", FullBlockCfg), ("latency", LatencyCfg),
-                          ("tall_grass", TallGrassCfg)):
+        for name, typ in (
+            ("noise", NoiseCfg),
+            ("shake", ShakeCfg),
+            ("occlusion", OcclusionCfg),
+            ("dropout", DropoutCfg),
+            ("full_block", FullBlockCfg),
+            ("latency", LatencyCfg),
+            ("tall_grass", TallGrassCfg),
+        ):
             if not isinstance(getattr(self, name), typ):
                 raise ValueError(f"DepthDisturbanceCfg.{name} must be a {typ.__name__}")
 
     @classmethod
-    def none(cls) -> "DepthDisturbanceCfg":
+    def none(cls) -> DepthDisturbanceCfg:
         return cls()
 
     @classmethod
-    def train(cls) -> "DepthDisturbanceCfg":
+    def train(cls) -> DepthDisturbanceCfg:
         """Training randomisation strengths."""
         return cls(
             noise=NoiseCfg(prob=1.0, std=0.01),
@@ -182,7 +189,7 @@ class DepthDisturbanceCfg:
         )
 
     @classmethod
-    def eval(cls) -> "DepthDisturbanceCfg":
+    def eval(cls) -> DepthDisturbanceCfg:
         """Evaluation strengths, above training."""
         return cls(
             noise=NoiseCfg(prob=1.0, std=0.03),
@@ -302,7 +309,12 @@ def apply_disturbances_kernel(
         for _p in range(num_patches):
             r0 = draws[e, k + 0]
             c0 = draws[e, k + 1]
-            if float(r) >= r0 and float(r) < r0 + draws[e, k + 2] and float(c) >= c0 and float(c) < c0 + draws[e, k + 3]:
+            if (
+                float(r) >= r0
+                and float(r) < r0 + draws[e, k + 2]
+                and float(c) >= c0
+                and float(c) < c0 + draws[e, k + 3]
+            ):
                 d = patch_fill
             k += 4
     state = wp.rand_init(seed[0], n + (e * h + r) * w + c)
@@ -341,8 +353,10 @@ def apply_disturbances(
     if not isinstance(cfg, DepthDisturbanceCfg):
         raise ValueError(f"cfg must be a DepthDisturbanceCfg, got {type(cfg).__name__}")
     if depth.dtype != torch.float32 or not depth.is_contiguous():
-        raise ValueError(f"depth must be a contiguous float32 tensor, got {depth.dtype}"
-                         f"{'' if depth.is_contiguous() else ' (not contiguous)'}")
+        raise ValueError(
+            f"depth must be a contiguous float32 tensor, got {depth.dtype}"
+            f"{'' if depth.is_contiguous() else ' (not contiguous)'}"
+        )
     n, h, w = depth.shape
     near_value = near if near_value is None else near_value
     tg, oc, nz, do, fb = cfg.tall_grass, cfg.occlusion, cfg.noise, cfg.dropout, cfg.full_block
@@ -357,13 +371,49 @@ def apply_disturbances(
     draws = torch.empty(n, _FIRST_ITEM + 4 * (blades + patches), device=dev)
     wp_draws = wp.from_torch(draws)
     wp_dev, stream = wp.device_from_torch(dev), warp_stream(dev)
-    wp.launch(disturbance_draws_kernel, dim=n, device=wp_dev, stream=stream, inputs=[
-        wp_seed, h, w, tg.prob if blades else 0.0, blades, tg.max_width_px, tg.height_frac[0], tg.height_frac[1],
-        tg.depth_range[0], tg.depth_range[1], oc.prob if patches else 0.0, patches, oc.max_size, noise_prob,
-        dropout_prob, fb.prob, wp_draws])
-    wp.launch(apply_disturbances_kernel, dim=(n, h, w), device=wp_dev, stream=stream, inputs=[
-        wp_seed, wp_draws, blades, patches, 0.0 if oc.fill == "zero" else far, nz.std, do.rate, far,
-        near_value if fb.value == "near" else far, wp.from_torch(depth)])
+    wp.launch(
+        disturbance_draws_kernel,
+        dim=n,
+        device=wp_dev,
+        stream=stream,
+        inputs=[
+            wp_seed,
+            h,
+            w,
+            tg.prob if blades else 0.0,
+            blades,
+            tg.max_width_px,
+            tg.height_frac[0],
+            tg.height_frac[1],
+            tg.depth_range[0],
+            tg.depth_range[1],
+            oc.prob if patches else 0.0,
+            patches,
+            oc.max_size,
+            noise_prob,
+            dropout_prob,
+            fb.prob,
+            wp_draws,
+        ],
+    )
+    wp.launch(
+        apply_disturbances_kernel,
+        dim=(n, h, w),
+        device=wp_dev,
+        stream=stream,
+        inputs=[
+            wp_seed,
+            wp_draws,
+            blades,
+            patches,
+            0.0 if oc.fill == "zero" else far,
+            nz.std,
+            do.rate,
+            far,
+            near_value if fb.value == "near" else far,
+            wp.from_torch(depth),
+        ],
+    )
     return depth
 
 
@@ -384,9 +434,7 @@ def shake_quat_kernel(seed: wp.array(dtype=wp.int32), prob: float, max_rad: floa
     out[e, 3] = wp.cos(0.5 * angle)
 
 
-def sample_shake_quat(
-    cfg: ShakeCfg, out: torch.Tensor, generator: torch.Generator | None = None
-) -> torch.Tensor:
+def sample_shake_quat(cfg: ShakeCfg, out: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
     """Write per-env camera-shake rotations into ``out (N, 4)`` xyzw (identity where inactive) and return it.
 
     Rotation vector: each camera axis uniform in ``[-max_deg, max_deg]`` (one Warp launch, seeded from ``generator``).
@@ -398,13 +446,21 @@ def sample_shake_quat(
         out.zero_()
         out[:, 3] = 1.0
         return out
-    wp.launch(shake_quat_kernel, dim=n, device=wp.device_from_torch(out.device), stream=warp_stream(out.device),
-              inputs=[warp_seed(out.device, generator), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)])
+    wp.launch(
+        shake_quat_kernel,
+        dim=n,
+        device=wp.device_from_torch(out.device),
+        stream=warp_stream(out.device),
+        inputs=[warp_seed(out.device, generator), cfg.prob, math.radians(cfg.max_deg), wp.from_torch(out)],
+    )
     return out
 
 
 def sample_latency(
-    cfg: LatencyCfg, base_latency: int, env_ids: torch.Tensor, out: torch.Tensor,
+    cfg: LatencyCfg,
+    base_latency: int,
+    env_ids: torch.Tensor,
+    out: torch.Tensor,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """Set ``out[env_ids]`` (long, policy steps) to ``base_latency`` + random extra latency; returns ``out``."""

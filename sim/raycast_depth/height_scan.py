@@ -52,7 +52,9 @@ def height_scan_kernel(
     hi: float,
     out: wp.array3d(dtype=float),
 ):
-    """out (N, G, K) m; centres (N*G,) m, quats (N,) xyzw of any norm (only yaw used), offsets (K,) m; launch (N, G, K)."""
+    """out (N, G, K) m; centres (N*G,) m, quats (N,) xyzw of any norm (only yaw used), offsets (K,) m.
+
+    Launch dim (N, G, K)."""
     n, g, k = wp.tid()
     c = centres[n * groups + g]
     q = quats[n]
@@ -163,8 +165,18 @@ class HeightScanner:
         wp.launch(
             height_scan_kernel,
             dim=(self.num_envs, groups, k),
-            inputs=[sc.heights, sc.horizontal_scale, sc.origin_wp, centres, quats, offsets, groups,
-                    clip[0], clip[1], out],
+            inputs=[
+                sc.heights,
+                sc.horizontal_scale,
+                sc.origin_wp,
+                centres,
+                quats,
+                offsets,
+                groups,
+                clip[0],
+                clip[1],
+                out,
+            ],
             device=sc.wp_device,
             stream=warp_stream(self.device),
         )
@@ -174,8 +186,15 @@ class HeightScanner:
         n = self.num_envs
         base_pos = check_tensor("base_pos", base_pos, (n, 3), self.device)
         base_quat = check_tensor("base_quat", base_quat, (n, 4), self.device)
-        self._launch(wp.from_torch(base_pos, dtype=wp.vec3), wp.from_torch(base_quat, dtype=wp.quat),
-                     self._base_pts_wp, 1, self.num_base_points, self.cfg.base_clip, self._base_out_wp)
+        self._launch(
+            wp.from_torch(base_pos, dtype=wp.vec3),
+            wp.from_torch(base_quat, dtype=wp.quat),
+            self._base_pts_wp,
+            1,
+            self.num_base_points,
+            self.cfg.base_clip,
+            self._base_out_wp,
+        )
         return self.base_heights
 
     def foot_scan(self, foot_pos: torch.Tensor, base_quat: torch.Tensor | None = None) -> torch.Tensor:
@@ -191,6 +210,13 @@ class HeightScanner:
             q_wp = self._identity_wp
         else:
             q_wp = wp.from_torch(check_tensor("base_quat", base_quat, (n, 4), self.device), dtype=wp.quat)
-        self._launch(wp.from_torch(foot_pos.view(n * 4, 3), dtype=wp.vec3), q_wp, self._foot_pts_wp, 4,
-                     self.num_foot_points, self.cfg.foot_clip, self._foot_out_wp)
+        self._launch(
+            wp.from_torch(foot_pos.view(n * 4, 3), dtype=wp.vec3),
+            q_wp,
+            self._foot_pts_wp,
+            4,
+            self.num_foot_points,
+            self.cfg.foot_clip,
+            self._foot_out_wp,
+        )
         return self.foot_heights

@@ -102,12 +102,12 @@ class RaycastScene:
     @classmethod
     def from_heightfield(
         cls, heights: np.ndarray, horizontal_scale: float, origin=(0.0, 0.0), device: str = "cpu", block_size: int = 8
-    ) -> "RaycastScene":
+    ) -> RaycastScene:
         """Scene from a raw heightfield ``(nx, ny)`` metres (obstacles baked in)."""
         return cls(heights, horizontal_scale, origin, device, block_size)
 
     @classmethod
-    def from_terrain(cls, terrain, device: str = "cpu", block_size: int = 8) -> "RaycastScene":
+    def from_terrain(cls, terrain, device: str = "cpu", block_size: int = 8) -> RaycastScene:
         """Scene from a ``terrains.Terrain`` (reads ``heights``, ``horizontal_scale``, ``origin``)."""
         for attr in ("heights", "horizontal_scale", "origin"):
             if not hasattr(terrain, attr):
@@ -161,7 +161,7 @@ class RaycastScene:
             self._mesh.refit()
 
 
-def check_sensor_args(cfg, cfg_type: type, scene: "RaycastScene", num_envs: int, device: str | None) -> str:
+def check_sensor_args(cfg, cfg_type: type, scene: RaycastScene, num_envs: int, device: str | None) -> str:
     """Validate the common constructor arguments of a ray-cast sensor; returns the device string."""
     if not isinstance(cfg, cfg_type):
         raise ValueError(f"cfg must be a {cfg_type.__name__}, got {type(cfg).__name__}")

@@ -260,7 +260,9 @@ class ChaseCamera:
         else:
             half = 0.5 * env.cfg.terrain.flat_size
             n = int(round(env.cfg.terrain.flat_size / 0.5)) + 1
-            self.scene = RaycastScene.from_heightfield(np.zeros((n, n), np.float32), 0.5, (-half, -half), device=str(dev))
+            self.scene = RaycastScene.from_heightfield(
+                np.zeros((n, n), np.float32), 0.5, (-half, -half), device=str(dev)
+            )
         L = env.layout
         spw = L.shapes_per_world
         types = env.model.shape_type.numpy()
@@ -327,12 +329,31 @@ class ChaseCamera:
         light /= np.linalg.norm(light)
         sc = self.scene
         wp.launch(
-            chase_render_kernel, dim=(c.height, c.width),
-            inputs=[sc.heights, sc.block_max, sc.block_size, sc.horizontal_scale, sc.origin_wp,
-                    wp.vec3(*pos), wp.vec3(*fwd), wp.vec3(*right), wp.vec3(*up), tan_x, tan_y,
-                    self.env.state.body_q, self._shape_type, self._shape_body, self._shape_xf, self._shape_scale,
-                    self._shape_color, wp.vec3(*light), c.max_dist],
-            outputs=[self.image], device=self.env.wp_device,
+            chase_render_kernel,
+            dim=(c.height, c.width),
+            inputs=[
+                sc.heights,
+                sc.block_max,
+                sc.block_size,
+                sc.horizontal_scale,
+                sc.origin_wp,
+                wp.vec3(*pos),
+                wp.vec3(*fwd),
+                wp.vec3(*right),
+                wp.vec3(*up),
+                tan_x,
+                tan_y,
+                self.env.state.body_q,
+                self._shape_type,
+                self._shape_body,
+                self._shape_xf,
+                self._shape_scale,
+                self._shape_color,
+                wp.vec3(*light),
+                c.max_dist,
+            ],
+            outputs=[self.image],
+            device=self.env.wp_device,
         )
         img = self.image.numpy()
         return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
