@@ -99,6 +99,10 @@ def make_train_cfg(
         # update (algorithm "check_for_nan").
         "check_for_nan": False,
         "torch_compile_mode": None,
+        # Isaac Lab's init_at_random_ep_len: the first rollout of every run (a resumed one too) starts each env at a
+        # random episode length in [0, max_episode_length), so time-outs are spread over the steps instead of all
+        # landing on the same one (spikes in the curves, value targets biased by synchronised resets).
+        "init_at_random_ep_len": True,
         "obs_groups": copy.deepcopy(obs_groups)
         if obs_groups is not None
         else obs_groups_for(variant, estimator_overrides=estimator_overrides),

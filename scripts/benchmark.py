@@ -143,7 +143,7 @@ def time_training(env, args) -> dict:
     cfg = make_train_cfg(
         args.variant, estimator_train=args.estimator_train, algorithm_overrides=ppo_update_overrides(args)
     )
-    if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before session 6
+    if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before 2026-12-13
         cfg["check_for_nan"], cfg["algorithm"]["check_for_nan"] = True, False
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
     # Rollout: env stepping with policy inference (estimator + actor), no learning.

@@ -72,7 +72,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         type=float,
         default=None,
         help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
-        "fits, e.g. for time-boxed GPU sessions that resume later",
+        "fits, e.g. for a time-boxed GPU run that resumes later",
     )
     add_estimator_train_args(p)
     p.add_argument(
@@ -385,9 +385,11 @@ def write_sync_report(path: Path, info, args, env, runner, sim_seed: int, initia
 def learn(runner, args: argparse.Namespace, tag: str) -> None:
     """``--max-iterations`` iterations; with ``--max-minutes``, in chunks of ``--save-interval`` iterations (each
     ends with a checkpoint), stopping before a chunk that would not fit the remaining time (every rank decides
-    on rank 0's clock, so distributed runs stop together)."""
+    on rank 0's clock, so distributed runs stop together). The first rollout starts at random episode lengths
+    (the train config's ``init_at_random_ep_len``), resumed runs too: episodes restart at a resume anyway."""
+    random_ep_len = bool(runner.cfg.get("init_at_random_ep_len", True))
     if args.max_minutes is None:
-        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=args.resume is None)
+        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=random_ep_len)
         return
     from learning import distributed
 
@@ -402,7 +404,7 @@ def learn(runner, args: argparse.Namespace, tag: str) -> None:
             break
         n = min(args.save_interval, args.max_iterations - done)
         t_chunk = time.perf_counter()
-        runner.learn(num_learning_iterations=n, init_at_random_ep_len=args.resume is None and done == 0)
+        runner.learn(num_learning_iterations=n, init_at_random_ep_len=random_ep_len and done == 0)
         chunk_s = time.perf_counter() - t_chunk
         done += n
 
