@@ -173,8 +173,8 @@ class CollisionPassTimer:
 def run(spec: str, args) -> dict:
     """Roll the policy out with the pipeline ``spec`` ("mujoco", "newton", "newton:k"); return the counts and the
     diverged worlds."""
-    from sim.evaluation.eval_env import make_eval_env
-    from sim.evaluation.policy_io import load_policy
+    from evaluation.eval_env import make_eval_env
+    from evaluation.policy_io import load_policy
     from sim.runtime import device_name
     from terrains import TerrainCfg, generate_terrain
 

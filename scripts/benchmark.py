@@ -119,7 +119,7 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
     every env (the random-action runs before leave robots lying on the terrain) and ``steps`` warm-up steps: the
     state training collects from, with fewer bodies on the ground than under random actions. Also the physics graph
     and its collision passes replayed at that state."""
-    from sim.evaluation.policy_io import EvalInputError, load_policy
+    from evaluation.policy_io import EvalInputError, load_policy
     from sim.newton_env.profiling import physics_breakdown
 
     try:

@@ -74,9 +74,9 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
     from learning.checkpoint import trusted_checkpoints
     from learning.safe_load import device_problem, output_dir_problem
-    from sim.evaluation.policy_io import EvalInputError, parse_variants, resolve_checkpoints
     from sim.runtime import quiet_warp, resolve_device
 
     quiet_warp()
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
 
 
 def _power(args, variants, ckpts, out: Path) -> int:
-    from sim.evaluation.power import evaluate_power_variant, not_trained, power_terrain, write_power_outputs
+    from evaluation.power import evaluate_power_variant, not_trained, power_terrain, write_power_outputs
 
     terrain = power_terrain(args.seed)
     results = []
@@ -159,8 +159,8 @@ def _power(args, variants, ckpts, out: Path) -> int:
 
 
 def _scenarios(args, variants, ckpts, out: Path) -> int:
-    from sim.evaluation.policy_io import EvalInputError
-    from sim.evaluation.scenarios import (
+    from evaluation.policy_io import EvalInputError
+    from evaluation.scenarios import (
         SCENARIOS,
         ScenarioCfg,
         build_scenario,

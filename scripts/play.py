@@ -99,15 +99,15 @@ def make_terrain(name: str, seed: int, seconds: float, vx: float):
         return generate_terrain(TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=seed)), True
     if name == "default":
         return generate_terrain(TerrainCfg(seed=seed)), True
-    from sim.evaluation.scenarios import ScenarioCfg, build_scenario
+    from evaluation.scenarios import ScenarioCfg, build_scenario
 
     return build_scenario(name, ScenarioCfg(seconds=seconds, vx=vx, seed=seed)), False
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from evaluation.policy_io import EvalInputError, known_variants, read_meta
     from learning.safe_load import device_problem, output_file_problem
-    from sim.evaluation.policy_io import EvalInputError, known_variants, read_meta
     from sim.runtime import quiet_warp, resolve_device
 
     quiet_warp()
@@ -159,8 +159,8 @@ def main(argv=None) -> int:
     if args.variant is not None and args.variant != variant:
         return _fail(f"--checkpoint {args.checkpoint} is a checkpoint of variant '{variant}', not '{args.variant}'")
 
-    from sim.evaluation.eval_env import make_eval_env
-    from sim.evaluation.policy_io import load_policy
+    from evaluation.eval_env import make_eval_env
+    from evaluation.policy_io import load_policy
 
     terrain, curriculum = make_terrain(args.terrain, args.seed, args.seconds, command[0])
     scenario = None

@@ -123,18 +123,18 @@ def _built(*args, **kwargs):
 @pytest.fixture
 def nothing_expensive(scripts, monkeypatch):
     """Every env / rollout / export constructor the scripts reach fails the test."""
+    import evaluation.eval_env
+    import evaluation.power
+    import evaluation.scenarios
     import learning.deploy
-    import sim.evaluation.eval_env
-    import sim.evaluation.power
-    import sim.evaluation.scenarios
 
     monkeypatch.setattr(scripts["train"], "make_env", _built)
     monkeypatch.setattr(scripts["play"], "make_terrain", _built)
-    monkeypatch.setattr(sim.evaluation.eval_env, "make_eval_env", _built)
+    monkeypatch.setattr(evaluation.eval_env, "make_eval_env", _built)
     for name in ("evaluate_power_variant", "power_terrain"):
-        monkeypatch.setattr(sim.evaluation.power, name, _built)
+        monkeypatch.setattr(evaluation.power, name, _built)
     for name in ("build_scenario", "run_scenario"):
-        monkeypatch.setattr(sim.evaluation.scenarios, name, _built)
+        monkeypatch.setattr(evaluation.scenarios, name, _built)
     for name in ("export_onnx", "export_torchscript"):
         monkeypatch.setattr(learning.deploy, name, _built)
 
@@ -442,9 +442,9 @@ def _refused(fn) -> str:
 
 
 def _evil_entry_points(s, f, t, capsys):
+    from evaluation import policy_io
     from learning.deploy import export_policy as lib_export
     from learning.deploy import load_policy as deploy_load
-    from sim.evaluation import policy_io
 
     def cli(name, argv):
         def run():
@@ -575,7 +575,7 @@ def test_sigkill_mid_save_leaves_the_previous_checkpoint(tmp_path, overwrite):
     assert load_checkpoint(tmp_path / "model_1.pt")["iter"] == 1, "the previous checkpoint is intact"
     assert not (tmp_path / "model_2.pt").exists()
     assert latest_checkpoint(tmp_path) == tmp_path / "model_1.pt", "resume never picks the .tmp.<pid> file"
-    from sim.evaluation.policy_io import discover
+    from evaluation.policy_io import discover
 
     assert discover(tmp_path) == {"kivi": tmp_path / "model_1.pt"}
 

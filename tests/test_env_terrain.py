@@ -123,7 +123,7 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
 def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():
     """``make_eval_env(curriculum=True)`` (the training tiles, e.g. for benchmarks/collision_divergence.py) turns
     the directional tiles off: every trial, gaps and walls ones included, keeps the constant command."""
-    from sim.evaluation.eval_env import make_eval_env
+    from evaluation.eval_env import make_eval_env
 
     terrain = generate_terrain(
         TerrainCfg(num_rows=2, num_cols=len(TERRAIN_TYPES), tile_size=4.0, border_size=1.0, seed=1)

@@ -80,8 +80,8 @@ def test_video_and_usd(play, kivi_ckpt, tmp_path, capsys):
 def test_chase_camera_robot_differs_from_terrain():
     import warp as wp
 
-    from sim.evaluation.eval_env import make_eval_env
-    from sim.evaluation.scenarios import ScenarioCfg, build_scenario
+    from evaluation.eval_env import make_eval_env
+    from evaluation.scenarios import ScenarioCfg, build_scenario
     from sim.render import ChaseCamera
 
     scn = build_scenario("high_platform", ScenarioCfg(seconds=1.0))

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from sim.evaluation.eval_env import make_eval_env
-from sim.evaluation.policy_io import load_policy, read_meta
+from evaluation.eval_env import make_eval_env
+from evaluation.policy_io import load_policy, read_meta
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "kivi.pt"
 

@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim.evaluation.eval_env import make_eval_env, region_tall_grass_hook
-from sim.evaluation.policy_io import load_policy
-from sim.evaluation.rollout import run_policy
-from sim.evaluation.scenario_terrain import FieldBuilder
+from evaluation.eval_env import make_eval_env, region_tall_grass_hook
+from evaluation.policy_io import load_policy
+from evaluation.rollout import run_policy
+from evaluation.scenario_terrain import FieldBuilder
 from sim.raycast_depth import DepthDisturbanceCfg
 from sim.raycast_depth.disturbances import FullBlockCfg
 

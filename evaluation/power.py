@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim.evaluation.eval_env import corrupted_vision_cfg, make_eval_env
-from sim.evaluation.policy_io import load_policy
-from sim.evaluation.rollout import run_policy
+from evaluation.eval_env import corrupted_vision_cfg, make_eval_env
+from evaluation.policy_io import load_policy
+from evaluation.rollout import run_policy
 
 
 def power_terrain(seed: int = 0, rows: int = 4, cols: int = 2, tile_size: float = 6.0):
