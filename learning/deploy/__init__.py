@@ -98,7 +98,7 @@ def torch_call(module):
 
 
 def onnx_call(path: str):
-    """Adapter of an onnxruntime session (CPU) to :func:`run_closed_loop`'s ``call``."""
+    """Adapter of an onnxruntime InferenceSession (CPU) to :func:`run_closed_loop`'s ``call``."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
