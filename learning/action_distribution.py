@@ -11,7 +11,7 @@ Parameters, log-probabilities, entropy and KL are rsl-rl's, so checkpoints load 
 
 :meth:`SyncFreeGaussianDistribution.detach_graph` lets a training step drop the autograd graph that the distribution
 would otherwise keep alive until the next forward pass (what a captured backward pass needs, see
-``learning/graphed_ppo_update.py``).
+``learning/acceleration/graphed_ppo_update.py``).
 """
 
 from __future__ import annotations

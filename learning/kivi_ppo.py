@@ -12,14 +12,14 @@ from rsl_rl.storage import RolloutStorage
 from rsl_rl.utils import resolve_class, resolve_obs_groups, resolve_optimizer
 from tensordict import TensorDict
 
+from learning.acceleration.graph_reads import GraphReads
+from learning.acceleration.graphed_call import GraphedCall
+from learning.acceleration.graphed_ppo_update import GraphedPPOUpdate
+from learning.acceleration.in_place_normalization import keep_normalizers_in_place
+from learning.acceleration.overlap import OverlappedEstimatorUpdate
 from learning.estimator.config import EstimatorTrainCfg
-from learning.estimator.overlap import OverlappedEstimatorUpdate
 from learning.estimator.rollout import EstimatorRollout
 from learning.estimator.trainer import EstimatorTrainer
-from learning.graph_reads import GraphReads
-from learning.graphed_call import GraphedCall
-from learning.graphed_ppo_update import GraphedPPOUpdate
-from learning.in_place_normalization import keep_normalizers_in_place
 from learning.models import FEATURE_KEY, KiViActor
 
 
@@ -60,7 +60,7 @@ class KiViPPO(PPO):
             raise ValueError("KiViPPO does not support rnd_cfg / symmetry_cfg")
         super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **kwargs)
         # Captured graphs (cuda_graph_act / cuda_graph_update) read the normalisers' statistics by address;
-        # rsl-rl's update would rebind ``_std`` to a new tensor (learning/in_place_normalization.py).
+        # rsl-rl's update would rebind ``_std`` to a new tensor (learning/acceleration/in_place_normalization.py).
         keep_normalizers_in_place(actor, critic)
         # PPO optimises everything but the estimator (no shared gradients, separate optimizer below).
         ppo_params = chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())

@@ -9,8 +9,8 @@ import copy
 import pytest
 import torch
 
+from learning.acceleration.graphed_step import FRAME_CAPACITY_QUANTUM, frame_capacity_for
 from learning.estimator import EstimatorTrainCfg
-from learning.estimator.graphed_step import FRAME_CAPACITY_QUANTUM, frame_capacity_for
 from learning.estimator.trainer import EstimatorTrainer
 from tests.conftest import load_script
 

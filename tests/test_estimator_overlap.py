@@ -10,8 +10,8 @@ import pytest
 import torch
 import warp as wp
 
+from learning.acceleration.overlap import OverlappedEstimatorUpdate, use_priority_stream
 from learning.estimator import EstimatorTrainCfg
-from learning.estimator.overlap import OverlappedEstimatorUpdate, use_priority_stream
 from learning.estimator.trainer import EstimatorTrainer
 from tests.conftest import load_script
 

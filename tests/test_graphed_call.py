@@ -14,8 +14,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic_vec_env import SyntheticVecEnv  # noqa: E402
 
 from learning import make_runner  # noqa: E402
+from learning.acceleration.graphed_call import GraphedCall  # noqa: E402
 from learning.estimator.estimator import Estimator  # noqa: E402
-from learning.graphed_call import GraphedCall  # noqa: E402
 from learning.variants import get_variant  # noqa: E402
 from tests.conftest import load_script  # noqa: E402
 
@@ -155,7 +155,7 @@ def test_captured_call_gives_the_plain_call_on_cuda():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="capturing a CUDA graph needs CUDA")
 def test_captured_policy_step_follows_the_training_on_cuda():
     """The replayed graph reads the normalisers' statistics where they are updated (before the fix in
-    learning/in_place_normalization.py it read the freed first ``_std``)."""
+    learning/acceleration/in_place_normalization.py it read the freed first ``_std``)."""
     _policy_step_follows_the_training("cuda", 1e-3)  # (kernel choices; a stale normaliser is off by O(1))
 
 

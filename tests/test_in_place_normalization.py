@@ -18,8 +18,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic_vec_env import SyntheticVecEnv  # noqa: E402
 
 from learning import make_runner  # noqa: E402
-from learning.graph_reads import GraphReads  # noqa: E402
-from learning.in_place_normalization import InPlaceEmpiricalNormalization, keep_normalizers_in_place  # noqa: E402
+from learning.acceleration.graph_reads import GraphReads  # noqa: E402
+from learning.acceleration.in_place_normalization import InPlaceEmpiricalNormalization, keep_normalizers_in_place  # noqa: E402
 from learning.variants import variant_names  # noqa: E402
 
 torch.set_num_threads(2)

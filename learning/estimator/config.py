@@ -149,12 +149,12 @@ class EstimatorTrainCfg:
     scaling is needed). The rollout's inference path stays float32."""
     cuda_graph: bool = False
     """Run each gradient step (forward over the segments, loss, backward, clipping, Adam) through static buffers
-    and, on CUDA, as one captured CUDA graph (:class:`learning.estimator.graphed_step.GraphedGradStep`): the
+    and, on CUDA, as one captured CUDA graph (:class:`learning.acceleration.graphed_step.GraphedGradStep`): the
     eager step is bound by thousands of small kernel launches. Single process; not with ``compile_scope``. On a
     CPU device the same static-buffer step runs eagerly."""
     overlap: bool = False
     """Run the update in the background while the env collects the next rollout
-    (:class:`learning.estimator.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
+    (:class:`learning.acceleration.overlap.OverlappedEstimatorUpdate`): a learner copy trains on rollout i during
     rollout i+1, so the policy acts with estimator weights one update behind; a second rollout buffer is allocated.
     Single process only."""
     overlap_priority: bool = False

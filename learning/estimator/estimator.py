@@ -5,10 +5,10 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from learning.acceleration.in_place_normalization import InPlaceEmpiricalNormalization
 from learning.estimator.config import EstimatorCfg, EstimatorDims
 from learning.estimator.kinesthetic import KinestheticModule
 from learning.estimator.visuospatial import VisuospatialModule
-from learning.in_place_normalization import InPlaceEmpiricalNormalization
 
 
 def new_frame_mask(depth: torch.Tensor) -> torch.Tensor:

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn as nn
 
 from learning.estimator.config import PRECISIONS, EstimatorTrainCfg
 from learning.estimator.estimator import Estimator
-from learning.estimator.graphed_step import GraphedGradStep
 from learning.estimator.losses import estimator_loss
 from learning.estimator.rollout import EstimatorRollout
+
+if TYPE_CHECKING:
+    from learning.acceleration.graphed_step import GraphedGradStep
 
 
 class EstimatorTrainer:
@@ -20,7 +23,7 @@ class EstimatorTrainer:
     Each mini-batch is a set of envs; the estimator is re-run over their full ``T``-step segments from the stored
     segment-start state, resetting the state where an episode ended, so a loss at step t+1 back-propagates into the
     memory written at step t (truncated at the segment start). With ``cfg.cuda_graph`` every gradient step runs
-    through :class:`learning.estimator.graphed_step.GraphedGradStep` (static buffers, one captured CUDA graph).
+    through :class:`learning.acceleration.graphed_step.GraphedGradStep` (static buffers, one captured CUDA graph).
     """
 
     def __init__(
@@ -90,6 +93,9 @@ class EstimatorTrainer:
         if self.cfg.cuda_graph:
             g = self.graphed
             if g is None or (g.T, g.N, g.B) != (rollout.num_steps, n, mb):
+                # Imported here: learning.acceleration.graphed_step imports this package's modules (no import cycle).
+                from learning.acceleration.graphed_step import GraphedGradStep
+
                 self.graphed = g = GraphedGradStep(self, rollout, mb)
             g.begin_update(rollout)
         sums: dict[str, torch.Tensor] = {}

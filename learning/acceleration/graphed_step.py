@@ -16,10 +16,10 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from learning.acceleration.graph_reads import GraphReads
+from learning.acceleration.graphed_call import capture_cuda_graph, off_the_legacy_stream
 from learning.estimator.estimator import distinct_frame_index, new_frame_mask
 from learning.estimator.rollout import EstimatorRollout
-from learning.graph_reads import GraphReads
-from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
 
 NAME = "the estimator's gradient step (EstimatorTrainCfg.cuda_graph; train without --estimator-cuda-graph)"
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from learning.graph_reads import GraphReads
+from learning.acceleration.graph_reads import GraphReads
 
 Tensors = tuple[torch.Tensor | None, ...]
 

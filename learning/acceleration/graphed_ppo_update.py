@@ -26,8 +26,8 @@ import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
 
-from learning.graph_reads import GraphReads
-from learning.graphed_call import capture_cuda_graph, off_the_legacy_stream
+from learning.acceleration.graph_reads import GraphReads
+from learning.acceleration.graphed_call import capture_cuda_graph, off_the_legacy_stream
 
 NAME = "PPO's mini-batch step (KiViPPO cuda_graph_update; train without --ppo-cuda-graph)"
 

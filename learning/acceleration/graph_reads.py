@@ -2,9 +2,10 @@
 
 A graph replays its kernels on the addresses it saw at the capture. A parameter or buffer rebound to a new tensor
 afterwards (``module.buf = new``, ``param.data = new``; rsl-rl's normaliser did it, see
-``learning/in_place_normalization.py``) is not seen by the replay, which reads the old, possibly freed and reused,
-memory: a silently corrupted training run. The same holds for an optimizer's state (Adam's moments and step counters,
-which a captured ``optimizer.step()`` also writes: a checkpoint save once rebound the step counters, fixed in a202fe6).
+``learning/acceleration/in_place_normalization.py``) is not seen by the replay, which reads the old, possibly freed
+and reused, memory: a silently corrupted training run. The same holds for an optimizer's state (Adam's moments and
+step counters, which a captured ``optimizer.step()`` also writes: a checkpoint save once rebound the step counters,
+fixed in a202fe6).
 :class:`GraphReads` records where every parameter and buffer of some modules, and every tensor in some optimizers'
 state and parameter groups, lives when the graph is captured and raises, naming them, when one has moved before a
 replay. The static buffer paths check it on a CPU too (where nothing is captured), so CPU tests catch a rebinding
