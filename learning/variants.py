@@ -27,6 +27,26 @@ def variant_names() -> list[str]:
     return list(VARIANTS)
 
 
+def variant_problem(name: str) -> str | None:
+    """``None`` if ``name`` is a variant, else the one-line message naming the known ones."""
+    if name in VARIANTS:
+        return None
+    return f"unknown variant '{name}'; known variants: {', '.join(variant_names())}"
+
+
+def add_variant_arg(parser, default: str | None = DEFAULT_VARIANT, help: str | None = None, check: bool = True) -> None:
+    """Declare ``--variant`` on ``parser`` with the registry's names: ``choices`` (``check=False``: any string, the
+    script checks it with :func:`variant_problem`), ``default`` (None: ``help`` says how the script picks one)."""
+    names = variant_names()
+    text = help if help is not None else f"default {default}"
+    parser.add_argument(
+        "--variant",
+        choices=names if check else None,
+        default=default,
+        help=f"variant (learning.variants.VARIANTS): {', '.join(names)}; {text}",
+    )
+
+
 def get_variant(name: str, overrides: dict | None = None) -> EstimatorCfg:
     """The :class:`EstimatorCfg` of variant ``name`` with optional field ``overrides``.
 

@@ -19,7 +19,6 @@ policy's actions, the state training collects from).
 
 from __future__ import annotations
 
-import argparse
 import os
 import resource
 import sys
@@ -33,8 +32,11 @@ import torch  # noqa: E402
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
+from learning.safe_load import OneLineArgumentParser  # noqa: E402
+from learning.variants import add_variant_arg  # noqa: E402
 from sim.runtime import device_name, emit_json, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
 from sim.runtime import synchronize as sync  # noqa: E402
+from sim.task import add_sim_args, make_sim_cfg, sim_args_problem, terrain_preset  # noqa: E402
 
 
 def peak_memory_mb(device: str) -> float:
@@ -45,41 +47,24 @@ def peak_memory_mb(device: str) -> float:
 
 
 def build_env(args):
-    from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
+    from sim.newton_env import EnvCfg, KiViEnv
     from sim.newton_env.sensors import SensorsCfg
 
     terrain = None
     terrain_info = {"terrain": args.terrain, "terrain_generation_s": 0.0, "terrain_triangles": 2}
-    if args.terrain == "default":
-        from terrains import TerrainCfg, generate_terrain
+    # the terrain keeps TerrainCfg's seed (0) whatever --seed, which seeds the sim
+    gen_cfg, terrain_cfg = terrain_preset(args.terrain, num_rows=args.terrain_rows, num_cols=args.terrain_cols)
+    if gen_cfg is not None:
+        from terrains import generate_terrain
         from terrains.heightfield_mesh import heightfield_triangle_count
 
-        gen_cfg = TerrainCfg(num_rows=args.terrain_rows, num_cols=args.terrain_cols)
         t0 = time.perf_counter()
         terrain = generate_terrain(gen_cfg)
         terrain_info["terrain_generation_s"] = round(time.perf_counter() - t0, 3)
         terrain_info["terrain_triangles"] = heightfield_triangle_count(*terrain.heights.shape)
         terrain_info["terrain_tiles"] = f"{gen_cfg.num_rows}x{gen_cfg.num_cols} of {gen_cfg.tile_size:g} m"
-        terrain_cfg = TerrainSceneCfg(kind="generated", generator=gen_cfg)
-    else:
-        terrain_cfg = TerrainSceneCfg(kind="flat")
-    iters = {
-        k: v
-        for k, v in (
-            ("solver_iterations", args.solver_iterations),
-            ("ls_iterations", args.ls_iterations),
-            ("collision", args.collision),
-            ("collision_interval", args.collision_interval),
-            ("contact_gap", args.contact_gap),
-            ("foot_contact_gap", args.foot_contact_gap),
-            ("speculative_gap_max", args.speculative_gap_max),
-            ("leg_collider", args.leg_collider),
-            ("contact_reduction", None if args.contact_reduction is None else args.contact_reduction == "on"),
-        )
-        if v is not None
-    }
     cfg = EnvCfg(
-        sim=SimCfg(num_envs=args.num_envs, device=args.device, seed=args.seed, **iters),
+        sim=make_sim_cfg(args),
         terrain=terrain_cfg,
         sensors=SensorsCfg() if args.sensors == "on" else None,
     )
@@ -226,46 +211,21 @@ def time_update_parts(alg, device: str) -> dict[str, float]:
     return spent
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
-    p.add_argument("--num-envs", type=int, default=16)
+def build_parser() -> OneLineArgumentParser:
+    p = OneLineArgumentParser(prog="benchmark.py", description=__doc__.splitlines()[0])
+    add_sim_args(p, num_envs=16, terrains=("flat", "default"), terrain="flat", solver=True)
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--warmup", type=int, default=10)
-    p.add_argument("--terrain", choices=["flat", "default"], default="flat")
-    p.add_argument("--terrain-rows", type=int, default=10)
-    p.add_argument("--terrain-cols", type=int, default=20)
+    p.add_argument(
+        "--terrain-rows", type=int, default=10, help="difficulty rows of the default terrain (TerrainCfg.num_rows)"
+    )
+    p.add_argument(
+        "--terrain-cols", type=int, default=20, help="type columns of the default terrain (TerrainCfg.num_cols)"
+    )
     p.add_argument("--sensors", choices=["on", "off"], default="on")
     p.add_argument("--train-iterations", type=int, default=0)
-    p.add_argument("--variant", default="kivi")
-    p.add_argument("--solver-iterations", type=int, default=None, help="override SimCfg.solver_iterations")
-    p.add_argument("--ls-iterations", type=int, default=None, help="override SimCfg.ls_iterations")
-    p.add_argument("--collision", choices=["mujoco", "newton"], default=None, help="override SimCfg.collision")
-    p.add_argument("--collision-interval", type=int, default=None, help="override SimCfg.collision_interval")
-    p.add_argument(
-        "--contact-gap", type=float, default=None, help="override SimCfg.contact_gap (m; every shape but the feet)"
-    )
-    p.add_argument("--foot-contact-gap", type=float, default=None, help="override SimCfg.foot_contact_gap (m)")
-    p.add_argument(
-        "--speculative-gap-max",
-        type=float,
-        default=None,
-        help="Newton's speculative contacts, capped at this gap (m; SimCfg.speculative_gap_max)",
-    )
-    p.add_argument(
-        "--leg-collider",
-        choices=["analytic", "pipeline"],
-        default=None,
-        help="override SimCfg.leg_collider (feet and shanks on the heightfield: closed-form kernel or Newton's GJK)",
-    )
-    p.add_argument(
-        "--contact-reduction",
-        choices=["on", "off"],
-        default=None,
-        help="override SimCfg.contact_reduction (Newton's per-pair heightfield contact reduction)",
-    )
+    add_variant_arg(p, help="default kivi (the variant --train-iterations trains)")
     add_estimator_train_args(p)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="also time the parts of the env step (synchronised)")
     p.add_argument(
         "--per-step-nan-check",
@@ -286,9 +246,17 @@ def main(argv=None) -> int:
         "the physics step at that state (policy_physics_breakdown)",
     )
     p.add_argument("--out", type=Path, default=None)
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
-    if args.num_envs <= 0 or args.steps <= 0:
-        p.error("--num-envs and --steps must be > 0")
+    problem = sim_args_problem(args)
+    if problem:
+        p.error(problem)
+    if args.steps <= 0:
+        p.error(f"--steps must be > 0 (got {args.steps})")
     if args.warmup < 0:
         p.error(f"--warmup must be >= 0 (got {args.warmup})")
     if args.policy_checkpoint is not None and not args.policy_checkpoint.is_file():

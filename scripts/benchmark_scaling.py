@@ -33,30 +33,40 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 
 import sim  # noqa: E402,F401  (thread policy before torch)
+from learning.safe_load import OneLineArgumentParser  # noqa: E402
+from learning.variants import add_variant_arg  # noqa: E402
 from sim.runtime import device_name, quiet_warp  # noqa: E402
+from sim.task import add_sim_args  # noqa: E402
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", choices=["cuda", "cpu"], default="cuda" if torch.cuda.is_available() else "cpu")
+def build_parser() -> OneLineArgumentParser:
+    p = OneLineArgumentParser(prog="benchmark_scaling.py", description=__doc__.splitlines()[0])
+    add_sim_args(
+        p,
+        num_envs_help="4096 per rank on CUDA, 4 on the CPU",
+        terrain=None,
+        terrain_help="'default' on CUDA, 'flat' on the CPU",
+        collision=False,
+    )
     p.add_argument(
         "--gpus", type=int, nargs="+", default=None, help="world sizes to run (default: 1 2 4 on CUDA, 1 2 on CPU)"
     )
-    p.add_argument("--num-envs", type=int, default=None, help="envs per rank (default: 4096 CUDA, 4 CPU)")
     p.add_argument("--iterations", type=int, default=None, help="timed iterations (default: 20 CUDA, 2 CPU)")
     p.add_argument("--warmup", type=int, default=None, help="untimed iterations first (default: 3 CUDA, 1 CPU)")
-    p.add_argument("--variant", default=None, help="default: kivi on CUDA, blind on CPU")
-    p.add_argument(
-        "--terrain",
-        choices=["default", "small", "flat"],
-        default=None,
-        help="default: 'default' on CUDA, 'flat' on CPU",
-    )
-    p.add_argument("--seed", type=int, default=0)
+    add_variant_arg(p, default=None, help="default: kivi on CUDA, blind on CPU")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per world size")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--worker-out", type=Path, default=None, help=argparse.SUPPRESS)  # worker mode (under torchrun)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = build_parser()
     args = p.parse_args(argv)
+    if args.device is None:
+        args.device = "cuda" if torch.cuda.is_available() else "cpu"
+    if args.device not in ("cpu", "cuda"):  # every rank takes cuda:LOCAL_RANK
+        p.error(f"argument --device: {args.device!r} is not cpu or cuda (each rank uses cuda:LOCAL_RANK)")
     cuda = args.device == "cuda"
     if cuda and not torch.cuda.is_available():
         raise SystemExit("benchmark_scaling.py: --device cuda but torch sees no CUDA device")

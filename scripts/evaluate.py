@@ -30,8 +30,10 @@ sys.path.insert(0, str(ROOT))
 import sim  # noqa: E402,F401  (thread policy before torch)
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
     from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
+    from learning.variants import variant_names
+    from sim.task import add_sim_args
 
     p = OneLineArgumentParser(prog="evaluate.py", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -43,12 +45,15 @@ def parse_args(argv=None) -> argparse.Namespace:
             default=[],
             help="variant=path, a checkpoint file, or a directory to search (repeatable)",
         )
-        sp.add_argument("--variants", default=None, help="comma-separated variants (default: all known)")
-        sp.add_argument("--num-envs", type=int, default=envs)
+        sp.add_argument(
+            "--variants",
+            default=None,
+            help=f"comma-separated variants of {', '.join(variant_names())} (default: all)",
+        )
+        # the power / scenario terrains are the command's own; the collision settings are SimCfg's defaults
+        add_sim_args(sp, num_envs=envs, terrains=(), collision=False)
         sp.add_argument("--seconds", type=float, default=seconds)
         sp.add_argument("--vx", type=float, default=vx, help="constant forward command (m/s)")
-        sp.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
-        sp.add_argument("--seed", type=int, default=0)
         sp.add_argument("--out", type=Path, default=None, help="output directory (default logs/eval/<command>)")
         sp.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
 
@@ -64,7 +69,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     common(sc, envs=20, seconds=20.0, vx=0.6)
     sc.add_argument("--scenarios", default=None, help="comma-separated subset (default: all)")
     sc.add_argument("--platform-height", type=float, default=0.28, help="high-platform height (m)")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
 
 
 def _fail(msg: str) -> int:
@@ -78,6 +87,7 @@ def main(argv=None) -> int:
     from learning.checkpoint import trusted_checkpoints
     from learning.safe_load import device_problem, output_dir_problem
     from sim.runtime import quiet_warp, resolve_device
+    from sim.task import sim_args_problem
 
     quiet_warp()
     try:
@@ -87,14 +97,13 @@ def main(argv=None) -> int:
     problem = device_problem(args.device)
     if problem:
         return _fail(problem)
-    if args.num_envs <= 0:
-        return _fail(f"--num-envs must be > 0, got {args.num_envs}")
+    problem = sim_args_problem(args)
+    if problem:
+        return _fail(problem)
     if not args.seconds > 0 or args.seconds == float("inf"):
         return _fail(f"--seconds must be > 0 (and finite), got {args.seconds}")
     if not abs(args.vx) < float("inf"):
         return _fail(f"--vx must be a finite number (m/s), got {args.vx}")
-    if args.seed < 0:
-        return _fail(f"--seed must be >= 0, got {args.seed}")
     if args.command == "power" and not 0 <= args.warmup < float("inf"):
         return _fail(f"--warmup must be >= 0 s (at most half the run counts), got {args.warmup}")
     if args.command == "scenarios" and not 0 < args.platform_height < float("inf"):

@@ -31,57 +31,37 @@ import torch  # noqa: E402
 
 import sim  # noqa: E402,F401  (thread policy before torch)
 
-TERRAINS = ("small", "default", "flat", "high_platform", "obstacle", "tall_grass", "blocked_camera")
+
+def terrain_choices() -> list[str]:
+    """``--terrain``: the presets (``sim.task.TERRAIN_PRESETS``), then the scenario terrains
+    (``evaluation.scenarios.SCENARIOS``)."""
+    from evaluation.scenarios import SCENARIOS
+    from sim.task import terrain_names
+
+    return terrain_names() + list(SCENARIOS)
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
     from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
+    from learning.variants import add_variant_arg
+    from sim.task import add_sim_args
 
     p = OneLineArgumentParser(prog="play.py", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file (model_<iter>.pt)")
     p.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
-    p.add_argument("--variant", default=None, help="expected variant (default: read from the checkpoint)")
-    p.add_argument("--num-envs", type=int, default=4)
+    add_variant_arg(p, default=None, help="the checkpoint's expected variant, default: read from it", check=False)
     p.add_argument("--seconds", type=float, default=5.0)
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
     p.add_argument("--command", default="0.6,0,0", help="vx,vy,yaw_rate (m/s, m/s, rad/s), constant")
-    p.add_argument("--terrain", default="small", help=f"one of {', '.join(TERRAINS)}")
-    p.add_argument(
-        "--collision",
-        choices=["mujoco", "newton"],
-        default=None,
-        help="collision detection (SimCfg.collision, default newton): MuJoCo-Warp's own or Newton's CollisionPipeline",
-    )
-    p.add_argument(
-        "--collision-interval",
-        type=int,
-        default=1,
-        help="substeps per Newton collision pass (SimCfg.collision_interval; 4: one per policy step)",
-    )
-    p.add_argument(
-        "--contact-gap",
-        type=float,
-        default=None,
-        help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default: SimCfg's)",
-    )
-    p.add_argument(
-        "--foot-contact-gap",
-        type=float,
-        default=None,
-        help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: SimCfg's)",
-    )
-    p.add_argument(
-        "--leg-collider",
-        choices=["analytic", "pipeline"],
-        default=None,
-        help="who collides the feet and shanks with a heightfield terrain (SimCfg.leg_collider; default: SimCfg's)",
-    )
+    add_sim_args(p, num_envs=4, terrains=terrain_choices(), terrain="small", check_terrain=False)
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
     p.add_argument("--follow", type=int, default=0, help="env the video follows")
     p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
     p.add_argument("--usd", type=Path, default=None, help="write an animated USD stage (.usda / .usdc)")
-    p.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
 
 
 def _fail(msg: str) -> int:
@@ -90,15 +70,17 @@ def _fail(msg: str) -> int:
 
 
 def make_terrain(name: str, seed: int, seconds: float, vx: float):
-    """``(terrain or None, curriculum?)`` for a --terrain name."""
-    from terrains import TerrainCfg, generate_terrain
+    """``(terrain or None, curriculum?)`` for a --terrain name: a preset (``sim.task.terrain_preset``; the generated
+    ones with the training curriculum) or a scenario's terrain (``evaluation.scenarios``, a ``Scenario``)."""
+    from sim.task import TERRAIN_PRESETS, terrain_preset
 
-    if name == "flat":
-        return None, False
-    if name == "small":
-        return generate_terrain(TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=seed)), True
-    if name == "default":
-        return generate_terrain(TerrainCfg(seed=seed)), True
+    if name in TERRAIN_PRESETS:
+        generator, _ = terrain_preset(name, seed=seed)
+        if generator is None:
+            return None, False
+        from terrains import generate_terrain
+
+        return generate_terrain(generator), True
     from evaluation.scenarios import ScenarioCfg, build_scenario
 
     return build_scenario(name, ScenarioCfg(seconds=seconds, vx=vx, seed=seed)), False
@@ -106,9 +88,11 @@ def make_terrain(name: str, seed: int, seconds: float, vx: float):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from evaluation.policy_io import EvalInputError, known_variants, read_meta
+    from evaluation.policy_io import EvalInputError, read_meta
     from learning.safe_load import device_problem, output_file_problem
+    from learning.variants import variant_problem
     from sim.runtime import quiet_warp, resolve_device
+    from sim.task import sim_args_problem, sim_overrides, terrain_problem
 
     quiet_warp()
     try:
@@ -122,30 +106,26 @@ def main(argv=None) -> int:
         return _fail(f"--checkpoint {args.checkpoint} does not exist")
     if not args.checkpoint.is_file():
         return _fail(f"--checkpoint {args.checkpoint} is a folder; give a checkpoint file (model_<iter>.pt)")
-    if args.variant is not None and args.variant not in known_variants():
-        return _fail(f"--variant: unknown variant '{args.variant}'; known variants: {', '.join(known_variants())}")
-    if args.terrain not in TERRAINS:
-        return _fail(f"--terrain: unknown terrain '{args.terrain}'; choose one of {', '.join(TERRAINS)}")
+    if args.variant is not None and variant_problem(args.variant):
+        return _fail(f"--variant: {variant_problem(args.variant)}")
+    problem = terrain_problem(args.terrain, terrain_choices())
+    if problem:
+        return _fail(problem)
     try:
         command = tuple(float(x) for x in args.command.split(","))
     except ValueError:
         command = ()
     if len(command) != 3:
         return _fail(f"--command must be vx,vy,yaw_rate (three numbers), got {args.command!r}")
-    if args.num_envs <= 0 or not args.seconds > 0:
-        return _fail(f"--num-envs and --seconds must be > 0, got {args.num_envs}, {args.seconds}")
+    problem = sim_args_problem(args)
+    if problem:
+        return _fail(problem)
+    if not args.seconds > 0:
+        return _fail(f"--seconds must be > 0, got {args.seconds}")
     if not 0 <= args.follow < args.num_envs:
         return _fail(f"--follow must be in [0, {args.num_envs - 1}], got {args.follow}")
     if not 0 < args.fps <= 50:
         return _fail(f"--fps must be in (0, 50], got {args.fps}")
-    if args.collision_interval <= 0:
-        return _fail(f"--collision-interval must be > 0, got {args.collision_interval}")
-    for flag in ("contact_gap", "foot_contact_gap"):
-        value = getattr(args, flag)
-        if value is not None and not value >= 0:
-            return _fail(f"--{flag.replace('_', '-')} must be >= 0 (m), got {value}")
-    if args.seed < 0:
-        return _fail(f"--seed must be >= 0, got {args.seed}")
     for flag, path in (("--video", args.video), ("--usd", args.usd)):
         problem = output_file_problem(path, flag) if path is not None else None
         if problem:
@@ -180,11 +160,7 @@ def main(argv=None) -> int:
             spawn_spread=0.1 if scenario is not None else 0.0,
             curriculum=curriculum,
             depth_hook=scenario.depth_hook if scenario is not None and variant != "blind" else None,
-            collision=args.collision,
-            collision_interval=args.collision_interval,
-            contact_gap=args.contact_gap,
-            foot_contact_gap=args.foot_contact_gap,
-            leg_collider=args.leg_collider,
+            **sim_overrides(args),
         )
     except ValueError as exc:  # a config value out of range (e.g. --collision-interval 3 at decimation 4)
         return _fail(str(exc))

@@ -45,18 +45,18 @@ import sim  # noqa: E402,F401  (thread policy before torch)
 from learning.checkpoint import CheckpointError, check_resumable, latest_checkpoint, load_checkpoint  # noqa: E402
 from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
 from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser, device_problem  # noqa: E402
+from learning.variants import add_variant_arg  # noqa: E402
 from sim.runtime import quiet_warp, resolve_device  # noqa: E402
+from sim.task import add_sim_args, make_sim_cfg, sim_args_problem, terrain_preset  # noqa: E402
 
-VARIANTS = ("kivi", "no_kin", "no_memory", "gru", "blind")
 
-
-def parse_args(argv=None) -> argparse.Namespace:
+def build_parser() -> OneLineArgumentParser:
     p = OneLineArgumentParser(prog="train.py", description=__doc__.splitlines()[0])
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if available)")
-    p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--variant", choices=VARIANTS, default="kivi")
+    add_sim_args(
+        p, num_envs_help="16 on the CPU, 4096 on a GPU", terrain=None, terrain_help="small on the CPU, default on a GPU"
+    )
+    add_variant_arg(p)
     p.add_argument("--max-iterations", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--resume",
         type=Path,
@@ -76,55 +76,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     add_estimator_train_args(p)
     p.add_argument(
-        "--terrain",
-        choices=["default", "small", "flat"],
-        default=None,
-        help="default: 10 x 20 tiles of 8 m; small: 2 x 6 tiles of 4 m (CPU default); flat: a plane",
-    )
-    p.add_argument(
-        "--collision",
-        choices=["mujoco", "newton"],
-        default=None,
-        help="collision detection (SimCfg.collision; default newton): MuJoCo-Warp's own or Newton's CollisionPipeline",
-    )
-    p.add_argument(
-        "--collision-interval",
-        type=int,
-        default=None,
-        help="substeps per Newton collision pass (SimCfg.collision_interval; default 1: every substep)",
-    )
-    p.add_argument(
-        "--contact-gap",
-        type=float,
-        default=None,
-        help="contact gap of every shape but the feet in m (SimCfg.contact_gap; default 0.005 with "
-        "Newton's collisions, 0.01 with MuJoCo-Warp's)",
-    )
-    p.add_argument(
-        "--foot-contact-gap",
-        type=float,
-        default=None,
-        help="the foot spheres' contact gap in m (SimCfg.foot_contact_gap; default: the contact gap + "
-        "0.01 x (collision interval - 1))",
-    )
-    p.add_argument(
-        "--speculative-gap-max",
-        type=float,
-        default=None,
-        help="Newton's speculative contacts, each shape's gap widened by its speed until the next "
-        "collision pass, at most this much in m (SimCfg.speculative_gap_max; default off)",
-    )
-    p.add_argument(
-        "--leg-collider",
-        choices=["analytic", "pipeline"],
-        default=None,
-        help="who collides the feet and shanks with the heightfield (SimCfg.leg_collider; default "
-        "analytic: a closed-form kernel; pipeline: Newton's per-triangle GJK)",
-    )
-    p.add_argument(
-        "--headless", action="store_true", default=True, help="always headless (no viewer); kept for familiarity"
-    )
-    p.add_argument(
         "--distributed",
         action="store_true",
         help="multi-GPU data-parallel training; launch with torchrun --nproc-per-node N "
@@ -136,7 +87,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=None,
         help="write DIR/rank<r>.json (parameter/terrain digests, seeds, checkpoints) at the end (tests)",
     )
-    args = p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    args = build_parser().parse_args(argv)
     for flag in ("estimator_overlap", "estimator_cuda_graph", "ppo_cuda_graph"):
         if args.distributed and getattr(args, flag):
             raise SystemExit(f"train.py: --{flag.replace('_', '-')} runs in one process only; drop it or --distributed")
@@ -185,22 +140,15 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         shrunk.append(f"terrain={args.terrain}")
     if args.save_interval is None:
         args.save_interval = 5 if cpu else 100
-    if args.num_envs <= 0:
-        raise SystemExit(f"train.py: --num-envs must be > 0, got {args.num_envs}")
+    problem = sim_args_problem(args)
+    if problem:
+        raise SystemExit(f"train.py: {problem}")
     if args.max_iterations <= 0:
         raise SystemExit(f"train.py: --max-iterations must be > 0, got {args.max_iterations}")
     if args.save_interval <= 0:
         raise SystemExit(f"train.py: --save-interval must be > 0, got {args.save_interval}")
-    if args.seed < 0:
-        raise SystemExit(f"train.py: --seed must be >= 0, got {args.seed}")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
-    if args.collision_interval is not None and args.collision_interval <= 0:
-        raise SystemExit(f"train.py: --collision-interval must be > 0, got {args.collision_interval}")
-    for flag in ("contact_gap", "foot_contact_gap", "speculative_gap_max"):
-        value = getattr(args, flag)
-        if value is not None and not value >= 0:
-            raise SystemExit(f"train.py: --{flag.replace('_', '-')} must be >= 0 (m), got {value}")
     try:
         args.estimator_train = estimator_train_overrides(args)
     except ValueError as err:
@@ -282,40 +230,14 @@ class StopOnSigint:
 def make_env(args, sim_seed: int | None = None):
     """The env of ``args``; ``sim_seed`` (default ``args.seed``) seeds the sim (``seed + rank`` when distributed),
     the terrain always uses ``args.seed`` so that every rank trains on the same terrain."""
-    from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
+    from sim.newton_env import EnvCfg, KiViEnv
     from sim.newton_env.sensors import SensorsCfg
-    from terrains import TerrainCfg
 
     sim_seed = args.seed if sim_seed is None else sim_seed
-
-    if args.terrain == "flat":
-        terrain = TerrainSceneCfg(kind="flat")
-    elif args.terrain == "small":
-        terrain = TerrainSceneCfg(
-            kind="generated",
-            generator=TerrainCfg(num_rows=2, num_cols=6, tile_size=4.0, border_size=1.0, seed=args.seed),
-        )
-    else:
-        terrain = TerrainSceneCfg(kind="generated", generator=TerrainCfg(seed=args.seed))
-    # Namespaces without these flags (benchmark_scaling.py's) leave them to SimCfg.
-    overrides = {
-        k: getattr(args, k, None)
-        for k in (
-            "collision",
-            "collision_interval",
-            "contact_gap",
-            "foot_contact_gap",
-            "speculative_gap_max",
-            "leg_collider",
-        )
-    }
+    _, terrain = terrain_preset(args.terrain, seed=args.seed)
+    # Namespaces without the collision flags (benchmark_scaling.py's) leave them to SimCfg.
     cfg = EnvCfg(
-        sim=SimCfg(
-            num_envs=args.num_envs,
-            device=args.device,
-            seed=sim_seed,
-            **{k: v for k, v in overrides.items() if v is not None},
-        ),
+        sim=make_sim_cfg(args, seed=sim_seed),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
     )
