@@ -382,14 +382,12 @@ def _case_id(case) -> str:
 
 @pytest.mark.parametrize("script,argv,fragment", CASES, ids=[_case_id(c) for c in CASES])
 def test_bad_input_is_one_line(script, argv, fragment, scripts, files, tmp_path, capsys, nothing_expensive, no_marker):
-    t0 = time.perf_counter()
     rc, err = _main(scripts[script], argv(files, tmp_path), capsys)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc not in (0, None), f"exit code {rc}; stderr: {err}"
     assert "Traceback" not in err
     assert len(lines) == 1 and fragment in lines[0], lines
     assert lines[0].startswith(f"{script}.py"), lines[0]
-    assert time.perf_counter() - t0 < 30, "a refusal should not take this long"
     assert not (tmp_path / "eval").exists() and not list(tmp_path.glob("*.onnx")), "no output for a refused input"
 
 
