@@ -10,7 +10,7 @@ import copy
 
 import pytest
 import torch
-import torch._inductor.config as inductor_config
+import torch._inductor.config  # noqa: F401  (makes torch._inductor.config an attribute before any test)
 
 from learning.estimator import EstimatorTrainCfg
 from learning.estimator.trainer import EstimatorTrainer
@@ -30,10 +30,14 @@ def _loss_and_grads(trainer: EstimatorTrainer, batch: dict) -> tuple[torch.Tenso
 
 
 @pytest.mark.parametrize("scope", ["step", "sequence"])
-def test_compiled_update_gives_the_eager_loss_and_gradients(scope, monkeypatch):
-    # Inductor draws the decoder's reparameterised sample with its own generator unless told to use eager's.
-    # (imported at the top: ``torch._inductor.config`` is not an attribute until something imports it)
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
+def test_compiled_update_gives_the_eager_loss_and_gradients(scope):
+    # Inductor draws the decoder's reparameterised sample with its own generator unless told to use eager's. The
+    # config's own patch() (looked up at call time: torch.compile may install a new config module) restores it.
+    with torch._inductor.config.patch(fallback_random=True):
+        _compiled_update_gives_the_eager_loss_and_gradients(scope)
+
+
+def _compiled_update_gives_the_eager_loss_and_gradients(scope):
     est, rollout = synthetic_rollout(4, 12, 5, "cpu")
     twin = copy.deepcopy(est)
     eager = EstimatorTrainer(est, EstimatorTrainCfg(num_mini_batches=1))
