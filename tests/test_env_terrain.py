@@ -98,7 +98,9 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
         _, _, yaw = roll_pitch_yaw(env.base_quat)
         cmd = env.commands
         assert (yaw[directional].abs() <= t.directional_yaw_range[1] + 1e-5).all(), yaw
-        assert ((cmd[directional, 0] >= c.forward_lin_vel_x[0]) & (cmd[directional, 0] <= c.forward_lin_vel_x[1])).all()
+        vx = cmd[directional, 0]
+        forward = (vx >= c.forward_lin_vel_x[0]) & (vx <= c.forward_lin_vel_x[1])
+        assert (forward | (vx == 0)).all(), vx  # forward, or one of the standing_share draws
         assert (cmd[directional, 1] == 0).all()
         assert torch.allclose(
             cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5

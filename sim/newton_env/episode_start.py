@@ -119,7 +119,8 @@ def resample_commands_kernel(
     1. ``commanded_disp[i]`` (m, world xy) += the step's commanded planar velocity rotated by the base yaw, times
        ``dt``: the displacement a robot that tracked its commands exactly would have made this episode (zeroed
        where ``reset_mask[i]``, the envs that just started one).
-    2. ``mask[i]``: a new command. With probability ``standing_share`` zero velocity (the heading held); else with
+    2. ``mask[i]``: a new command. With probability ``standing_share`` zero velocity (the heading held, +x on
+       directional tiles); else with
        probability ``forward_share`` (always on directional tiles) ``(vx, 0)``, ``vx`` uniform in ``forward_vx``;
        else ``(vx, vy)`` uniform in ``[low, high]``, zeroed when ``|(vx, vy)| < small_threshold``. The target
        heading ``heading[i]`` (rad, world) is uniform in ``heading_range`` (0, i.e. +x, on directional tiles).
@@ -153,13 +154,13 @@ def resample_commands_kernel(
         if is_dir or u < forward_share:
             vx = fwd
             vy = 0.0
-        if is_dir:
-            target = 0.0
         if u >= 1.0 - standing_share:
             vx = 0.0
             vy = 0.0
             wz = 0.0
             target = yaw
+        if is_dir:  # the tile's goal direction, standing or not
+            target = 0.0
         cmd = wp.vec3(vx, vy, wz)
         heading[i] = target
     if heading_command != 0 or is_dir:
