@@ -238,6 +238,17 @@ def _side_cell(
 
 
 @wp.func
+def _axis_step(dp: float):
+    """Along one grid axis with the ray's rate ``dp`` (cells per unit t): the step direction (+1, -1, 0), the offset of
+    the next boundary from the cell index (1 when moving up) and ``1 / dp`` (0 for an axis the ray does not move on)."""
+    if dp > 0.0:
+        return 1, 1, 1.0 / dp
+    if dp < 0.0:
+        return -1, 0, 1.0 / dp
+    return 0, 0, 0.0
+
+
+@wp.func
 def march_heightfield(
     heights: wp.array2d(dtype=float),
     block_max: wp.array2d(dtype=float),
@@ -256,26 +267,8 @@ def march_heightfield(
     ov = (o[1] - origin[1]) * inv_hs
     du = d[0] * inv_hs
     dv = d[1] * inv_hs
-    su = int(0)
-    off_u = int(0)
-    inv_du = float(0.0)
-    if du > 0.0:
-        su = 1
-        off_u = 1
-        inv_du = 1.0 / du
-    elif du < 0.0:
-        su = -1
-        inv_du = 1.0 / du
-    sv = int(0)
-    off_v = int(0)
-    inv_dv = float(0.0)
-    if dv > 0.0:
-        sv = 1
-        off_v = 1
-        inv_dv = 1.0 / dv
-    elif dv < 0.0:
-        sv = -1
-        inv_dv = 1.0 / dv
+    su, off_u, inv_du = _axis_step(du)
+    sv, off_v, inv_dv = _axis_step(dv)
     # clip to the grid box [0, nx-1] x [0, ny-1] (cell units, widened by GRID_EPS) and [0, t_end]
     t0 = float(0.0)
     t1 = t_end
