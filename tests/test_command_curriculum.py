@@ -95,7 +95,7 @@ def _run_episodes(commands_cfg: CommandsCfg, follows: bool, episodes: int = 2, s
                     [vx * torch.cos(yaw) - vy * torch.sin(yaw), vx * torch.sin(yaw) + vy * torch.cos(yaw)], 1
                 )
                 b["rpy"][:, 2] = torch.atan2(torch.sin(yaw + DT * wz), torch.cos(yaw + DT * wz))
-            start.resample_commands(torch.full((N,), k % resample == 0))
+            start.resample_commands(torch.full((N,), k % resample == 0), integrate=True)
         before = cur.levels.clone()
         cur.update_masked(torch.ones(N, dtype=torch.bool), pos.norm(dim=1), b["commanded_disp"].norm(dim=1))
         moved = cur.levels - before

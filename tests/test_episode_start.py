@@ -183,14 +183,16 @@ def test_commanded_displacement_integrates_the_commands_in_the_world_frame():
     b["rpy"][:, 2] = torch.linspace(-3.0, 3.0, N)
     b["commands"][:] = torch.tensor([0.8, -0.3, 0.0])
     none = torch.zeros(N, dtype=torch.bool)
+    start.resample_commands(none)  # outside a policy step (integrate=False): nothing is added
+    assert (b["commanded_disp"] == 0).all()
     for _ in range(5):
-        start.resample_commands(none)  # no new command: only the integration runs
+        start.resample_commands(none, integrate=True)  # no new command: only the integration runs
     yaw = b["rpy"][:, 2]
     world = torch.stack([0.8 * torch.cos(yaw) + 0.3 * torch.sin(yaw), 0.8 * torch.sin(yaw) - 0.3 * torch.cos(yaw)], 1)
     torch.testing.assert_close(b["commanded_disp"], 5 * 0.02 * world)
     # an env that just started an episode (its reset mask set) starts from zero
     b["reset_mask"][:3] = True
-    start.resample_commands(none)
+    start.resample_commands(none, integrate=True)
     assert (b["commanded_disp"][:3] == 0).all() and (b["commanded_disp"][3:] != 0).all()
 
 

@@ -518,7 +518,8 @@ class KiViEnv(VecEnv):
         with section("resets"):
             self._reset_envs(self.reset_buf, in_step=True)
             self._push_model_changes()
-            self._resample_commands((self.episode_length_buf % self._resample_steps) == 0)  # + heading steering
+            # new commands where due, heading steering, this step's commanded displacement
+            self._resample_commands((self.episode_length_buf % self._resample_steps) == 0, integrate=True)
         with section("observations"):
             obs = self.obs_builder.observations(step=True)
         if self.profiler is not None:
@@ -688,10 +689,11 @@ class KiViEnv(VecEnv):
                 )
             self._model_dirty = False
 
-    def _resample_commands(self, mask: torch.Tensor) -> None:
-        """New commands for the envs in ``mask (N,) bool`` (``CommandsCfg``), then the heading-steered yaw rate of
-        every directional env (legged_gym's heading command): one launch."""
-        self._episode_start.resample_commands(mask)
+    def _resample_commands(self, mask: torch.Tensor, integrate: bool = False) -> None:
+        """New commands for the envs in ``mask (N,) bool`` (``CommandsCfg``), the heading-steered yaw rate of every
+        heading env (legged_gym's heading command) and, with ``integrate`` (once per step), the commanded
+        displacement: one launch."""
+        self._episode_start.resample_commands(mask, integrate=integrate)
 
     def _directional_envs(self) -> torch.Tensor | None:
         """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or

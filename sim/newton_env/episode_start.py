@@ -98,6 +98,7 @@ def resample_commands_kernel(
     mask: wp.array(dtype=wp.bool),
     directional: wp.array(dtype=wp.bool),
     reset_mask: wp.array(dtype=wp.bool),
+    integrate: int,
     low: wp.vec3,
     high: wp.vec3,
     small_threshold: float,
@@ -117,8 +118,8 @@ def resample_commands_kernel(
     """Every env ``i``, once per policy step, after the resets (``CommandsCfg`` documents the distribution):
 
     1. ``commanded_disp[i]`` (m, world xy) += the step's commanded planar velocity rotated by the base yaw, times
-       ``dt``: the displacement a robot that tracked its commands exactly would have made this episode (zeroed
-       where ``reset_mask[i]``, the envs that just started one).
+       ``dt`` (when ``integrate``: once per policy step): the displacement a robot that tracked its commands
+       exactly would have made this episode (zeroed where ``reset_mask[i]``, the envs that just started one).
     2. ``mask[i]``: a new command. With probability ``standing_share`` zero velocity (the heading held, +x on
        directional tiles); else with
        probability ``forward_share`` (always on directional tiles) ``(vx, 0)``, ``vx`` uniform in ``forward_vx``;
@@ -133,7 +134,7 @@ def resample_commands_kernel(
     cmd = commands[i]
     if reset_mask[i]:
         commanded_disp[i] = wp.vec2(0.0, 0.0)
-    else:
+    elif integrate != 0:
         cs = wp.cos(yaw)
         sn = wp.sin(yaw)
         commanded_disp[i] = commanded_disp[i] + dt * wp.vec2(cs * cmd[0] - sn * cmd[1], sn * cmd[0] + cs * cmd[1])
@@ -298,9 +299,10 @@ class EpisodeStart:
             stream=warp_stream(self.device),
         )
 
-    def resample_commands(self, mask: torch.Tensor) -> None:
-        """New commands for the envs of ``mask (N,) bool``; heading steering and the commanded displacement of every
-        env (call once per policy step, after the resets: it reads their ``reset_mask``)."""
+    def resample_commands(self, mask: torch.Tensor, integrate: bool = False) -> None:
+        """New commands for the envs of ``mask (N,) bool`` and heading steering for every env; after the resets (it
+        reads their ``reset_mask``, whose envs restart their commanded displacement). ``integrate``: also add this
+        policy step's commanded displacement (the env's step does, once per step; a reset outside a step does not)."""
         wp.launch(
             resample_commands_kernel,
             dim=self.num_envs,
@@ -308,6 +310,7 @@ class EpisodeStart:
                 wp.from_torch(mask.contiguous(), dtype=wp.bool),
                 self.directional,
                 self.pose_out[6],
+                int(integrate),
                 *self.command_params,
                 warp_seed(self.device, self.generator),
                 *self.command_out,
