@@ -9,6 +9,8 @@ from the env's torch generator per launch, so the env seed still fixes every epi
 
 from __future__ import annotations
 
+import math
+
 import torch
 import warp as wp
 
@@ -224,7 +226,7 @@ class EpisodeStart:
         heading: torch.Tensor,
         commanded_disp: torch.Tensor,
         dt: float,
-        heading_range: tuple[float, float] = (-3.14159265, 3.14159265),
+        heading_range: tuple[float, float] = (-math.pi, math.pi),
         forward_share: float = 0.0,
         standing_share: float = 0.0,
         heading_command: bool = False,
