@@ -62,6 +62,7 @@ def _episode_start(commands_cfg: CommandsCfg, directional: torch.Tensor, seed: i
         forward_share=c.forward_share,
         standing_share=c.standing_share,
         heading_command=c.heading_command,
+        heading_share=c.heading_share,
         **bufs,
     )
     return start, bufs
@@ -130,3 +131,30 @@ def test_the_former_random_commands_were_unfair_to_a_perfect_tracker():
     for name in ("stairs", "platforms", "rough", "slope"):
         k = TERRAIN_TYPES.index(name)
         assert up_old[k] <= 0.6 * per_type and up_new[k] >= up_old[k] + 0.2 * per_type, (name, up_old[k], up_new[k])
+
+
+def test_a_share_of_draws_keeps_the_papers_constant_command():
+    # heading_share of the draws are steered to a target heading; the others keep a constant yaw rate, zero on the
+    # forward draws: the test command [vx, 0, 0] that the policy must track without steering (with every draw
+    # steered, a policy learned a yaw bias that the steering hid)
+    c = CommandsCfg()
+    start, b = _episode_start(c, torch.zeros(N, dtype=torch.bool), seed=3)
+    b["rpy"][:, 2] = torch.linspace(-3.0, 3.0, N)
+    start.resample_commands(torch.ones(N, dtype=torch.bool))
+    steered = start.steered.clone()
+    share = steered.float().mean().item()
+    assert abs(share - c.heading_share) < 0.12, share
+    first = b["commands"].clone()
+    forward = ~steered & (first[:, 0] >= c.forward_lin_vel_x[0]) & (first[:, 1] == 0.0)
+    assert forward.sum() >= 0.25 * N
+    assert torch.all(first[forward, 2] == 0.0)
+    b["rpy"][:, 2] += 0.4  # the robots turned; steered yaw rates follow the heading error, the others do not
+    start.resample_commands(torch.zeros(N, dtype=torch.bool), integrate=True)
+    assert torch.equal(b["commands"][~steered], first[~steered])
+    err = b["heading"] - b["rpy"][:, 2]
+    expected = (c.heading_gain * torch.atan2(torch.sin(err), torch.cos(err))).clamp(*c.ang_vel_yaw)
+    torch.testing.assert_close(b["commands"][steered, 2], expected[steered])
+    assert not torch.equal(b["commands"][steered, 2], first[steered, 2])
+    all_steered, b1 = _episode_start(CommandsCfg(heading_share=1.0), torch.zeros(N, dtype=torch.bool), seed=3)
+    all_steered.resample_commands(torch.ones(N, dtype=torch.bool))
+    assert bool(all_steered.steered.all())

@@ -140,12 +140,13 @@ def test_directional_commands_are_forward_and_steer_the_heading():
     dm = directional & mask
     assert (c[dm, 0] >= 0.3).all() and (c[dm, 0] <= 1.0).all() and (c[dm, 1] == 0).all()
     assert (b["heading"][dm] == 0).all()
-    # Heading steering for every directional env, resampled or not (their target stays where it was: 9 rad for the
-    # ones not resampled); the others keep their yaw rate without heading_command.
+    # Steering is a property of a draw (heading_share = 1 here: every directional draw steers to +x); envs not
+    # resampled keep their command, directional or not.
     wrap = lambda a: torch.atan2(torch.sin(a), torch.cos(a))  # noqa: E731
     expected = torch.clamp(0.5 * wrap(b["heading"] - b["rpy"][:, 2]), -0.8, 0.8)
-    torch.testing.assert_close(c[directional, 2], expected[directional])
-    assert (c[~directional & ~mask] == 5.0).all()
+    assert start.steered[dm].all() and not start.steered[~directional].any()
+    torch.testing.assert_close(c[dm, 2], expected[dm])
+    assert (c[~mask] == 5.0).all()
 
 
 def _draw_many(start, b, rounds=40):

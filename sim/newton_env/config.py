@@ -225,6 +225,8 @@ class CommandsCfg:
     small_command_threshold: float = 0.2  # |v_xy| below this is set to zero (stand still)
     heading_command: bool = True
     heading_range: tuple[float, float] = (-math.pi, math.pi)  # rad, world frame
+    # Share of the draws that are heading-steered (Isaac Lab's rel_heading_envs); the others keep a constant yaw rate.
+    heading_share: float = 0.5
     heading_gain: float = 0.5  # yaw-rate command (rad/s) per rad of heading error, clipped to ang_vel_yaw
     forward_share: float = 0.7  # share of draws with a forward command (vx in forward_lin_vel_x, vy = 0)
     standing_share: float = 0.05  # share of draws with a zero command
@@ -244,7 +246,7 @@ class CommandsCfg:
         )
         _require(self.heading_gain >= 0, self, "heading_gain", "must be >= 0", self.heading_gain)
         _require(self.resample_time_s > 0, self, "resample_time_s", "must be > 0", self.resample_time_s)
-        for name in ("forward_share", "standing_share"):
+        for name in ("forward_share", "standing_share", "heading_share"):
             _require(0.0 <= getattr(self, name) <= 1.0, self, name, "must be in [0, 1]", getattr(self, name))
         _require(
             self.forward_share + self.standing_share <= 1.0,

@@ -225,6 +225,7 @@ class KiViEnv(VecEnv):
             self._fixed_spawn = torch.zeros(n, 3, device=dev)
         self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
         self.heading_target = torch.zeros(n, device=dev)  # rad, world: the heading commands' targets
+        self.heading_steered = torch.zeros(n, dtype=torch.bool, device=dev)  # whose draw steers to its target
         self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
         self.met_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode came near an obstacle
         self.hit_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... and touched it with a non-foot body
@@ -350,6 +351,8 @@ class KiViEnv(VecEnv):
             forward_share=c.forward_share,
             standing_share=c.standing_share,
             heading_command=c.heading_command,
+            heading_share=c.heading_share,
+            steered=self.heading_steered,
         )
 
     def _make_episode_end(self) -> EpisodeEnd:

@@ -109,6 +109,7 @@ def resample_commands_kernel(
     forward_share: float,
     standing_share: float,
     heading_command: int,
+    heading_share: float,
     heading_gain: float,
     dt: float,
     rpy: wp.array2d(dtype=float),
@@ -116,6 +117,7 @@ def resample_commands_kernel(
     commands: wp.array(dtype=wp.vec3),
     heading: wp.array(dtype=float),
     commanded_disp: wp.array(dtype=wp.vec2),
+    steered: wp.array(dtype=wp.bool),
 ):
     """Every env ``i``, once per policy step, after the resets (``CommandsCfg`` documents the distribution):
 
@@ -127,9 +129,11 @@ def resample_commands_kernel(
        probability ``forward_share`` (always on directional tiles) ``(vx, 0)``, ``vx`` uniform in ``forward_vx``;
        else ``(vx, vy)`` uniform in ``[low, high]``, zeroed when ``|(vx, vy)| < small_threshold``. The target
        heading ``heading[i]`` (rad, world) is uniform in ``heading_range`` (0, i.e. +x, on directional tiles).
-       Without ``heading_command`` (and off directional tiles) the yaw rate is uniform in ``[low[2], high[2]]``.
-    3. Heading envs (``heading_command``, or directional tiles): yaw rate ``heading_gain * wrap(heading - yaw)``
-       clipped to ``[low[2], high[2]]`` (legged_gym's and Isaac Lab's heading command).
+       ``steered[i]``: with ``heading_command`` (always on directional tiles) with probability ``heading_share``.
+       Unsteered draws keep a constant yaw rate: 0 on standing and forward draws and on directional tiles, else
+       uniform in ``[low[2], high[2]]``.
+    3. Steered envs: yaw rate ``heading_gain * wrap(heading - yaw)`` clipped to ``[low[2], high[2]]`` (legged_gym's
+       and Isaac Lab's heading command).
     """
     i = wp.tid()
     yaw = rpy[i, 2]
@@ -151,12 +155,14 @@ def resample_commands_kernel(
         wz = wp.randf(rng, low[2], high[2])
         fwd = wp.randf(rng, forward_vx[0], forward_vx[1])
         target = wp.randf(rng, heading_range[0], heading_range[1])
+        steer = (heading_command != 0 or is_dir) and wp.randf(rng) < heading_share
         if wp.sqrt(vx * vx + vy * vy) < small_threshold:
             vx = 0.0
             vy = 0.0
         if is_dir or u < forward_share:
             vx = fwd
             vy = 0.0
+            wz = 0.0
         if u >= 1.0 - standing_share:
             vx = 0.0
             vy = 0.0
@@ -166,7 +172,8 @@ def resample_commands_kernel(
             target = 0.0
         cmd = wp.vec3(vx, vy, wz)
         heading[i] = target
-    if heading_command != 0 or is_dir:
+        steered[i] = steer
+    if steered[i]:
         cmd = wp.vec3(cmd[0], cmd[1], wp.clamp(heading_gain * wrap_to_pi(heading[i] - yaw), low[2], high[2]))
     commands[i] = cmd
 
@@ -184,13 +191,14 @@ class EpisodeStart:
         contact_force: Newton's flat ``(N * bodies_per_world)`` vec3 contact forces (N).
         episode_length: ``(N,) int64``; spawn_pos ``(N, 3)`` m (written); commands ``(N, 3)`` (written);
             rpy ``(N, 3)`` rad (read: the heading); reset_mask ``(N,) bool`` (receives each reset's mask).
-        heading: ``(N,)`` target headings (rad, world; written); commanded_disp: ``(N, 2)`` m, the commanded
+        heading: ``(N,)`` target headings (rad, world; written); steered: ``(N,) bool`` which envs' draw is
+            heading-steered (written; None: an internal buffer); commanded_disp: ``(N, 2)`` m, the commanded
             displacement of the current episode (written every step, see ``resample_commands_kernel``).
         spread, yaw_range, directional_yaw_range: spawn xy half-width (m) and heading ranges (rad).
         lift: height (m) of the lowest foot centre above the spawn point (foot radius + margin).
         thigh, shank: leg segment lengths (m) of ``sim.lite3.leg_drop``.
         command_low, command_high: ``(vx, vy, yaw rate)`` ranges; small_threshold, forward_vx, heading_range,
-            forward_share, standing_share, heading_command, heading_gain: as in ``CommandsCfg``.
+            forward_share, standing_share, heading_command, heading_share, heading_gain: as in ``CommandsCfg``.
         dt: policy step (s), for ``commanded_disp``.
     """
 
@@ -230,6 +238,8 @@ class EpisodeStart:
         forward_share: float = 0.0,
         standing_share: float = 0.0,
         heading_command: bool = False,
+        heading_share: float = 1.0,
+        steered: torch.Tensor | None = None,
     ) -> None:
         n = spawn_pos.shape[0]
         self.device, self.generator, self.num_envs = spawn_pos.device, generator, n
@@ -260,10 +270,12 @@ class EpisodeStart:
             wp.from_torch(episode_length, dtype=wp.int64),
             wp.from_torch(reset_mask, dtype=wp.bool),
         ]
-        if heading.shape != (n,) or commanded_disp.shape != (n, 2):
+        if steered is None:
+            steered = torch.zeros(n, dtype=torch.bool, device=self.device)
+        if heading.shape != (n,) or commanded_disp.shape != (n, 2) or steered.shape != (n,):
             raise ValueError(
-                f"EpisodeStart: heading must be ({n},) and commanded_disp ({n}, 2), got "
-                f"{tuple(heading.shape)} and {tuple(commanded_disp.shape)}"
+                f"EpisodeStart: heading and steered must be ({n},) and commanded_disp ({n}, 2), got "
+                f"{tuple(heading.shape)}, {tuple(steered.shape)} and {tuple(commanded_disp.shape)}"
             )
         self.command_params = [
             wp.vec3(*command_low),
@@ -274,12 +286,19 @@ class EpisodeStart:
             float(forward_share),
             float(standing_share),
             int(bool(heading_command)),
+            float(heading_share),
             float(heading_gain),
             float(dt),
             wp.from_torch(rpy),
         ]
         self.commands = wp.from_torch(commands, dtype=wp.vec3)
-        self.command_out = [self.commands, wp.from_torch(heading), wp.from_torch(commanded_disp, dtype=wp.vec2)]
+        self.steered = steered
+        self.command_out = [
+            self.commands,
+            wp.from_torch(heading),
+            wp.from_torch(commanded_disp, dtype=wp.vec2),
+            wp.from_torch(steered, dtype=wp.bool),
+        ]
 
     def reset_pose(self, mask: torch.Tensor, spawn: torch.Tensor, joint_factor: torch.Tensor) -> None:
         """Reset the envs of ``mask (N,) bool`` to ``spawn (N, 3)`` surface points (m) with joints
