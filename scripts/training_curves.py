@@ -4,7 +4,9 @@
 
 Writes ``<out>.csv`` and ``<out>.png`` (mean reward, episode length, terrain level per type, estimator losses).
 Several event files in ``--log-dir`` (a run resumed several times) are merged by iteration; a later file wins
-where two cover the same iteration.
+where two cover the same iteration. ``--prior-csv`` (a CSV this script wrote earlier, e.g. the committed
+``checkpoints/kivi_curves.csv``) supplies the iterations whose event files are not kept; the event files win where
+both cover an iteration.
 """
 
 from __future__ import annotations
@@ -49,6 +51,30 @@ def read_scalars(log_dir: Path) -> dict[str, dict[int, float]]:
     return out
 
 
+def read_csv(path: Path) -> dict[str, dict[int, float]]:
+    """``{tag: {iteration: value}}`` of a CSV written by :func:`write_csv` (empty cells skipped)."""
+    out: dict[str, dict[int, float]] = {}
+    with path.open(newline="") as fh:
+        rows = csv.reader(fh)
+        header = next(rows, None)
+        if not header or header[0] != "iteration":
+            raise ValueError(f"{path} is not a training-curves CSV (first column must be 'iteration')")
+        for row in rows:
+            step = int(row[0])
+            for tag, cell in zip(header[1:], row[1:]):
+                if cell != "":
+                    out.setdefault(tag, {})[step] = float(cell)
+    return out
+
+
+def merge(prior: dict[str, dict[int, float]], later: dict[str, dict[int, float]]) -> dict[str, dict[int, float]]:
+    """``prior`` updated by ``later`` (later wins per tag and iteration)."""
+    out = {tag: dict(series) for tag, series in prior.items()}
+    for tag, series in later.items():
+        out.setdefault(tag, {}).update(series)
+    return out
+
+
 def write_csv(scalars: dict[str, dict[int, float]], path: Path) -> int:
     tags = sorted(scalars)
     steps = sorted({s for series in scalars.values() for s in series})
@@ -89,10 +115,24 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--log-dir", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True, help="output path without extension")
+    p.add_argument("--prior-csv", type=Path, default=None, help="earlier curves CSV to prepend (events win)")
+    p.add_argument(
+        "--until",
+        type=int,
+        default=None,
+        help="drop iterations after this one (e.g. the checkpoint's: a run cut "
+        "between saves logged iterations its checkpoint does not hold)",
+    )
     args = p.parse_args(argv)
     try:
         scalars = read_scalars(args.log_dir)
-    except FileNotFoundError as err:
+        if args.prior_csv is not None:
+            if not args.prior_csv.is_file():
+                raise FileNotFoundError(f"--prior-csv {args.prior_csv} does not exist")
+            scalars = merge(read_csv(args.prior_csv), scalars)
+        if args.until is not None:
+            scalars = {tag: {k: v for k, v in series.items() if k <= args.until} for tag, series in scalars.items()}
+    except (FileNotFoundError, ValueError) as err:
         print(f"training_curves.py: {err}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
