@@ -3,7 +3,8 @@
 Graph I/O names and shapes come from the :class:`PolicyGraph` (i.e. from the checkpoint); rates, PD law, action
 scale, default pose, observation scales and the depth clip range are the defaults of the training env config
 (``sim/newton_env/config.py``, ``sim/lite3.py``, ``sim/raycast_depth``), which is what ``scripts/train.py`` trains
-with. The checkpoint does not store the env config, so a run trained with other env settings must override them.
+with; the observation layout is the env's table (``sim/newton_env/observation_layout.py``). The checkpoint does
+not store the env config, so a run trained with other env settings must override them.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import dataclasses
 import math
 
 from learning.deploy.policy_graph import PolicyGraph
+from sim.newton_env.observation_layout import contract_layout
 
 CONTRACT_FORMAT = "kivi-deploy/1"
 
@@ -75,40 +77,7 @@ def build_contract(
     policy_dt = sim_cfg.physics_dt * sim_cfg.decimation
     joints = list(lite3.JOINT_NAMES)
     default_pos = [lite3.DEFAULT_JOINT_POS[n.split("_")[1]] for n in joints]
-    s_w, s_qd, s_c = obs_cfg.ang_vel_scale, obs_cfg.joint_vel_scale, list(obs_cfg.command_scale)
-    layout = [
-        {
-            "name": "ang_vel",
-            "slice": [0, 3],
-            "scale": [s_w] * 3,
-            "description": "base angular velocity in the base frame (rad/s) * scale (IMU gyro)",
-        },
-        {
-            "name": "projected_gravity",
-            "slice": [3, 6],
-            "scale": [1.0] * 3,
-            "description": "unit gravity direction in the base frame, (0, 0, -1) when level",
-        },
-        {
-            "name": "command",
-            "slice": [6, 9],
-            "scale": s_c,
-            "description": "velocity command (vx m/s, vy m/s, yaw rate rad/s) in the base frame * scale",
-        },
-        {
-            "name": "joint_pos",
-            "slice": [9, 21],
-            "scale": [1.0] * 12,
-            "description": "q - default_joint_pos (rad), joint order 'joints.names'",
-        },
-        {"name": "joint_vel", "slice": [21, 33], "scale": [s_qd] * 12, "description": "qd (rad/s) * scale"},
-        {
-            "name": "last_action",
-            "slice": [33, 45],
-            "scale": [1.0] * 12,
-            "description": "a_{t-1}: previous 'actions' output (clipped to +-action_clip), zeros at episode start",
-        },
-    ]
+    layout = contract_layout(obs_cfg)  # sim/newton_env/observation_layout.py: the env's own table
     contract = {
         "format": CONTRACT_FORMAT,
         "variant": variant,

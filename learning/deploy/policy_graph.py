@@ -9,7 +9,8 @@ Graph signature (``B`` = batch, 1 on the robot; names are the ONNX input/output 
     inputs : obs (B, D), history (B, L, D) [, depth (B, C, H, W)] [, memory (B, *state)] , is_first (B,)
     outputs: actions (B, A) [, memory_out (B, *state)], history_out (B, L, D)
 
-- ``obs`` is o_t (raw, unnormalised; the rsl-rl empirical normalisers are constants inside the graph).
+- ``obs`` is o_t (raw, unnormalised; the rsl-rl empirical normalisers are constants inside the graph), in the
+  layout of ``sim.newton_env.observation_layout.POLICY`` (a checkpoint of another width is refused).
 - ``history`` is the previous call's ``history_out`` (o_{t-L..t-1}); the graph appends ``obs`` (drops the oldest)
   and returns the result as ``history_out`` = o^H_t, which is what the estimator saw. Where ``is_first`` != 0 the
   history is refilled with ``obs`` (the env's reset rule) and ``memory`` is replaced by the learned initial state,
@@ -30,6 +31,7 @@ from tensordict import TensorDict
 
 from learning.checkpoint import CHECKPOINT_FORMAT, META_KEY, CheckpointMismatchError, load_checkpoint
 from learning.variants import VARIANTS, get_variant
+from sim.newton_env.observation_layout import POLICY
 
 ACTOR_CLASS = "learning.models:KiViActor"
 
@@ -213,6 +215,12 @@ def load_policy(path: str, map_location: str = "cpu", trust: bool | None = None)
             path,
             f"the deploy graph needs the actor to read exactly the history step o_t {hist_shape[-1:]}, "
             f"got actor groups {actor_groups} with shapes {[shapes[g] for g in actor_groups]}",
+        )
+    if hist_shape[-1:] != (POLICY.dim(),):
+        raise _fail(
+            path,
+            f"its o_t has {hist_shape[-1]} entries, the observation layout of the env and the deploy contract "
+            f"(sim/newton_env/observation_layout.py) {POLICY.dim()}",
         )
     obs = TensorDict({g: torch.zeros(1, *s) for g, s in shapes.items()}, batch_size=[1])
     state = ckpt["actor_state_dict"]

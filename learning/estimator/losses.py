@@ -5,6 +5,9 @@ from __future__ import annotations
 import torch
 
 from learning.estimator.config import EstimatorLossCfg
+from sim.newton_env.observation_layout import EXPLICIT
+
+_VELOCITY = EXPLICIT.slice("lin_vel")  # the base velocity's columns of the explicit target e_t
 
 
 def kl_standard_normal(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -26,7 +29,8 @@ def estimator_loss(
 
     Returns:
         ``(total, terms)``; ``terms`` holds the unweighted ``kl``, ``explicit``, ``next_obs``, ``height_scan``,
-        ``foot_scan`` (vision only) and the diagnostic ``velocity_mse`` (first 3 explicit entries).
+        ``foot_scan`` (vision only) and the diagnostic ``velocity_mse`` (the ``lin_vel`` entries of e_t,
+        ``sim.newton_env.observation_layout.EXPLICIT``).
     """
     e = targets["explicit"][..., : out["e_hat"].shape[-1]]
     terms = {
@@ -42,5 +46,5 @@ def estimator_loss(
         terms["foot_scan"] = (out["f_hat"] - targets["foot_scan"]).abs().mean()
         total = total + weights.height_scan * terms["height_scan"] + weights.foot_scan * terms["foot_scan"]
     with torch.no_grad():
-        terms["velocity_mse"] = (out["e_hat"][..., :3] - e[..., :3]).square().mean()
+        terms["velocity_mse"] = (out["e_hat"][..., _VELOCITY] - e[..., _VELOCITY]).square().mean()
     return total, terms

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sim.newton_env.observation_layout import check_config
 from terrains.config import check_type_name
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -281,7 +282,8 @@ class TerminationCfg:
 
 @dataclass
 class ObservationCfg:
-    """Scales and noise of the 45-d proprioception o_t, and the history length of o^H."""
+    """Scales, noise and clips of the observation terms, and the history length of o^H. Which term reads which
+    field: the table of ``sim/newton_env/observation_layout.py`` (o_t: ``POLICY``)."""
 
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
@@ -301,6 +303,7 @@ class ObservationCfg:
         _require(self.history_length >= 1, self, "history_length", "must be >= 1", self.history_length)
         _require(self.foot_force_clip > 0, self, "foot_force_clip", "must be > 0 (units of m g)", self.foot_force_clip)
         _check_range(self, "height_scan_clip", self.height_scan_clip)
+        check_config(self)  # the layout's fields exist, its scales fit their terms, its noise amplitudes are >= 0
 
 
 @dataclass
