@@ -21,6 +21,14 @@ from itertools import chain
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 
+from learning.acceleration.config import (
+    ALGORITHM_FIELDS,
+    ESTIMATOR_FIELDS,
+    AccelerationCfg,
+    acceleration_overrides,
+    add_acceleration_args,
+    knobs_of_train_cfg,
+)
 from learning.checkpoint import (
     ENV_STATE_KEY,
     META_KEY,
@@ -58,6 +66,7 @@ def make_train_cfg(
     algorithm_overrides: dict | None = None,
     obs_groups: dict[str, list[str]] | None = None,
     logger: str | dict = "tensorboard",
+    acceleration: AccelerationCfg | None = None,
 ) -> dict:
     """The rsl-rl runner config dict of ``variant`` (standard PPO defaults, KiVi actor/algorithm classes).
 
@@ -66,8 +75,27 @@ def make_train_cfg(
         estimator_train: :class:`EstimatorTrainCfg` fields (lr, epochs, mini-batches, depth_dtype, loss weights).
         algorithm_overrides: PPO keyword overrides (e.g. ``{"num_learning_epochs": 2}``).
         obs_groups: replaces the default ``obs_groups`` (see :func:`learning.variants.obs_groups_for`).
+        acceleration: the performance knobs (:class:`learning.acceleration.config.AccelerationCfg`, what the scripts
+            resolve from the device and their flags); then ``estimator_train`` and ``algorithm_overrides`` must not
+            set them. None: the knobs those two set, else all off (the eager path).
+
+    The config's ``"acceleration"`` entry records the knobs the run uses (``acceleration.to_dict()``, or with
+    ``acceleration=None`` the values read back from the config with ``preset`` None), so a checkpoint says how it
+    was trained.
+
+    Raises:
+        ValueError: a knob set both by ``acceleration`` and by ``estimator_train`` / ``algorithm_overrides``; a bad
+            field value.
     """
     est_cfg = get_variant(variant, estimator_overrides)  # validates name and overrides
+    if acceleration is not None:
+        clash = sorted(set(estimator_train or {}) & set(ESTIMATOR_FIELDS)) + sorted(
+            set(algorithm_overrides or {}) & set(ALGORITHM_FIELDS)
+        )
+        if clash:
+            raise ValueError(f"make_train_cfg: {', '.join(clash)} given beside acceleration, which sets them")
+        estimator_train = {**(estimator_train or {}), **acceleration.estimator_train_fields()}
+        algorithm_overrides = {**(algorithm_overrides or {}), **acceleration.algorithm_fields()}
     train = EstimatorTrainCfg(**(estimator_train or {}))
     algorithm = {
         "class_name": "learning.kivi_ppo:KiViPPO",
@@ -89,7 +117,7 @@ def make_train_cfg(
         "cuda_graph_act": False,
         "estimator_cfg": train.to_dict(),
     }
-    return {
+    cfg = {
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
         "experiment_name": experiment_name,
@@ -129,6 +157,11 @@ def make_train_cfg(
         "algorithm": _merge(algorithm, algorithm_overrides),
         "kivi": {"variant": variant, "estimator": est_cfg.to_dict()},
     }
+    if acceleration is not None:
+        cfg["acceleration"] = acceleration.to_dict()
+    else:
+        cfg["acceleration"] = {"preset": None, **knobs_of_train_cfg(cfg), "sources": {"preset": "none (library call)"}}
+    return cfg
 
 
 ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_mini_batches": "num_mini_batches"}
@@ -136,22 +169,26 @@ ESTIMATOR_TRAIN_FLAGS = {"estimator_epochs": "num_learning_epochs", "estimator_m
 
 
 def add_estimator_train_args(parser) -> None:
-    """Add ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the :class:`EstimatorTrainCfg` values),
-    ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``), ``--estimator-bf16``
-    (``EstimatorTrainCfg.precision = "bfloat16"``), ``--estimator-cuda-graph`` (``EstimatorTrainCfg.cuda_graph``),
-    ``--estimator-overlap`` (``EstimatorTrainCfg.overlap``), ``--ppo-cuda-graph`` and ``--act-cuda-graph`` (KiViPPO's
-    ``cuda_graph_update`` / ``cuda_graph_act``, see :func:`ppo_update_overrides`)."""
+    """Add the estimator's method flags ``--estimator-epochs``, ``--estimator-mini-batches`` (default: the
+    :class:`EstimatorTrainCfg` schedule), ``--estimator-compile [step|sequence]`` (``EstimatorTrainCfg.compile_scope``),
+    ``--estimator-bf16`` (``EstimatorTrainCfg.precision = "bfloat16"``), and the performance flags of
+    :func:`learning.acceleration.config.add_acceleration_args`: ``--acceleration fast|eager`` / ``--eager`` and the
+    knobs ``--estimator-cuda-graph``, ``--estimator-overlap``, ``--ppo-cuda-graph``, ``--act-cuda-graph`` (each
+    overriding the preset; resolve them with :func:`learning.acceleration.config.acceleration_from_args`)."""
+    defaults = EstimatorTrainCfg()
     parser.add_argument(
         "--estimator-epochs",
         type=int,
         default=None,
-        help="estimator passes over each rollout (default: EstimatorTrainCfg.num_learning_epochs)",
+        help="estimator passes over each rollout (EstimatorTrainCfg.num_learning_epochs; default "
+        f"{defaults.num_learning_epochs}, under every --acceleration preset)",
     )
     parser.add_argument(
         "--estimator-mini-batches",
         type=int,
         default=None,
-        help="env mini-batches per estimator pass (default: EstimatorTrainCfg.num_mini_batches)",
+        help="env mini-batches per estimator pass (EstimatorTrainCfg.num_mini_batches; default "
+        f"{defaults.num_mini_batches}, under every --acceleration preset)",
     )
     parser.add_argument(
         "--estimator-compile",
@@ -160,7 +197,8 @@ def add_estimator_train_args(parser) -> None:
         default=None,
         choices=("step", "sequence"),
         help="torch.compile the estimator update's memory-transformer step (step, the default) or "
-        "its whole segment after the depth CNN (sequence); EstimatorTrainCfg.compile_scope",
+        "its whole segment after the depth CNN (sequence); EstimatorTrainCfg.compile_scope; "
+        "turns the fast preset's estimator graph off",
     )
     parser.add_argument(
         "--estimator-bf16",
@@ -168,39 +206,13 @@ def add_estimator_train_args(parser) -> None:
         help="run the estimator update's forward pass under bfloat16 autocast "
         "(EstimatorTrainCfg.precision; parameters and loss stay float32)",
     )
-    parser.add_argument(
-        "--estimator-cuda-graph",
-        action="store_true",
-        help="run each estimator gradient step through static buffers as one captured CUDA graph "
-        "(EstimatorTrainCfg.cuda_graph; one process, not with --estimator-compile)",
-    )
-    parser.add_argument(
-        "--ppo-cuda-graph",
-        action="store_true",
-        help="run each PPO mini-batch step through static buffers as one captured CUDA graph, with "
-        "the adaptive learning rate on the device (KiViPPO cuda_graph_update; one process)",
-    )
-    parser.add_argument(
-        "--act-cuda-graph",
-        action="store_true",
-        help="run the rollout's policy step (acting estimator, actor, critic, action sample) as one "
-        "captured CUDA graph (KiViPPO cuda_graph_act)",
-    )
-    parser.add_argument(
-        "--estimator-overlap",
-        nargs="?",
-        const="plain",
-        default=None,
-        choices=("plain", "priority"),
-        help="run the estimator update in the background during the next rollout; the policy acts "
-        "with estimator weights one update behind (EstimatorTrainCfg.overlap; one process only); "
-        "plain (the default): the rollout on the default streams, priority: on a high-priority "
-        "CUDA stream (EstimatorTrainCfg.overlap_priority)",
-    )
+    add_acceleration_args(parser)
 
 
 def estimator_train_overrides(args) -> dict:
-    """The ``estimator_train`` overrides of :func:`make_train_cfg` given by those flags (unset flags are left out).
+    """The method fields of :func:`make_train_cfg`'s ``estimator_train`` given by the flags (schedule, compile scope,
+    precision; unset flags are left out). The performance knobs are an
+    :class:`~learning.acceleration.config.AccelerationCfg` (``make_train_cfg(acceleration=...)``).
 
     Raises:
         ValueError: naming the flag, for a value <= 0.
@@ -216,23 +228,16 @@ def estimator_train_overrides(args) -> dict:
         out["compile_scope"] = args.estimator_compile
     if getattr(args, "estimator_bf16", False):
         out["precision"] = "bfloat16"
-    if getattr(args, "estimator_cuda_graph", False):
-        out["cuda_graph"] = True
-    if getattr(args, "estimator_overlap", None):
-        out["overlap"] = True
-        out["overlap_priority"] = args.estimator_overlap == "priority"
     return out
 
 
 def ppo_update_overrides(args) -> dict:
-    """The ``algorithm_overrides`` of :func:`make_train_cfg` given by ``--ppo-cuda-graph`` and ``--act-cuda-graph``
-    (empty when unset)."""
-    out = {}
-    if getattr(args, "ppo_cuda_graph", False):
-        out["cuda_graph_update"] = True
-    if getattr(args, "act_cuda_graph", False):
-        out["cuda_graph_act"] = True
-    return out
+    """``algorithm_overrides`` of :func:`make_train_cfg` from the PPO / act graph flags given on the command line
+    (``--[no-]ppo-cuda-graph``, ``--[no-]act-cuda-graph``; empty when unset), without any preset: for a config
+    built without an :class:`~learning.acceleration.config.AccelerationCfg`."""
+    given = acceleration_overrides(args)
+    names = {"ppo_cuda_graph": "cuda_graph_update", "act_cuda_graph": "cuda_graph_act"}
+    return {field_name: given[knob] for knob, field_name in names.items() if knob in given}
 
 
 class _StopRequested(Exception):

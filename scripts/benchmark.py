@@ -15,6 +15,13 @@ rate of a long run), ``train_timed_s`` (the timed span, s, that rest included), 
 ``physics_breakdown`` (collision passes vs the whole physics step; on CUDA the heaviest kernels), and with
 ``--policy-checkpoint`` ``policy_env_steps_per_s`` and ``policy_physics_breakdown`` (stepping with a trained
 policy's actions, the state training collects from).
+
+Training runs with the acceleration ``scripts/train.py`` would use (``--acceleration fast`` on CUDA, ``eager`` on
+the CPU; ``--eager`` and the knob flags as there); the JSON records it under ``acceleration`` and the estimator
+schedule as ``estimator_epochs`` / ``estimator_mini_batches``. Every JSON also holds ``argv`` (the exact command
+line), ``commit`` and ``date`` (``sim.runtime.provenance``). Memory: ``peak_memory_mb`` is the device memory in use
+at the end (on CUDA torch's and Warp's allocations together, ``total - free``; on the CPU the peak resident set),
+``torch_peak_allocated_mb`` / ``torch_peak_reserved_mb`` torch's CUDA allocator peaks.
 """
 
 from __future__ import annotations
@@ -31,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 import sim  # noqa: E402,F401  (sets thread policy before torch)
-from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
+from learning.acceleration.config import acceleration_from_args  # noqa: E402
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
 from learning.safe_load import OneLineArgumentParser  # noqa: E402
 from learning.variants import add_variant_arg  # noqa: E402
 from sim.runtime import device_name, emit_json, quiet_warp, resolve_device, seconds_per_call  # noqa: E402
@@ -125,9 +133,7 @@ def time_policy_steps(env, checkpoint: Path, steps: int, device: str) -> dict:
 def time_training(env, args) -> dict:
     from learning.runner_cfg import make_runner, make_train_cfg
 
-    cfg = make_train_cfg(
-        args.variant, estimator_train=args.estimator_train, algorithm_overrides=ppo_update_overrides(args)
-    )
+    cfg = make_train_cfg(args.variant, estimator_train=args.estimator_train, acceleration=args.acceleration_cfg)
     if args.per_step_nan_check:  # rsl-rl's check at every step (a host sync each), as before 2026-12-13
         cfg["check_for_nan"], cfg["algorithm"]["check_for_nan"] = True, False
     runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), train_cfg=cfg)
@@ -174,6 +180,7 @@ def time_training(env, args) -> dict:
         "estimator_cuda_graph": runner.alg.estimator_cfg.cuda_graph,
         "ppo_cuda_graph": runner.alg.graphed_update is not None,
         "act_cuda_graph": runner.alg.graphed_act is not None,
+        "acceleration": args.acceleration_cfg.to_dict(),
         "estimator_epochs": runner.alg.estimator_cfg.num_learning_epochs,
         "estimator_mini_batches": runner.alg.estimator_cfg.num_mini_batches,
     }
@@ -267,6 +274,7 @@ def main(argv=None) -> int:
         p.error(str(err))
     try:
         args.device = resolve_device(args.device)
+        args.acceleration_cfg = acceleration_from_args(args, args.device)
     except ValueError as err:
         p.error(str(err))
     quiet_warp()
@@ -320,6 +328,9 @@ def main(argv=None) -> int:
     if args.train_iterations > 0:
         result.update(time_training(env, args))
     result["peak_memory_mb"] = peak_memory_mb(args.device)
+    if args.device.startswith("cuda"):
+        result["torch_peak_allocated_mb"] = round(torch.cuda.max_memory_allocated(args.device) / 2**20, 1)
+        result["torch_peak_reserved_mb"] = round(torch.cuda.max_memory_reserved(args.device) / 2**20, 1)
     emit_json(result, args.out)
     return 0
 

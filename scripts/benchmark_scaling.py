@@ -1,8 +1,21 @@
-"""Multi-GPU scaling of KiVi training: env-steps/s of PPO + estimator training at 1, 2, 4 ... GPUs via torchrun.
+"""Scaling of KiVi training: env-steps/s of PPO + estimator training over env counts (one GPU) or GPUs (torchrun).
 
+    python scripts/benchmark_scaling.py --env-counts 1024 2048 4096 8192 16384   # one GPU: the scaling table
     python scripts/benchmark_scaling.py                                  # GPU machine: 1, 2, 4 GPUs x 4096 envs
     python scripts/benchmark_scaling.py --gpus 1 2 4 8 --num-envs 4096 --variant kivi --terrain default
     python scripts/benchmark_scaling.py --device cpu                     # CPU smoke size: 1, 2 processes, gloo
+
+``--env-counts N...`` (one device): for each N a fresh ``scripts/benchmark.py --num-envs N --terrain default
+--sensors on --train-iterations I`` process (its own CUDA context, so each row's memory is that size's alone) with
+the default acceleration of ``scripts/train.py`` (fast on CUDA; ``--eager`` or ``--acceleration`` pass through);
+per row ``train_env_steps_per_s``, ``train_steady_env_steps_per_s``, ``rollout_env_steps_per_s``,
+``env_steps_per_s``, ``physics_only_env_steps_per_s``, ``peak_memory_mb`` (device memory in use at the end, torch's
+and Warp's), ``torch_peak_allocated_mb``, ``iteration_parts_s``, the resolved ``acceleration`` and the estimator
+schedule, or ``error`` and the log's tail. The JSON (``benchmark: "training_env_scaling"``, ``--out``, default
+``benchmarks/results/<date>_<device>_train_scaling.json``) holds ``argv``, ``commit``, ``device`` and ``date``; a
+Markdown table is printed.
+
+Without ``--env-counts`` (GPUs via torchrun):
 
 For each world size N it launches ``torchrun --standalone --nproc-per-node N`` on this script in worker mode: every
 rank builds its own env (``--num-envs`` per rank, as ``scripts/train.py --distributed``) and a KiViRunner without
@@ -12,7 +25,8 @@ per world size, ``env_steps_per_s`` (all ranks), ``env_steps_per_s_per_gpu``, ``
 (vs N = 1, weak scaling: fixed envs per GPU), mean ``collection_s`` / ``learning_s`` per iteration (rank 0);
 written to ``--out`` (default ``benchmarks/results/scaling_<device>_<time>.json``). World sizes above the visible
 GPU count are reported as skipped. On the CPU all ranks share the cores (gloo): the numbers test the code path,
-not the scaling.
+not the scaling. Every world size trains with the acceleration ``scripts/train.py --distributed`` resolves (the
+single-process knobs off, so that N = 1 and N > 1 run the same code), recorded as ``acceleration``.
 """
 
 from __future__ import annotations
@@ -54,7 +68,25 @@ def build_parser() -> OneLineArgumentParser:
     p.add_argument("--iterations", type=int, default=None, help="timed iterations (default: 20 CUDA, 2 CPU)")
     p.add_argument("--warmup", type=int, default=None, help="untimed iterations first (default: 3 CUDA, 1 CPU)")
     add_variant_arg(p, default=None, help="default: kivi on CUDA, blind on CPU")
-    p.add_argument("--timeout", type=float, default=1800.0, help="seconds per world size")
+    p.add_argument("--timeout", type=float, default=1800.0, help="seconds per world size or env count")
+    p.add_argument(
+        "--env-counts",
+        type=int,
+        nargs="+",
+        default=None,
+        help="one device: the training throughput and memory of scripts/benchmark.py at each of these env counts "
+        "(e.g. 1024 2048 4096 8192 16384), instead of the GPU scaling",
+    )
+    p.add_argument("--steps", type=int, default=None, help="--env-counts: env steps timed (default 100 CUDA, 5 CPU)")
+    p.add_argument(
+        "--sensors", choices=("on", "off"), default="on", help="--env-counts: benchmark.py --sensors (default on)"
+    )
+    p.add_argument(
+        "--benchmark-arg",
+        action="append",
+        default=[],
+        help="--env-counts: one more argument for benchmark.py (repeatable), e.g. --benchmark-arg=--eager",
+    )
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--worker-out", type=Path, default=None, help=argparse.SUPPRESS)  # worker mode (under torchrun)
     return p
@@ -81,8 +113,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     for k, v in defaults.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
-    if args.num_envs <= 0 or args.iterations <= 0 or args.warmup < 0 or min(args.gpus) <= 0:
-        raise SystemExit("benchmark_scaling.py: --num-envs, --iterations, --gpus must be > 0, --warmup >= 0")
+    if args.steps is None:
+        args.steps = 100 if cuda else 5
+    if args.num_envs <= 0 or args.iterations <= 0 or args.warmup < 0 or min(args.gpus) <= 0 or args.steps <= 0:
+        raise SystemExit("benchmark_scaling.py: --num-envs, --iterations, --gpus, --steps must be > 0, --warmup >= 0")
+    if args.env_counts is not None and min(args.env_counts) <= 0:
+        raise SystemExit(f"benchmark_scaling.py: --env-counts must be > 0, got {args.env_counts}")
+    if args.env_counts is not None and args.terrain not in ("flat", "default"):
+        raise SystemExit(
+            f"benchmark_scaling.py: --env-counts runs benchmark.py: --terrain flat or default, not {args.terrain}"
+        )
     return args
 
 
@@ -106,6 +146,9 @@ def worker(args: argparse.Namespace) -> int:
     distributed.init_process_group(device, info)
     if device.startswith("cuda"):
         wp.set_device(device)
+    from learning.acceleration.config import resolve_acceleration
+
+    acceleration = resolve_acceleration(device, distributed=True)
     try:
         env_args = argparse.Namespace(
             num_envs=args.num_envs, device=device, terrain=args.terrain, variant=args.variant, seed=args.seed
@@ -113,7 +156,9 @@ def worker(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         env = train_script.make_env(env_args, sim_seed=args.seed + info.rank)
         env_s = time.perf_counter() - t0
-        runner = make_runner(env, args.variant, log_dir=None, device=str(env.device), save_interval=10**9)
+        runner = make_runner(
+            env, args.variant, log_dir=None, device=str(env.device), save_interval=10**9, acceleration=acceleration
+        )
         times: list[tuple[float, float]] = []
         log = runner.logger.log
 
@@ -146,6 +191,7 @@ def worker(args: argparse.Namespace) -> int:
             "collection_s": sum(c for c, _ in timed) / len(timed),
             "learning_s": sum(lt for _, lt in timed) / len(timed),
             "env_build_s": env_s,
+            "acceleration": acceleration.to_dict(),
             "peak_gpu_memory_mb": (
                 torch.cuda.max_memory_allocated(env.device) / 2**20 if env.device.type == "cuda" else None
             ),
@@ -201,10 +247,135 @@ def run_world(args: argparse.Namespace, n: int, tmp: Path) -> dict:
     return result
 
 
+ROW_KEYS = (
+    "num_envs",
+    "train_env_steps_per_s",
+    "train_steady_env_steps_per_s",
+    "rollout_env_steps_per_s",
+    "env_steps_per_s",
+    "physics_only_env_steps_per_s",
+    "peak_memory_mb",
+    "torch_peak_allocated_mb",
+    "torch_peak_reserved_mb",
+    "iteration_parts_s",
+    "train_iterations",
+    "acceleration",
+    "estimator_epochs",
+    "estimator_mini_batches",
+    "build_s",
+    "device",
+    "commit",
+)
+"""What a ``--env-counts`` row keeps of benchmark.py's JSON."""
+
+
+def benchmark_command(args: argparse.Namespace, num_envs: int, out: Path) -> list[str]:
+    """The ``scripts/benchmark.py`` command line of one ``--env-counts`` row."""
+    return [
+        "scripts/benchmark.py", "--device", args.device, "--num-envs", str(num_envs), "--terrain", args.terrain,
+        "--sensors", args.sensors, "--variant", args.variant, "--seed", str(args.seed), "--steps", str(args.steps),
+        "--warmup", str(args.warmup), "--train-iterations", str(args.iterations), *args.benchmark_arg,
+        "--out", str(out),
+    ]  # fmt: skip
+
+
+def run_env_count(args: argparse.Namespace, num_envs: int, tmp: Path) -> dict:
+    """One ``--env-counts`` row: benchmark.py in a fresh process; its numbers, or the error and the log's tail."""
+    out = tmp / f"envs{num_envs}.json"
+    cmd = benchmark_command(args, num_envs, out)
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True, timeout=args.timeout)
+    except subprocess.TimeoutExpired:
+        return {"num_envs": num_envs, "command": cmd, "error": f"timed out after {args.timeout:.0f} s"}
+    row: dict = {"num_envs": num_envs, "command": cmd[:-2], "wall_s": round(time.perf_counter() - t0, 1)}
+    if proc.returncode != 0 or not out.is_file():
+        row.update(error=f"rc={proc.returncode}", log_tail=(proc.stdout + proc.stderr)[-3000:])
+        return row
+    result = json.loads(out.read_text())
+    row.update({k: result[k] for k in ROW_KEYS if k in result})
+    return row
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The ``--env-counts`` rows as a Markdown table (k env-steps/s, GB)."""
+
+    def k(v) -> str:
+        return f"{v / 1000:.1f} k" if isinstance(v, (int, float)) else "-"
+
+    def gb(v) -> str:
+        return f"{v / 1024:.1f} GB" if isinstance(v, (int, float)) else "-"
+
+    lines = [
+        "| envs | training env-steps/s | steady | rollout | env stepping | device memory in use | torch peak |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['num_envs']} | {r['error']} | | | | | |")
+            continue
+        lines.append(
+            f"| {r['num_envs']} | {k(r.get('train_env_steps_per_s'))} | {k(r.get('train_steady_env_steps_per_s'))} | "
+            f"{k(r.get('rollout_env_steps_per_s'))} | {k(r.get('env_steps_per_s'))} | {gb(r.get('peak_memory_mb'))} | "
+            f"{gb(r.get('torch_peak_allocated_mb'))} |"
+        )
+    return "\n".join(lines)
+
+
+def env_count_scaling(args: argparse.Namespace, argv: list[str]) -> int:
+    import tempfile
+
+    from sim.runtime import emit_json
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmark_parity import device_slug
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="kivi_env_scaling_") as tmp:
+        for n in args.env_counts:
+            print(f"[scaling] {n} envs ...", flush=True)
+            rows.append(run_env_count(args, n, Path(tmp)))
+            r = rows[-1]
+            print(
+                f"[scaling]   {r.get('train_env_steps_per_s', float('nan')):.0f} training env-steps/s, "
+                f"{r.get('peak_memory_mb', float('nan')):.0f} MB" + (f" ({r['error']})" if "error" in r else ""),
+                flush=True,
+            )
+    name = device_name(args.device if args.device == "cpu" else "cuda:0")
+    result = {
+        "argv": argv,
+        "benchmark": "training_env_scaling",
+        "device": name,
+        "terrain": args.terrain,
+        "sensors": args.sensors,
+        "variant": args.variant,
+        "train_iterations": args.iterations,
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "benchmark_args": args.benchmark_arg,
+        "torch": torch.__version__,
+        "host": platform.node(),
+        "rows": rows,
+    }
+    from sim.runtime import provenance
+
+    out = (
+        args.out
+        or ROOT / "benchmarks" / "results" / f"{provenance()['date'][:10]}_{device_slug(name)}_train_scaling.json"
+    )
+    print(markdown_table(rows))
+    emit_json(result, out)
+    print(f"[scaling] results in {out}", file=sys.stderr)
+    return 0 if all("error" not in r for r in rows) else 1
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.worker_out is not None:
         return worker(args)
+    command = ["scripts/benchmark_scaling.py", *(sys.argv[1:] if argv is None else list(argv))]
+    if args.env_counts is not None:
+        return env_count_scaling(args, command)
     import tempfile
 
     import warp as wp
@@ -230,7 +401,11 @@ def main(argv=None) -> int:
     for r in runs:
         if base and "env_steps_per_s_per_gpu" in r:
             r["scaling_efficiency"] = r["env_steps_per_s_per_gpu"] / base
+    from sim.runtime import provenance
+
     result = {
+        **provenance(),
+        "argv": command,
         "benchmark": "training_scaling",
         "device": args.device,
         "device_name": device_name(args.device),

@@ -6,8 +6,16 @@
     torchrun --nproc-per-node N scripts/train.py --distributed --num-envs 4096   # N GPUs, 4096 envs each
 
 On a CPU-only machine the defaults shrink (16 envs, a 2 x 6 tile terrain, 10 iterations) and the script
-says so. Checkpoints (atomic, with config and curriculum state) go to ``--log-dir`` every
-``--save-interval`` iterations and at the end; TensorBoard logs go there too.
+says so.
+
+Speed (docs/TRAINING.md, "Speed"): on a CUDA device training takes the ``fast`` acceleration preset (every CUDA graph,
+the estimator update overlapped with the next rollout), on the CPU the ``eager`` one; ``--eager`` turns all of it
+off, a knob flag (``--[no-]estimator-cuda-graph``, ``--estimator-overlap plain|priority|off``,
+``--[no-]ppo-cuda-graph``, ``--[no-]act-cuda-graph``) overrides the preset. The resolved knobs and the estimator
+schedule are printed at the start and saved in every checkpoint's config (``config["acceleration"]``).
+
+Checkpoints (atomic, with config and curriculum state) go to ``--log-dir`` every ``--save-interval`` iterations and
+at the end; TensorBoard logs go there too.
 
 ``--distributed`` (under torchrun): one process per GPU (``cuda:LOCAL_RANK``; on a CPU-only machine every rank
 uses the CPU and the gloo backend), each with its own Newton model and ``--num-envs`` envs; rsl-rl averages the
@@ -42,8 +50,14 @@ import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
 import sim  # noqa: E402,F401  (thread policy before torch)
+from learning.acceleration.config import (  # noqa: E402
+    acceleration_from_args,
+    acceleration_overrides,
+    single_process_conflict,
+)
 from learning.checkpoint import CheckpointError, check_resumable, latest_checkpoint, load_checkpoint  # noqa: E402
-from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides, ppo_update_overrides  # noqa: E402
+from learning.estimator.config import EstimatorTrainCfg  # noqa: E402
+from learning.runner_cfg import add_estimator_train_args, estimator_train_overrides  # noqa: E402
 from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser, device_problem  # noqa: E402
 from learning.variants import add_variant_arg  # noqa: E402
 from sim.runtime import quiet_warp, resolve_device  # noqa: E402
@@ -92,9 +106,9 @@ def build_parser() -> OneLineArgumentParser:
 
 def parse_args(argv=None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
-    for flag in ("estimator_overlap", "estimator_cuda_graph", "ppo_cuda_graph"):
-        if args.distributed and getattr(args, flag):
-            raise SystemExit(f"train.py: --{flag.replace('_', '-')} runs in one process only; drop it or --distributed")
+    problem = single_process_conflict(acceleration_overrides(args), args.distributed)
+    if problem:
+        raise SystemExit(f"train.py: {problem}")
     return args
 
 
@@ -151,6 +165,8 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
     try:
         args.estimator_train = estimator_train_overrides(args)
+        args.acceleration_cfg = acceleration_from_args(args, args.device, distributed=args.distributed)
+        args.estimator_schedule = EstimatorTrainCfg(**args.estimator_train)
     except ValueError as err:
         raise SystemExit(f"train.py: {err}") from None
     if args.resume is not None and not args.resume.exists():
@@ -158,6 +174,15 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
     if cpu and shrunk and verbose:
         print(f"[train] no GPU: CPU defaults {', '.join(shrunk)} (a smoke-scale run that finishes in minutes)")
     return args
+
+
+def speed_summary(args: argparse.Namespace) -> str:
+    """One line: the resolved acceleration knobs (``args.acceleration_cfg``) and the estimator schedule."""
+    epochs, batches = args.estimator_schedule.num_learning_epochs, args.estimator_schedule.num_mini_batches
+    return (
+        f"acceleration {args.acceleration_cfg.summary()}; estimator schedule {epochs} epoch{'s' * (epochs != 1)} x "
+        f"{batches} mini-batch{'es' * (batches != 1)} (EstimatorTrainCfg, the same under every preset)"
+    )
 
 
 def prepare_outputs(args: argparse.Namespace, is_main: bool = True) -> None:
@@ -339,6 +364,8 @@ def main(argv=None) -> int:
     prepare_outputs(args, info.is_main)
     quiet_warp()
     tag = f"[train rank {info.rank}/{info.world_size}]" if info.is_distributed else "[train]"
+    if info.is_main:
+        print(f"{tag} {speed_summary(args)}")
     sim_seed = args.seed + info.rank  # per-rank torch / sim seed; the terrain keeps args.seed
     torch.manual_seed(sim_seed)
     from learning import distributed, make_runner
@@ -380,7 +407,7 @@ def main(argv=None) -> int:
                 device=str(env.device),
                 save_interval=args.save_interval,
                 estimator_train=args.estimator_train,
-                algorithm_overrides=ppo_update_overrides(args),
+                acceleration=args.acceleration_cfg,
                 resume=str(args.resume) if args.resume is not None else None,
                 trust_checkpoint=args.trust_checkpoint,
             )

@@ -125,10 +125,19 @@ COMPILE_SCOPES = ("none", "step", "sequence")
 
 @dataclass
 class EstimatorTrainCfg:
-    """Estimator optimisation (separate optimizer, truncated BPTT over each rollout segment)."""
+    """Estimator optimisation (separate optimizer, truncated BPTT over each rollout segment).
+
+    The schedule (``num_learning_epochs`` x ``num_mini_batches`` gradient steps per rollout) is part of the method:
+    every acceleration preset (:mod:`learning.acceleration.config`) trains with the same one. Its default is chosen
+    by learning per wall-clock second (estimator losses and terrain levels at equal training time,
+    ``scripts/benchmark_parity.py schedule``), not by speed alone: docs/TRAINING.md, "Speed".
+    """
 
     learning_rate: float = 1e-3
-    num_learning_epochs: int = 5
+    num_learning_epochs: int = 1
+    """Passes over each rollout. 1 x 4 mini-batches = 4 gradient steps per iteration: the schedule of the fastest
+    measured training runs (docs/PERFORMANCE.md), the default since the fast path became the default; the earlier
+    default 5 x 4 (PPO's schedule) and other candidates are compared in docs/TRAINING.md, "Speed"."""
     num_mini_batches: int = 4
     """Mini-batches over environments; each mini-batch runs whole segments (num_steps_per_env steps)."""
     max_grad_norm: float = 1.0
