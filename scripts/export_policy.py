@@ -12,7 +12,8 @@ export both files are run for 5 closed-loop steps against torch (``--no-verify``
 with ``torch.load(weights_only=True)`` (``--trust-checkpoint``: full pickle, runs code in the file). A checkpoint
 that is missing, unreadable, refused by the safe loader, without KiVi metadata or of an unknown variant exits with
 status 1, bad arguments and outputs that cannot be written with status 2, each with one line on stderr
-(docs/ERRORS.md). See docs/DEPLOYMENT.md.
+(docs/ERRORS.md); so does a flag that would do nothing with the others given (``--torchscript`` with ``--format
+onnx``, ``--opset`` with ``--format torchscript``, ``--tolerance`` with ``--no-verify``). See docs/DEPLOYMENT.md.
 """
 
 from __future__ import annotations
@@ -44,10 +45,34 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--torchscript", type=Path, default=None, help="TorchScript path (default: --out with .pt)")
     p.add_argument("--json", type=Path, default=None, help="contract path (default: --out with .json)")
     p.add_argument("--format", choices=("both", "onnx", "torchscript"), default="both")
-    p.add_argument("--opset", type=int, default=18)
+    p.add_argument(
+        "--opset", type=int, default=None, help=f"ONNX opset (not with --format torchscript; default {OPSET})"
+    )
     p.add_argument("--no-verify", action="store_true", help="skip the closed-loop check against torch")
-    p.add_argument("--tolerance", type=float, default=1e-4, help="max abs error accepted by the check")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=None,
+        help=f"max abs error accepted by the check (not with --no-verify; default {TOLERANCE:g})",
+    )
     return p.parse_args(argv)
+
+
+OPSET = 18
+"""``--opset`` when not given: the one the dynamo exporter writes natively."""
+TOLERANCE = 1e-4
+"""``--tolerance`` when not given."""
+
+
+def flag_combination_problem(args: argparse.Namespace) -> str | None:
+    """A flag that would do nothing with the others given, as one line (``None``: every flag given acts)."""
+    if args.torchscript is not None and args.format == "onnx":
+        return "--torchscript sets the TorchScript file: it does nothing with --format onnx"
+    if args.opset is not None and args.format == "torchscript":
+        return "--opset sets the ONNX opset: it does nothing with --format torchscript"
+    if args.tolerance is not None and args.no_verify:
+        return "--tolerance bounds the closed-loop check: it does nothing with --no-verify"
+    return None
 
 
 OPSETS = (18, 25)
@@ -86,6 +111,11 @@ def _fail(msg: str, code: int) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    problem = flag_combination_problem(args)
+    if problem:
+        return _fail(problem, 2)
+    args.opset = OPSET if args.opset is None else args.opset
+    args.tolerance = TOLERANCE if args.tolerance is None else args.tolerance
     onnx, ts, js = resolve_paths(args)
     import torch
 

@@ -12,7 +12,8 @@ Robots spawn facing +x (the terrain's goal direction); the command is constant.
 
 The checkpoint is read with ``torch.load(weights_only=True)`` (``--trust-checkpoint``: full pickle, runs code in the
 file). Bad input (a missing or unreadable checkpoint, a value out of range, an output that cannot be written) is
-one line on stderr and exit 2, before the env is built (docs/ERRORS.md).
+one line on stderr and exit 2, before the env is built (docs/ERRORS.md); so is a flag that would do nothing
+(``--follow`` without ``--video``, ``--fps`` without ``--video`` or ``--usd``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ def terrain_choices() -> list[str]:
     return terrain_names() + list(SCENARIOS)
 
 
+DEFAULT_FPS = 25.0
+"""Frames per second of ``--video`` / ``--usd`` without ``--fps``."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     from learning.safe_load import TRUST_CHECKPOINT_HELP, OneLineArgumentParser
     from learning.variants import add_variant_arg
@@ -54,8 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command", default="0.6,0,0", help="vx,vy,yaw_rate (m/s, m/s, rad/s), constant")
     add_sim_args(p, num_envs=4, terrains=terrain_choices(), terrain="small", check_terrain=False)
     p.add_argument("--video", type=Path, default=None, help="write a chase-camera + depth video (mp4)")
-    p.add_argument("--follow", type=int, default=0, help="env the video follows")
-    p.add_argument("--fps", type=float, default=25.0, help="video / USD frame rate (<= 50, the policy rate)")
+    p.add_argument("--follow", type=int, default=None, help="env the video follows (with --video; default 0)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help=f"video / USD frame rate, <= 50 (the policy rate; with --video or --usd; default {DEFAULT_FPS:g})",
+    )
     p.add_argument("--usd", type=Path, default=None, help="write an animated USD stage (.usda / .usdc)")
     return p
 
@@ -122,10 +132,16 @@ def main(argv=None) -> int:
         return _fail(problem)
     if not args.seconds > 0:
         return _fail(f"--seconds must be > 0, got {args.seconds}")
-    if not 0 <= args.follow < args.num_envs:
+    if args.follow is not None and not 0 <= args.follow < args.num_envs:
         return _fail(f"--follow must be in [0, {args.num_envs - 1}], got {args.follow}")
-    if not 0 < args.fps <= 50:
+    if args.fps is not None and not 0 < args.fps <= 50:
         return _fail(f"--fps must be in (0, 50], got {args.fps}")
+    if args.follow is not None and args.video is None:
+        return _fail("--follow picks the env of the video: it needs --video")
+    if args.fps is not None and args.video is None and args.usd is None:
+        return _fail("--fps is the frame rate of --video / --usd: it needs one of them")
+    args.follow = 0 if args.follow is None else args.follow
+    args.fps = DEFAULT_FPS if args.fps is None else args.fps
     for flag, path in (("--video", args.video), ("--usd", args.usd)):
         problem = output_file_problem(path, flag) if path is not None else None
         if problem:
