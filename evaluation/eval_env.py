@@ -77,10 +77,18 @@ class EvalEnv(KiViEnv):
         self._depth_hook = hook
 
     def reseed(self, seed: int) -> None:
-        """Re-seed the env's and the depth sensor's generators (same trial draws for every variant)."""
+        """Start over as built with ``seed``: the env's, the depth sensor's and the depth hook's generators are
+        re-seeded and the step counters (the env's, the depth schedule's) set back to 0, so that every policy run
+        on one env (every variant of a test) gets the same trial draws and the same render schedule."""
         self.generator.manual_seed(int(seed))
+        self.common_step_counter = 0
         if self.sensors is not None:
-            self.sensors.depth_sensor.generator.manual_seed(int(seed) + 1)
+            sensor = self.sensors.depth_sensor
+            sensor.generator.manual_seed(int(seed) + 1)
+            sensor._step = 0  # the 10 Hz capture phase (DepthSensor has no public setter)
+        reseed_hook = getattr(self._depth_hook, "reseed", None)
+        if callable(reseed_hook):
+            reseed_hook()
 
     @property
     def body_pose(self) -> torch.Tensor:
@@ -114,7 +122,8 @@ def make_eval_env(
     speculative_gap_max: float | None = None,
     leg_collider: str | None = None,
 ) -> EvalEnv:
-    """An ``EvalEnv`` for ``variant`` (blind: sensors off) on ``terrain`` (None: flat ground).
+    """An ``EvalEnv`` for ``variant`` (a variant without vision, ``blind``: sensors off) on ``terrain`` (None: flat
+    ground).
 
     Commands are the constant ``command`` (vx, vy, yaw rate; never resampled within ``seconds``), episodes are
     longer than ``seconds`` (no time-out inside a trial), the spawn is ``terrain.tile_origins`` (unless
@@ -130,8 +139,10 @@ def make_eval_env(
 
     vx, vy, wz = (float(c) for c in command)
     dist = disturbances if disturbances is not None else DepthDisturbanceCfg.none()
+    from evaluation.policy_io import uses_vision
+
     sensors = None
-    if variant != "blind":
+    if uses_vision(variant):
         base = SensorsCfg()
         sensors = replace(base, depth=replace(base.depth, disturbances=dist, seed=seed + 1))
     shake = dist.shake.max_deg
@@ -175,21 +186,32 @@ def make_eval_env(
     return EvalEnv(cfg, terrain, depth_hook=depth_hook)
 
 
-def region_tall_grass_hook(x_range: tuple[float, float], grass: TallGrassCfg | None = None, seed: int = 0):
-    """A depth hook: tall grass on the renders of envs whose base x lies in ``x_range`` (m, world)."""
-    grass = grass or tall_grass_cfg()
-    only_grass = DepthDisturbanceCfg(tall_grass=grass)
-    gen: dict[str, torch.Generator] = {}
+class RegionTallGrass:
+    """A depth hook: tall grass on the renders of envs whose base x lies in ``x_range`` (m, world), drawn from its
+    own generator (``seed + 7``; :meth:`reseed` starts it over)."""
 
-    def hook(env, depth):
-        g = gen.get("g")
-        if g is None:
-            g = gen["g"] = torch.Generator(device=depth.device)
-            g.manual_seed(seed + 7)
+    def __init__(self, x_range: tuple[float, float], grass: TallGrassCfg | None = None, seed: int = 0) -> None:
+        self.x_range = (float(x_range[0]), float(x_range[1]))
+        self.only_grass = DepthDisturbanceCfg(tall_grass=grass or tall_grass_cfg())
+        self.seed = int(seed)
+        self.generator: torch.Generator | None = None
+
+    def reseed(self) -> None:
+        if self.generator is not None:
+            self.generator.manual_seed(self.seed + 7)
+
+    def __call__(self, env, depth: torch.Tensor) -> torch.Tensor:
+        """``depth (N, H, W)`` m with grass where the env's base is inside the stretch."""
+        if self.generator is None:
+            self.generator = torch.Generator(device=depth.device)
+            self.generator.manual_seed(self.seed + 7)
         x = env.base_pos[:, 0]
-        inside = (x >= x_range[0]) & (x <= x_range[1])
+        inside = (x >= self.x_range[0]) & (x <= self.x_range[1])
         cam = env.cfg.sensors.depth.camera
-        grassy = apply_disturbances(depth.clone(), only_grass, g, cam.near, cam.far, cam.near_value)
+        grassy = apply_disturbances(depth.clone(), self.only_grass, self.generator, cam.near, cam.far, cam.near_value)
         return torch.where(inside.view(-1, 1, 1), grassy, depth)
 
-    return hook
+
+def region_tall_grass_hook(x_range: tuple[float, float], grass: TallGrassCfg | None = None, seed: int = 0):
+    """A :class:`RegionTallGrass` depth hook (tall grass while the base is inside ``x_range``, m)."""
+    return RegionTallGrass(x_range, grass, seed)

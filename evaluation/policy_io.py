@@ -1,11 +1,16 @@
 """Checkpoint resolution and loading for evaluation.
 
-``--checkpoint`` values (repeatable):
+Where checkpoints come from (``scripts/evaluate.py``):
 
-- ``variant=path``: a checkpoint file for that variant (the file's own metadata must name the same variant);
-- ``path`` to a file: its variant is read from the checkpoint metadata (``checkpoint["kivi"]["variant"]``);
-- ``path`` to a directory: searched recursively for ``model_<iter>.pt``; per folder the highest iteration wins,
-  its variant comes from its metadata (first found per variant, newest file first).
+- ``--checkpoints DIR`` (repeatable) or ``--checkpoint DIR``: a folder, searched recursively for ``*.pt`` files
+  (``checkpoints/kivi.pt``, ``logs/gru/model_1500.pt``, ...; never the ``*.pt.tmp.<pid>`` file of an interrupted
+  save). Every one of them must be a KiVi checkpoint; its variant is the one its metadata names
+  (``checkpoint["kivi"]["variant"]``), whatever the file is called. Where a variant has several, the one with the
+  highest stored iteration (``checkpoint["iter"]``, the completed iterations) is taken and the others are named;
+  two of the same variant at the same highest iteration are refused (say which with ``variant=path``).
+- ``--checkpoint variant=path``: that file for that variant; its metadata must name the same variant (a
+  checkpoint of another variant is refused). It wins over any folder.
+- ``--checkpoint path`` to a file: its variant is read from the metadata.
 
 Variants asked for without a checkpoint are reported as ``not trained``; nothing is invented for them.
 
@@ -18,10 +23,10 @@ from __future__ import annotations
 
 import contextlib
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from learning.checkpoint import CheckpointError, checkpoint_iteration, load_checkpoint
+from learning.checkpoint import CheckpointError, UnsafeCheckpointError, checkpoint_iteration, load_checkpoint
 
 
 class EvalInputError(ValueError):
@@ -32,6 +37,13 @@ def known_variants() -> list[str]:
     from learning.variants import variant_names
 
     return variant_names()
+
+
+def uses_vision(variant: str) -> bool:
+    """Whether ``variant`` has a camera (its estimator reads depth); ``blind`` does not."""
+    from learning.variants import get_variant
+
+    return bool(get_variant(variant).use_vision)
 
 
 def parse_variants(text: str | None) -> list[str]:
@@ -46,9 +58,15 @@ def parse_variants(text: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+class UnsafeCheckpointInput(EvalInputError):
+    """A checkpoint the safe loader refused (``--trust-checkpoint`` would load it)."""
+
+
 def _load(path: Path, trust: bool | None) -> dict:
     try:
         return load_checkpoint(path, "cpu", trust=trust)
+    except UnsafeCheckpointError as exc:
+        raise UnsafeCheckpointInput(str(exc)) from None
     except CheckpointError as exc:
         raise EvalInputError(str(exc)) from None
 
@@ -71,40 +89,152 @@ def read_meta(path: Path, trust: bool | None = None) -> dict:
     return _meta(_load(Path(path), trust), Path(path))
 
 
-def _iteration(path: Path) -> int:
+@dataclass(frozen=True)
+class FoundCheckpoint:
+    """A KiVi checkpoint file: its variant and stored iteration (completed iterations; -1 if it stores none)."""
+
+    path: Path
+    variant: str
+    iteration: int
+
+
+@dataclass
+class Selection:
+    """The checkpoint chosen for a variant, how it was chosen, and the other candidates of that variant."""
+
+    variant: str
+    path: Path
+    iteration: int
+    source: str
+    """``"variant=path"``, ``"file"`` or ``"folder DIR"``."""
+    others: list[FoundCheckpoint] = field(default_factory=list)
+
+    def describe(self) -> str:
+        """One line: the file, its iteration, and (from a folder with several) the rule and the others."""
+        text = f"{self.path} (iteration {self.iteration}; {self.source})"
+        if self.others:
+            names = ", ".join(f"{o.path} ({o.iteration})" for o in self.others[:3])
+            more = f" and {len(self.others) - 3} more" if len(self.others) > 3 else ""
+            n = len(self.others) + 1
+            text += f"; the highest iteration of {n} {self.variant} checkpoints, not taken: {names}{more}"
+        return text
+
+
+def _stored_iteration(ckpt: dict, path: Path) -> int:
+    it = ckpt.get("iter")
+    if isinstance(it, int) and not isinstance(it, bool):
+        return it
     n = checkpoint_iteration(path)
     return -1 if n is None else n
 
 
-def discover(directory: Path, trust: bool | None = None) -> dict[str, Path]:
-    """``{variant: newest checkpoint}`` found under ``directory`` (see module docstring); only files named exactly
-    ``model_<iter>.pt`` count (never the ``.tmp.<pid>`` file of an interrupted save)."""
-    per_folder: dict[Path, Path] = {}
-    for p in directory.rglob("model_*.pt"):
-        if checkpoint_iteration(p) is None or not p.is_file():
+def read_checkpoint_info(path: Path, trust: bool | None = None) -> FoundCheckpoint:
+    """Variant and stored iteration of a checkpoint file (raises EvalInputError like :func:`read_meta`)."""
+    path = Path(path)
+    ckpt = _load(path, trust)
+    return FoundCheckpoint(path, _meta(ckpt, path)["variant"], _stored_iteration(ckpt, path))
+
+
+def find_checkpoints(directory: Path, trust: bool | None = None) -> list[FoundCheckpoint]:
+    """Every ``*.pt`` file under ``directory`` (recursive, sorted by path), read for its variant and iteration.
+
+    Raises:
+        EvalInputError: a file that is not a (safely loadable) KiVi checkpoint; the message names it.
+    """
+    found = []
+    for p in sorted(Path(directory).rglob("*.pt")):
+        if not p.is_file():
             continue
-        best = per_folder.get(p.parent)
-        if best is None or _iteration(p) > _iteration(best):
-            per_folder[p.parent] = p
-    found: dict[str, Path] = {}
-    for p in sorted(per_folder.values(), key=lambda q: q.stat().st_mtime, reverse=True):
-        variant = read_meta(p, trust)["variant"]
-        found.setdefault(variant, p)
+        try:
+            found.append(read_checkpoint_info(p, trust))
+        except UnsafeCheckpointInput:
+            raise
+        except EvalInputError as exc:
+            raise EvalInputError(
+                f"{exc} (every *.pt file under a checkpoint folder must be a KiVi checkpoint; move it, or name the "
+                f"files with --checkpoint variant=path)"
+            ) from None
     return found
 
 
-def resolve_checkpoints(
-    specs: list[str] | None, variants: list[str], trust: bool | None = None
-) -> dict[str, Path | None]:
-    """Map every requested variant to a checkpoint path or None (= not trained).
+def pick_per_variant(found: list[FoundCheckpoint], where: str) -> dict[str, Selection | EvalInputError]:
+    """Per variant, the candidate of the highest stored iteration; a tie at the highest iteration gives an
+    :class:`EvalInputError` (raised only if that variant is asked for)."""
+    by_variant: dict[str, list[FoundCheckpoint]] = {}
+    for f in found:
+        by_variant.setdefault(f.variant, []).append(f)
+    out: dict[str, Selection | EvalInputError] = {}
+    for v, items in by_variant.items():
+        items = sorted(items, key=lambda f: (-f.iteration, str(f.path)))
+        best = items[0]
+        tied = [f for f in items if f.iteration == best.iteration]
+        if len(tied) > 1:
+            out[v] = EvalInputError(
+                f"{where}: {len(tied)} checkpoints of variant '{v}' at the same highest iteration {best.iteration} "
+                f"({', '.join(str(f.path) for f in tied)}); keep one, or choose with --checkpoint {v}=PATH"
+            )
+            continue
+        out[v] = Selection(v, best.path, best.iteration, where, others=items[1:])
+    return out
+
+
+def discover(directory: Path, trust: bool | None = None) -> dict[str, Path]:
+    """``{variant: checkpoint}`` found under ``directory`` (see the module docstring: every ``*.pt`` file, the
+    highest stored iteration per variant; never the ``.tmp.<pid>`` file of an interrupted save).
 
     Raises:
-        EvalInputError: a path that does not exist, an unknown variant name, or a checkpoint whose metadata
-            names another variant than the one it was given for.
+        EvalInputError: a file that is not a KiVi checkpoint, or two of one variant at the same highest iteration.
+    """
+    picked = pick_per_variant(find_checkpoints(directory, trust), f"checkpoint folder {directory}")
+    out = {}
+    for v, sel in picked.items():
+        if isinstance(sel, EvalInputError):
+            raise sel
+        out[v] = sel.path
+    return out
+
+
+def _add_explicit(explicit: dict[str, Selection], sel: Selection, spec: str) -> None:
+    old = explicit.get(sel.variant)
+    if old is not None and old.path.resolve() != sel.path.resolve():
+        raise EvalInputError(
+            f"--checkpoint {spec}: variant '{sel.variant}' is given twice ({old.path} and {sel.path}); give one"
+        )
+    explicit[sel.variant] = sel
+
+
+def select_checkpoints(
+    specs: list[str] | None,
+    variants: list[str],
+    folders: list[str | Path] | None = None,
+    trust: bool | None = None,
+) -> dict[str, Selection | None]:
+    """Map every requested variant to its :class:`Selection` or None (= not trained).
+
+    ``specs``: ``--checkpoint`` values (``variant=path``, a file or a folder); ``folders``: ``--checkpoints``
+    values. All folders together are one pool of candidates (highest stored iteration per variant); an explicit
+    ``variant=path`` or file wins over them.
+
+    Raises:
+        EvalInputError: a path that does not exist, a ``--checkpoints`` value that is not a folder or holds no
+            checkpoint, an unknown variant name, a checkpoint whose metadata names another variant than the one
+            it was given for, a file that is not a KiVi checkpoint, or a tie (see :func:`pick_per_variant`).
     """
     known = known_variants()
-    explicit: dict[str, Path] = {}
-    discovered: dict[str, Path] = {}
+    explicit: dict[str, Selection] = {}
+    pool: list[FoundCheckpoint] = []
+    pool_dirs: list[str] = []
+    for folder in folders or []:
+        path = Path(folder)
+        if not path.exists():
+            raise EvalInputError(f"--checkpoints {folder}: folder {path} does not exist")
+        if not path.is_dir():
+            raise EvalInputError(f"--checkpoints {folder}: {path} is not a folder (a file goes to --checkpoint)")
+        found = find_checkpoints(path, trust)
+        if not found:
+            raise EvalInputError(f"--checkpoints {folder}: no checkpoint (*.pt) under {path}")
+        pool += found
+        pool_dirs.append(str(path))
     for spec in specs or []:
         name, sep, rest = spec.partition("=")
         if sep and not Path(spec).exists():
@@ -115,23 +245,47 @@ def resolve_checkpoints(
                 )
             if not path.is_file():
                 raise EvalInputError(f"--checkpoint {spec}: checkpoint file {path} does not exist")
-            got = read_meta(path, trust)["variant"]
-            if got != name:
-                raise EvalInputError(f"--checkpoint {spec}: {path} is a checkpoint of variant '{got}', not '{name}'")
-            explicit[name] = path
+            info = read_checkpoint_info(path, trust)
+            if info.variant != name:
+                raise EvalInputError(
+                    f"--checkpoint {spec}: {path} is a checkpoint of variant '{info.variant}', not '{name}'"
+                )
+            _add_explicit(explicit, Selection(name, path, info.iteration, "variant=path"), spec)
             continue
         path = Path(spec)
         if not path.exists():
             raise EvalInputError(f"--checkpoint {spec}: path {path} does not exist")
         if path.is_dir():
-            for v, p in discover(path, trust).items():
-                discovered.setdefault(v, p)
+            pool += find_checkpoints(path, trust)
+            pool_dirs.append(str(path))
         else:
-            explicit.setdefault(read_meta(path, trust)["variant"], path)
-    out: dict[str, Path | None] = {}
+            info = read_checkpoint_info(path, trust)
+            _add_explicit(explicit, Selection(info.variant, path, info.iteration, "file"), spec)
+    where = "folder " + ", ".join(pool_dirs) if pool_dirs else "folder"
+    unique = {f.path.resolve(): f for f in pool}  # the same file reached through two folders counts once
+    picked = pick_per_variant(list(unique.values()), where)
+    out: dict[str, Selection | None] = {}
     for v in variants:
-        out[v] = explicit.get(v, discovered.get(v))
+        if v in explicit:
+            out[v] = explicit[v]
+            continue
+        sel = picked.get(v)
+        if isinstance(sel, EvalInputError):
+            raise sel
+        out[v] = sel
     return out
+
+
+def resolve_checkpoints(
+    specs: list[str] | None, variants: list[str], trust: bool | None = None
+) -> dict[str, Path | None]:
+    """``{variant: checkpoint path or None}`` of ``--checkpoint`` values (:func:`select_checkpoints` without
+    ``--checkpoints`` folders).
+
+    Raises:
+        EvalInputError: see :func:`select_checkpoints`.
+    """
+    return {v: (s.path if s is not None else None) for v, s in select_checkpoints(specs, variants, None, trust).items()}
 
 
 @dataclass

@@ -1,31 +1,58 @@
-"""Joint power under corrupted vision.
+"""Joint power under clean and corrupted depth (the paper's power figure).
 
 Protocol: a terrain of only the ``rough`` type at mid/high difficulty (noise amplitude 0.05..0.08 m; the
 generator's rows go from 0.05 at the first row to 0.08 at the last), robots spawned at the first row facing +x
-with a constant forward command (vx, default 0.8 m/s, vy = yaw rate = 0, never resampled), depth corrupted
-beyond training and beyond ``DepthDisturbanceCfg.eval()`` (``corrupted_vision_cfg``), ``N`` envs for ``T`` s.
+(+-5 deg, +-0.5 m) with a constant forward command (vx, default 0.8 m/s, vy = yaw rate = 0, never resampled), each
+with its own draw of the training domain randomization, ``N`` envs (default 256) for ``T`` s (default 10 s) per depth
+condition (``evaluation.depth_conditions``: clean, noise, shake, occlusion, latency, tall grass, full block and all
+at once). Every variant of a condition runs on the same env, re-seeded, so all see the same robots and spawns.
+Blind variants have no camera: they run once and their numbers stand for every condition (``condition_applies``
+false).
 
 Per policy step and env: joint power ``p_j = |tau_j * qd_j|`` (W; tau = applied PD torque of the last physics
 substep, qd = joint velocity), total power ``P = sum_j p_j`` and the variance of power across the 12 joints
-``V = var_j(p_j)`` (W^2, population variance). Samples of an env stop at its first fall. Summary over all
-(env, step) samples after a warm-up (default 1 s, at most half the run: the spawn drop and the PD pull from the
-randomized initial joint angles would otherwise set the peak): mean, peak (max), 95th percentile of P and V;
-the time series (plotted in full, warm-up shaded) are the means over the running envs.
+``V = var_j(p_j)`` (W^2, population variance). Samples of an env stop at its first fall (a termination: base
+contact, |roll| or |pitch| > 1 rad, non-finite state); falls are counted per condition. Summary over all (env, step)
+samples after a warm-up (default 1 s, at most half the run: the spawn drop and the PD pull from the randomized
+initial joint angles would otherwise set the peak):
+
+- ``power_mean_w``, ``power_peak_w``, ``power_p95_w``: mean, max, 95th percentile of P;
+- ``power_env_std_w``: standard deviation over envs of each env's mean P (how much robots differ);
+- ``power_time_var_w2``: each env's variance of P over time (W^2, population), averaged over envs (how much the
+  power fluctuates while walking);
+- ``power_var_mean``, ``power_var_peak``, ``power_var_p95``: mean, max, 95th percentile of V;
+
+and the time series (mean over the running envs per step). Samples stay on the device during the run (one copy to
+the host at its end, no per-step synchronisation).
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import math
-from pathlib import Path
+import gc
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from evaluation.depth_conditions import condition_cfg, condition_description
 from evaluation.eval_env import corrupted_vision_cfg, make_eval_env
-from evaluation.policy_io import load_policy
+from evaluation.policy_io import load_policy, uses_vision
 from evaluation.rollout import run_policy
+
+NO_CAMERA = "no_camera"
+"""The job name of a blind variant's single run (its numbers stand for every depth condition)."""
+
+
+@dataclass
+class PowerCfg:
+    """Settings of a power evaluation (every job of it)."""
+
+    num_envs: int = 256
+    seconds: float = 10.0
+    vx: float = 0.8
+    warmup_s: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
 
 
 def power_terrain(seed: int = 0, rows: int = 4, cols: int = 2, tile_size: float = 6.0):
@@ -54,10 +81,127 @@ def joint_power(env) -> tuple[torch.Tensor, torch.Tensor]:
     return p.sum(dim=1), p.var(dim=1, unbiased=False)
 
 
-def _stats(x: np.ndarray) -> dict:
-    if x.size == 0:
-        return dict(mean=float("nan"), peak=float("nan"), p95=float("nan"))
-    return dict(mean=float(x.mean()), peak=float(x.max()), p95=float(np.percentile(x, 95)))
+def power_env(cfg: PowerCfg, terrain, disturbances, vision: bool):
+    """The evaluation env of one depth condition (``vision=False``: no sensors, for blind variants)."""
+    return make_eval_env(
+        "kivi" if vision else "blind",
+        terrain,
+        cfg.num_envs,
+        cfg.seconds,
+        command=(cfg.vx, 0.0, 0.0),
+        disturbances=disturbances,
+        device=cfg.device,
+        seed=cfg.seed,
+        spawn_spread=0.5,
+    )
+
+
+def summarize_power(
+    power: np.ndarray, var: np.ndarray, alive: np.ndarray, warm: int
+) -> dict[str, float | int | list[float]]:
+    """Summary statistics (module docstring) of ``power``, ``var`` (W, W^2) and ``alive`` (bool), each
+    ``(steps, N)``, counting steps ``>= warm``; plus the per-step series ``power_w`` / ``power_var`` (means over
+    the alive envs, NaN where none is)."""
+    nan = float("nan")
+    m = alive[warm:]
+    P, V = power[warm:], var[warm:]
+    samples = P[m]
+    count = m.sum(axis=0)
+    out: dict = dict(samples=int(samples.size))
+    if samples.size:
+        out.update(
+            power_mean_w=float(samples.mean()),
+            power_peak_w=float(samples.max()),
+            power_p95_w=float(np.percentile(samples, 95)),
+            power_var_mean=float(V[m].mean()),
+            power_var_peak=float(V[m].max()),
+            power_var_p95=float(np.percentile(V[m], 95)),
+        )
+        env_mean = np.where(count > 0, (P * m).sum(axis=0) / np.maximum(count, 1), nan)
+        out["power_env_std_w"] = float(np.nanstd(env_mean))
+        dev = np.where(m, P - env_mean[None, :], 0.0)
+        env_var = np.where(count >= 2, (dev * dev).sum(axis=0) / np.maximum(count, 1), nan)
+        out["power_time_var_w2"] = float(np.nanmean(env_var)) if np.isfinite(env_var).any() else nan
+    else:
+        for k in (
+            "power_mean_w",
+            "power_peak_w",
+            "power_p95_w",
+            "power_var_mean",
+            "power_var_peak",
+            "power_var_p95",
+            "power_env_std_w",
+            "power_time_var_w2",
+        ):
+            out[k] = nan
+    n_alive = alive.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["power_w"] = np.where(n_alive > 0, (power * alive).sum(axis=1) / np.maximum(n_alive, 1), nan).tolist()
+        out["power_var"] = np.where(n_alive > 0, (var * alive).sum(axis=1) / np.maximum(n_alive, 1), nan).tolist()
+    return out
+
+
+def measure_power(env, policy, seconds: float, warmup_s: float, progress=None) -> dict:
+    """Roll ``policy`` on ``env`` for ``seconds`` and summarise its joint power (module docstring)."""
+    steps = max(1, int(round(seconds / env.dt)))
+    warm = min(int(round(max(warmup_s, 0.0) / env.dt)), steps // 2)
+    n, dev = env.num_envs, env.device
+    power = torch.zeros(steps, n, device=dev)
+    var = torch.zeros(steps, n, device=dev)
+    alive_hist = torch.zeros(steps, n, dtype=torch.bool, device=dev)
+
+    def on_step(k, tracker, alive):
+        P, V = joint_power(env)
+        power[k] = P
+        var[k] = V
+        alive_hist[k] = alive
+
+    tracker = run_policy(env, policy, steps, on_step, progress)
+    P, V, A = power.cpu().numpy(), var.cpu().numpy(), alive_hist.cpu().numpy()
+    A &= np.isfinite(P) & np.isfinite(V)
+    stats = summarize_power(P, V, A, warm)
+    falls = int(tracker.fallen.sum())
+    series = dict(
+        time_s=[(k + 1) * env.dt for k in range(steps)], power_w=stats.pop("power_w"), power_var=stats.pop("power_var")
+    )
+    return dict(
+        num_envs=n,
+        seconds=steps * env.dt,
+        steps=steps,
+        warmup_s=warm * env.dt,
+        falls=falls,
+        fall_share=falls / n,
+        mean_distance_m=float(tracker.distance().mean()),
+        **stats,
+        series=series,
+    )
+
+
+def power_job(env, variant: str, path, cfg: PowerCfg, condition: str, progress=None) -> dict:
+    """One variant on one condition's env (re-seeded first); the result row of that (condition, variant)."""
+    env.reseed(cfg.seed)
+    policy = load_policy(env, variant, path, cfg.device)
+    try:
+        measured = measure_power(env, policy, cfg.seconds, cfg.warmup_s, progress)
+    finally:
+        iteration = policy.iteration
+        del policy
+    return dict(
+        variant=variant,
+        condition=condition,
+        status="ok",
+        condition_applies=condition != NO_CAMERA,
+        checkpoint=str(path),
+        iteration=iteration,
+        **measured,
+    )
+
+
+def not_trained(variant: str, condition: str | None = None) -> dict:
+    row = dict(variant=variant, status="not trained", checkpoint=None)
+    if condition is not None:
+        row["condition"] = condition
+    return row
 
 
 def evaluate_power_variant(
@@ -70,135 +214,103 @@ def evaluate_power_variant(
     seed: int = 0,
     terrain=None,
     warmup_s: float = 1.0,
+    disturbances=None,
 ) -> dict:
-    """Run one variant; returns its summary and time series (``time_s``, ``power_w``, ``power_var``)."""
+    """One variant under one set of disturbances (default: ``corrupted_vision_cfg()``) on its own env."""
+    cfg = PowerCfg(num_envs=num_envs, seconds=seconds, vx=vx, warmup_s=warmup_s, seed=seed, device=device)
     terrain = terrain if terrain is not None else power_terrain(seed)
-    env = make_eval_env(
-        variant,
-        terrain,
-        num_envs,
-        seconds,
-        command=(vx, 0.0, 0.0),
-        disturbances=corrupted_vision_cfg(),
-        device=device,
-        seed=seed,
-        spawn_spread=0.5,
-    )
-    policy = load_policy(env, variant, path, device)
-    steps = max(1, int(round(seconds / env.dt)))
-    warm = min(int(round(max(warmup_s, 0.0) / env.dt)), steps // 2)
-    p_series, v_series, p_all, v_all = [], [], [], []
-
-    def on_step(k, tracker, alive):
-        P, V = joint_power(env)
-        m = alive
-        cnt = m.sum().clamp_min(1)
-        p_series.append(float((P * m).sum() / cnt) if bool(m.any()) else float("nan"))
-        v_series.append(float((V * m).sum() / cnt) if bool(m.any()) else float("nan"))
-        if k >= warm:
-            p_all.append(P[m].cpu().numpy())
-            v_all.append(V[m].cpu().numpy())
-
-    tracker = run_policy(env, policy, steps, on_step)
-    P = np.concatenate(p_all) if p_all else np.zeros(0)
-    V = np.concatenate(v_all) if v_all else np.zeros(0)
-    dist = tracker.distance().cpu().numpy()
-    ps, vs = _stats(P), _stats(V)
-    return dict(
-        variant=variant,
-        status="ok",
-        checkpoint=str(path),
-        iteration=policy.iteration,
-        num_envs=num_envs,
-        seconds=steps * env.dt,
-        steps=steps,
-        warmup_s=warm * env.dt,
-        falls=int(tracker.fallen.sum()),
-        mean_distance_m=float(dist.mean()),
-        power_mean_w=ps["mean"],
-        power_peak_w=ps["peak"],
-        power_p95_w=ps["p95"],
-        power_var_mean=vs["mean"],
-        power_var_peak=vs["peak"],
-        power_var_p95=vs["p95"],
-        series=dict(time_s=[(k + 1) * env.dt for k in range(steps)], power_w=p_series, power_var=v_series),
-    )
+    dist = disturbances if disturbances is not None else corrupted_vision_cfg()
+    env = power_env(cfg, terrain, dist, uses_vision(variant))
+    return power_job(env, variant, path, cfg, "custom")
 
 
-SUMMARY_FIELDS = (
-    "variant",
-    "status",
-    "checkpoint",
-    "iteration",
-    "num_envs",
-    "seconds",
-    "warmup_s",
-    "falls",
-    "mean_distance_m",
-    "power_mean_w",
-    "power_peak_w",
-    "power_p95_w",
-    "power_var_mean",
-    "power_var_peak",
-    "power_var_p95",
-)
+def free_device_memory() -> None:
+    """Collect the env (and policy) just dropped and hand the GPU's cached blocks back (before the next env)."""
+    gc.collect()
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
 
 
-def not_trained(variant: str) -> dict:
-    return dict(variant=variant, status="not trained", checkpoint=None)
+def run_power_evaluation(
+    selections: dict,
+    conditions: list[str],
+    cfg: PowerCfg,
+    store,
+    bar=None,
+    key_base: dict | None = None,
+    log=print,
+) -> list[dict]:
+    """Every (condition, variant) row of the power evaluation.
 
+    Args:
+        selections: ``{variant: evaluation.policy_io.Selection or None}`` (None: not trained), in table order.
+        conditions: names of ``evaluation.depth_conditions.DEPTH_CONDITIONS``.
+        store: an :class:`evaluation.cells.CellStore` (finished jobs; reused with ``--resume``).
+        bar: an :class:`evaluation.progress.ProgressBar` over the jobs (or None).
+        key_base: what every job's cell key holds besides the job (settings, commit, device).
+        log: where the one-line job summaries go.
+    """
+    from evaluation.cells import file_digest
 
-def write_power_outputs(results: list[dict], out_dir: Path, meta: dict) -> dict[str, Path]:
-    """``power.png`` (P and V vs time, one line per evaluated variant), ``power_summary.csv``, ``power.json``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = dict(png=out_dir / "power.png", csv=out_dir / "power_summary.csv", json=out_dir / "power.json")
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for r in results:
-        if r["status"] != "ok":
+    terrain = power_terrain(cfg.seed)
+    trained = [v for v, s in selections.items() if s is not None]
+    blind = [v for v in trained if not uses_vision(v)]
+    visual = [v for v in trained if uses_vision(v)]
+    jobs = [(NO_CAMERA, v) for v in blind] + [(c, v) for c in conditions for v in visual]
+    digests = {v: file_digest(selections[v].path) for v in trained}
+    done: dict[tuple[str, str], dict] = {}
+    env, env_condition = None, None
+    for condition, v in jobs:
+        sel = selections[v]
+        name = f"power__{condition}__{v}"
+        key = dict(
+            key_base or {},
+            job=name,
+            condition=condition,
+            variant=v,
+            checkpoint=str(sel.path),
+            checkpoint_sha256=digests[v],
+            **vars(cfg),
+        )
+        label = f"{condition} x {v}"
+        cached = store.load(name, key)
+        if cached is not None:
+            done[(condition, v)] = cached
+            if bar is not None:
+                bar.skip_job(label, "from an earlier run (--resume)")
             continue
-        s = r["series"]
-        a1.plot(s["time_s"], s["power_w"], label=r["variant"])
-        a2.plot(s["time_s"], s["power_var"], label=r["variant"])
-    warm = next((r["warmup_s"] for r in results if r["status"] == "ok"), 0.0)
-    if warm > 0:
-        for a in (a1, a2):
-            a.axvspan(0.0, warm, color="grey", alpha=0.15, lw=0)
-        a2.text(warm, 0.95, " warm-up (not in summary)", transform=a2.get_xaxis_transform(), fontsize=7, va="top")
-    a1.set_ylabel("total joint power sum|tau qd| (W)")
-    a2.set_ylabel("variance of power across joints (W$^2$)")
-    a2.set_xlabel("time (s)")
-    missing = [r["variant"] for r in results if r["status"] != "ok"]
-    title = f"rough terrain, vx={meta.get('vx')} m/s, corrupted depth, {meta.get('num_envs')} envs"
-    if missing:
-        title += f"\nnot trained: {', '.join(missing)}"
-    a1.set_title(title, fontsize=9)
-    if any(r["status"] == "ok" for r in results):
-        a1.legend(fontsize=8)
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(paths["png"], dpi=100)
-    plt.close(fig)
-    with open(paths["csv"], "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
-        w.writeheader()
-        for r in results:
-            w.writerow({k: r.get(k, "") if r.get(k) is not None else "" for k in SUMMARY_FIELDS})
-
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [clean(x) for x in v]
-        return v
-
-    with open(paths["json"], "w") as f:
-        json.dump(clean(dict(meta=meta, results=results)), f, indent=1)
-    return paths
+        if env_condition != condition:
+            if env is not None:
+                env = None
+                free_device_memory()
+            disturbances = condition_cfg("clean" if condition == NO_CAMERA else condition)
+            env = power_env(cfg, terrain, disturbances, vision=condition != NO_CAMERA)
+            env_condition = condition
+        if bar is not None:
+            bar.start_job(label)
+        r = power_job(env, v, sel.path, cfg, condition, progress=bar.step if bar is not None else None)
+        store.save(name, key, r)
+        done[(condition, v)] = r
+        note = (
+            f"P mean {r['power_mean_w']:.4g} W, time var {r['power_time_var_w2']:.4g} W^2, "
+            f"joint var {r['power_var_mean']:.4g} W^2, falls {r['falls']}/{r['num_envs']}"
+        )
+        if bar is not None:
+            bar.end_job(note)
+        else:
+            log(f"[power] {label}: {note}")
+    if env is not None:
+        env = None
+        free_device_memory()
+    rows = []
+    for condition in conditions:
+        for v, sel in selections.items():
+            if sel is None:
+                rows.append(not_trained(v, condition))
+            elif v in blind:
+                rows.append(dict(done[(NO_CAMERA, v)], condition=condition, condition_applies=False))
+            else:
+                rows.append(done[(condition, v)])
+    for row in rows:
+        row["condition_description"] = condition_description(row["condition"])
+    return rows

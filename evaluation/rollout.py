@@ -51,10 +51,11 @@ class TrialTracker:
         return torch.norm(self.last_pos[:, :2] - self.start_pos[:, :2], dim=1)
 
 
-def run_policy(env, policy, steps: int, on_step=None) -> TrialTracker:
+def run_policy(env, policy, steps: int, on_step=None, progress=None) -> TrialTracker:
     """Roll ``policy`` for ``steps`` policy steps from a fresh ``env.reset()``.
 
-    ``on_step(k, tracker, alive)`` is called after every step (``alive`` = trials still running).
+    ``on_step(k, tracker, alive)`` is called after every step (``alive`` = trials still running);
+    ``progress()`` (no arguments, e.g. :meth:`evaluation.progress.ProgressBar.step`) after every step too.
     """
     env.reset()
     policy.reset(torch.ones(env.num_envs, dtype=torch.bool, device=env.device))
@@ -69,4 +70,6 @@ def run_policy(env, policy, steps: int, on_step=None) -> TrialTracker:
             alive = tracker.after_step(dones, extras)
             if on_step is not None:
                 on_step(k, tracker, alive)
+            if progress is not None:
+                progress()
     return tracker

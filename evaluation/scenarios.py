@@ -19,23 +19,25 @@ is an env termination (base contact, |roll| or |pitch| > 1 rad, non-finite state
   near value). Success: no fall during the T = 20 s walk, and walking: forward progress (final base x minus spawn x)
   >= ``BLOCKED_MIN_PROGRESS`` (25 %) of the commanded distance vx * T (a robot standing still does not pass).
 
-Blind variants see the same terrains (they have no camera, so grass / blocking do not affect them).
+Blind variants see the same terrains (they have no camera, so grass / blocking do not affect them). Every test
+builds one env for the variants with a camera and one for those without; each variant runs on it re-seeded, so
+all variants meet the same robots (randomization draws), spawns and depth draws. Each cell carries its 95 % Wilson
+score interval (``evaluation.stats``).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from evaluation.eval_env import make_eval_env, region_tall_grass_hook
-from evaluation.policy_io import load_policy
+from evaluation.policy_io import load_policy, uses_vision
 from evaluation.rollout import run_policy
 from evaluation.scenario_terrain import FieldBuilder
+from evaluation.stats import wilson_interval
 from sim.raycast_depth import DepthDisturbanceCfg
 from sim.raycast_depth.disturbances import FullBlockCfg
 
@@ -176,10 +178,10 @@ def _quat_to_mat(q) -> np.ndarray:
     )
 
 
-def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
-    """Run the trials of one scenario for one variant; returns counts and per-trial details."""
-    env = make_eval_env(
-        variant,
+def scenario_env(scn: Scenario, cfg: ScenarioCfg, vision: bool):
+    """The env of test ``scn`` for the variants with a camera (``vision``) or without one (``blind``)."""
+    return make_eval_env(
+        "kivi" if vision else "blind",
         scn.terrain,
         cfg.num_trials,
         cfg.seconds,
@@ -188,8 +190,23 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
         device=cfg.device,
         seed=cfg.seed,
         spawn_spread=0.1,
-        depth_hook=scn.depth_hook if variant != "blind" else None,
+        depth_hook=scn.depth_hook if vision else None,
     )
+
+
+def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, progress=None) -> dict:
+    """Run the trials of one scenario for one variant; returns counts and per-trial details.
+
+    ``env``: an env of :func:`scenario_env` to reuse (re-seeded first, so every variant run on it sees the same
+    trials); None builds one. ``progress()``: called after every policy step.
+    """
+    vision = uses_vision(variant)
+    if env is None:
+        env = scenario_env(scn, cfg, vision)
+    elif (env.sensors is not None) != vision:
+        camera = "has a camera" if vision else "has no camera"
+        raise ValueError(f"run_scenario: variant {variant} {camera} and the env does not match")
+    env.reseed(cfg.seed)
     policy = load_policy(env, variant, path, cfg.device)
     steps = max(1, int(round(cfg.seconds / env.dt)))
     collided = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
@@ -209,7 +226,7 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
         ).any(dim=1)
         collided.logical_or_(inside & (alive | (tracker.fell_step == k)))
 
-    tracker = run_policy(env, policy, steps, on_step)
+    tracker = run_policy(env, policy, steps, on_step, progress)
     pos = tracker.last_pos
     fell = tracker.fallen
     ok = ~fell
@@ -220,14 +237,19 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
     elif scn.name == "blocked_camera":
         ok &= (pos[:, 0] - tracker.start_pos[:, 0]) >= scn.info["min_progress"]
     dist = tracker.distance()
+    successes, trials = int(ok.sum()), int(env.num_envs)
+    low, high = wilson_interval(successes, trials)
     return dict(
         scenario=scn.name,
         variant=variant,
         status="ok",
         checkpoint=str(path),
         iteration=policy.iteration,
-        successes=int(ok.sum()),
-        trials=int(env.num_envs),
+        successes=successes,
+        trials=trials,
+        rate=successes / trials,
+        ci95_low=low,
+        ci95_high=high,
         falls=int(fell.sum()),
         collisions=int(collided.sum()) if box is not None else None,
         mean_distance_m=float(dist.mean()),
@@ -242,32 +264,76 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg) -> dict:
     )
 
 
-def markdown_table(results: list[dict], variants: list[str], scenarios: list[str]) -> str:
-    """Paper-style table: rows = tests, columns = variants, cells = successes/trials (or 'not trained')."""
-    by = {(r["scenario"], r["variant"]): r for r in results}
-    lines = ["| Test | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
-    for s in scenarios:
-        cells = []
-        for v in variants:
-            r = by.get((s, v))
-            cells.append("not trained" if r is None or r["status"] != "ok" else f"{r['successes']}/{r['trials']}")
-        lines.append(f"| {TITLES[s]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+def run_scenario_evaluation(
+    selections: dict,
+    names: list[str],
+    cfg: ScenarioCfg,
+    store,
+    bar=None,
+    key_base: dict | None = None,
+    log=print,
+) -> tuple[list[dict], dict[str, str]]:
+    """Every (test, variant) cell of the scenario table, and each test's success criterion.
 
+    Per test, the variants with a camera share one env and the blind ones another (re-seeded before each variant:
+    every variant meets the same robots, spawns and draws).
 
-def write_scenario_outputs(
-    results: list[dict], variants: list[str], scenarios: list[str], criteria: dict, out_dir: Path, meta: dict
-) -> dict[str, Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = dict(md=out_dir / "scenarios.md", json=out_dir / "scenarios.json")
-    table = markdown_table(results, variants, scenarios)
-    crit = "\n".join(f"- **{TITLES[s]}**: {criteria[s]}" for s in scenarios)
-    ckpts = {r["variant"]: (r["checkpoint"], r["iteration"]) for r in results if r.get("status") == "ok"}
-    used = "\n".join(f"- {v}: `{c}` (iteration {it})" for v, (c, it) in ckpts.items()) or "- none (no trained variant)"
-    paths["md"].write_text(
-        f"{table}\nSuccess criteria (trials = parallel envs, {meta.get('seconds')} s, "
-        f"vx = {meta.get('vx')} m/s):\n\n{crit}\n\nCheckpoints:\n\n{used}\n"
-    )
-    with open(paths["json"], "w") as f:
-        json.dump(dict(meta=meta, criteria=criteria, table=table, results=results), f, indent=1)
-    return paths
+    Args:
+        selections: ``{variant: evaluation.policy_io.Selection or None}`` (None: not trained), in table order.
+        names: tests of :data:`SCENARIOS`.
+        store: an :class:`evaluation.cells.CellStore` (finished jobs; reused with ``--resume``).
+        bar: an :class:`evaluation.progress.ProgressBar` over the jobs (or None).
+        key_base: what every job's cell key holds besides the job (settings, commit, device).
+        log: where the one-line job summaries go without a bar.
+    """
+    from evaluation.cells import file_digest
+    from evaluation.power import free_device_memory
+
+    digests = {v: file_digest(s.path) for v, s in selections.items() if s is not None}
+    results, criteria = [], {}
+    for name in names:
+        scn = build_scenario(name, cfg)
+        criteria[name] = scn.criterion
+        envs: dict[bool, object] = {}
+        for v, sel in selections.items():
+            if sel is None:
+                results.append(dict(scenario=name, variant=v, status="not trained", checkpoint=None))
+                continue
+            job = f"scenarios__{name}__{v}"
+            key = dict(
+                key_base or {},
+                job=job,
+                scenario=name,
+                variant=v,
+                checkpoint=str(sel.path),
+                checkpoint_sha256=digests[v],
+                criterion=scn.criterion,
+                **vars(cfg),
+            )
+            label = f"{name} x {v}"
+            cached = store.load(job, key)
+            if cached is not None:
+                results.append(cached)
+                if bar is not None:
+                    bar.skip_job(label, "from an earlier run (--resume)")
+                continue
+            vision = uses_vision(v)
+            if vision not in envs:
+                envs[vision] = scenario_env(scn, cfg, vision)
+            if bar is not None:
+                bar.start_job(label)
+            r = run_scenario(scn, v, sel.path, cfg, env=envs[vision], progress=bar.step if bar else None)
+            store.save(job, key, r)
+            results.append(r)
+            note = (
+                f"{r['successes']}/{r['trials']} (95 % CI {100 * r['ci95_low']:.0f}-{100 * r['ci95_high']:.0f} %), "
+                f"falls {r['falls']}, mean distance {r['mean_distance_m']:.2f} m"
+            )
+            if bar is not None:
+                bar.end_job(note)
+            else:
+                log(f"[scenarios] {label}: {note}")
+        if envs:
+            envs.clear()
+            free_device_memory()
+    return results, criteria
