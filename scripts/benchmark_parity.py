@@ -178,12 +178,13 @@ def read_curves_csv(path: Path) -> dict[str, Curve]:
 # --- statistics --------------------------------------------------------------------------------------------------
 
 
-def window_means(curve: Curve, iterations: int, window: int) -> list[float | None]:
+def window_means(curve: Curve, iterations: int, window: int, only: set[int] | None = None) -> list[float | None]:
     """Means of ``curve`` over the windows ``[0, window), [window, 2 window), ...`` below ``iterations`` (the last
-    one may be shorter); None for a window without values; NaN where a value in it is not finite."""
+    one may be shorter), over the iterations in ``only`` where given; None for a window without values."""
     out: list[float | None] = []
     for start in range(0, iterations, window):
-        values = [curve[i] for i in range(start, min(start + window, iterations)) if i in curve]
+        its = range(start, min(start + window, iterations))
+        values = [curve[i] for i in its if i in curve and (only is None or i in only)]
         out.append(sum(values) / len(values) if values else None)
     return out
 
@@ -201,8 +202,9 @@ def compare_metric(
     k: float,
     floor_rel: float,
 ) -> dict:
-    """The parity test of one metric (see the module docstring): window means of the three curves, ``D`` (RMS of
-    |fast - eager|), ``S`` (RMS of |eager_seed2 - eager|), ``tolerance = k * S + floor_rel * scale`` and ``pass``.
+    """The parity test of one metric (see the module docstring): window means of the three curves (over the
+    iterations all three logged), ``D`` (RMS of |fast - eager|), ``S`` (RMS of |eager_seed2 - eager|),
+    ``tolerance = k * S + floor_rel * scale`` and ``pass``.
 
     A curve that is missing, has no window in common with the others, or holds a non-finite value fails the metric,
     naming why (``reason``)."""
@@ -211,10 +213,11 @@ def compare_metric(
     if missing:
         result["reason"] = f"not logged by the {', '.join(missing)} arm(s)"
         return result
+    logged_by_all = set(fast) & set(eager) & set(eager_seed2)  # type: ignore[arg-type]
     means = {
-        name: window_means(c, iterations, window)
+        name: window_means(c, iterations, window, only=logged_by_all)  # type: ignore[arg-type]
         for name, c in zip(("fast", "eager", "eager_seed2"), (fast, eager, eager_seed2))
-    }  # type: ignore[arg-type]
+    }
     starts = list(range(0, iterations, window))
     result["windows"] = {"start_iteration": starts, **means}
     common = [i for i in range(len(starts)) if all(means[n][i] is not None for n in means)]
@@ -377,10 +380,10 @@ def fresh_estimator_loss(num_envs: int = FRESH_LOSS_ENVS) -> Iterator[None]:
         self.estimator.train(False)
         try:
             with torch.no_grad():
-                _, terms = self.loss_on(rollout.mini_batch(ids))
+                total, terms = self.loss_on(rollout.mini_batch(ids))
         finally:
             self.estimator.train(was_training)
-        fresh = {f"fresh_{k}": float(v) for k, v in terms.items()}
+        fresh = {f"fresh_{k}": float(v) for k, v in {**terms, "total": total}.items()}
         out = original(self, rollout)
         out.update(fresh)
         return out
