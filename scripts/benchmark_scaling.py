@@ -25,8 +25,8 @@ per world size, ``env_steps_per_s`` (all ranks), ``env_steps_per_s_per_gpu``, ``
 (vs N = 1, weak scaling: fixed envs per GPU), mean ``collection_s`` / ``learning_s`` per iteration (rank 0);
 written to ``--out`` (default ``benchmarks/results/scaling_<device>_<time>.json``). World sizes above the visible
 GPU count are reported as skipped. On the CPU all ranks share the cores (gloo): the numbers test the code path,
-not the scaling. Every world size trains with the acceleration ``scripts/train.py --distributed`` resolves (the
-single-process knobs off, so that N = 1 and N > 1 run the same code), recorded as ``acceleration``.
+not the scaling. Every world size trains with the acceleration ``scripts/train.py --distributed`` resolves (every
+knob off, so that N = 1 and N > 1 run the same code), recorded as ``acceleration``.
 """
 
 from __future__ import annotations
@@ -66,7 +66,13 @@ def build_parser() -> OneLineArgumentParser:
         "--gpus", type=int, nargs="+", default=None, help="world sizes to run (default: 1 2 4 on CUDA, 1 2 on CPU)"
     )
     p.add_argument("--iterations", type=int, default=None, help="timed iterations (default: 20 CUDA, 2 CPU)")
-    p.add_argument("--warmup", type=int, default=None, help="untimed iterations first (default: 3 CUDA, 1 CPU)")
+    p.add_argument(
+        "--warmup",
+        type=int,
+        default=None,
+        help="untimed iterations first (default: 3 CUDA, 1 CPU); with --env-counts benchmark.py's untimed env steps "
+        "(default: 20 CUDA, 1 CPU; benchmark.py runs one untimed training iteration itself)",
+    )
     add_variant_arg(p, default=None, help="default: kivi on CUDA, blind on CPU")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per world size or env count")
     p.add_argument(
@@ -106,7 +112,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         gpus=[1, 2, 4] if cuda else [1, 2],
         num_envs=4096 if cuda else 4,
         iterations=20 if cuda else 2,
-        warmup=3 if cuda else 1,
+        warmup=(20 if cuda else 1) if args.env_counts is not None else (3 if cuda else 1),
         variant="kivi" if cuda else "blind",
         terrain="default" if cuda else "flat",
     )

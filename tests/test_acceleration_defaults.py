@@ -69,8 +69,9 @@ def test_an_explicit_knob_overrides_the_preset():
 
 def test_what_cannot_run_is_turned_off_or_refused():
     dist = resolve_acceleration("cuda", distributed=True)
-    assert dist.knobs() == {**ALL_OFF, "act_cuda_graph": True}  # only the act graph runs in several processes
+    assert dist.knobs() == ALL_OFF  # the parity check covers one process
     assert dist.sources["ppo_cuda_graph"].startswith("turned off by --distributed")
+    assert resolve_acceleration("cuda", overrides={"act_cuda_graph": True}, distributed=True).act_cuda_graph
     with pytest.raises(ValueError, match="--ppo-cuda-graph runs in one process only"):
         resolve_acceleration("cuda", overrides={"ppo_cuda_graph": True}, distributed=True)
     assert (
@@ -130,7 +131,7 @@ def test_train_script_resolves_fast_on_cuda_without_flags(monkeypatch, capsys):
     with pytest.raises(SystemExit, match="--estimator-cuda-graph runs in one process only"):
         train.parse_args(["--distributed", "--estimator-cuda-graph"])
     distributed = train.resolve_defaults(train.parse_args(["--distributed"]))
-    assert distributed.acceleration_cfg.knobs() == {**ALL_OFF, "act_cuda_graph": True}
+    assert distributed.acceleration_cfg.knobs() == ALL_OFF
 
 
 def test_benchmark_script_resolves_like_train():

@@ -121,6 +121,13 @@ def test_benchmark_json_keys(tmp_path, capsys):
     assert result["estimator_overlap_priority"] is False  # plain overlap: the rollout stays on the default streams
     assert result["per_step_nan_check"] is True
     assert result["ppo_cuda_graph"] is True and result["act_cuda_graph"] is True  # static buffers, eager on a CPU
+    # The CPU default preset (eager) with the three knobs given as flags, recorded with their sources.
+    acc = result["acceleration"]
+    assert acc["preset"] == "eager" and acc["sources"]["preset"].startswith("the CPU default")
+    assert (acc["estimator_overlap"], acc["ppo_cuda_graph"], acc["act_cuda_graph"]) == ("plain", True, True)
+    assert acc["estimator_cuda_graph"] is False and acc["sources"]["estimator_cuda_graph"] == "preset"
+    assert acc["sources"]["act_cuda_graph"] == "flag"
+    assert (result["estimator_epochs"], result["estimator_mini_batches"]) == (1, 4)  # EstimatorTrainCfg's schedule
     # Stepping with the committed policy's actions, and the physics split at that state.
     assert result["policy_iteration"] > 0 and result["policy_env_steps_per_s"] > 0
     walking = result["policy_physics_breakdown"]
@@ -155,3 +162,40 @@ def test_solver_iteration_caps_benchmark(tmp_path, capsys):
             assert row["base_pos_err_max_m"] < 1e-5, row
         if row["solver_iterations"] == 2:
             assert row["base_pos_err_max_m"] > 1e-5, "an iteration cap this low should not converge"
+
+
+def test_env_count_scaling_table(tmp_path, capsys, monkeypatch):
+    """scripts/benchmark_scaling.py --env-counts at smoke size (one count, CPU): one benchmark.py run per count (here
+    in this process, to spare a Python start-up: the driver's subprocess call runs benchmark.main), its training
+    throughput and memory in a row, the command line, commit, device and date in the JSON."""
+    import subprocess
+
+    scaling = load_script("benchmark_scaling")
+    bench = load_script("benchmark")
+    calls, real_run = [], subprocess.run
+
+    def run_here(cmd, **kwargs):
+        if cmd[1:2] != ["scripts/benchmark.py"]:  # e.g. platform's own calls
+            return real_run(cmd, **kwargs)
+        assert kwargs["timeout"] > 0
+        calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, bench.main(cmd[2:]), "", "")
+
+    monkeypatch.setattr(scaling.subprocess, "run", run_here)
+    out = tmp_path / "scaling.json"
+    argv = ["--device", "cpu", "--env-counts", "2", "--iterations", "1", "--steps", "2", "--warmup", "0"]
+    argv += ["--terrain", "flat", "--sensors", "off", "--variant", "blind", "--out", str(out)]
+    assert scaling.main(argv) == 0
+    stdout = capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result == json.loads(stdout.strip().splitlines()[-1])
+    assert result["benchmark"] == "training_env_scaling" and result["argv"] == ["scripts/benchmark_scaling.py", *argv]
+    assert result["commit"] and result["date"].startswith("20") and result["device"].startswith("CPU")
+    (row,) = result["rows"]
+    assert row["num_envs"] == 2 and row["train_env_steps_per_s"] > 0 and row["peak_memory_mb"] > 0
+    assert row["acceleration"]["preset"] == "eager" and row["train_iterations"] == 1
+    assert row["command"][:5] == ["scripts/benchmark.py", "--device", "cpu", "--num-envs", "2"]
+    assert "| 2 | " in stdout and "training env-steps/s" in stdout  # the Markdown table
+    assert len(calls) == 1 and calls[0][-2] == "--out"
+    with pytest.raises(SystemExit, match="--env-counts must be > 0"):
+        scaling.main(["--device", "cpu", "--env-counts", "0"])

@@ -2,7 +2,11 @@
 
 Nothing here is part of the KiVi method. Each option changes how fast an iteration runs, not what it computes: the
 plain paths in ``learning/kivi_ppo.py`` and ``learning/estimator/`` are the algorithm, and the tests check every
-option here against them. Every option is off by default; its switch (config field / ``scripts/train.py`` flag):
+option here against them. Which options a run uses is decided in one place, :mod:`learning.acceleration.config`
+(:class:`AccelerationCfg`): the ``fast`` preset (all of them) is the scripts' default on CUDA, ``eager`` (none) on
+the CPU and with ``--eager``; ``scripts/benchmark_parity.py`` checks that both learn the same. In the config
+classes (``EstimatorTrainCfg``, ``KiViPPO``) every option is off by default. Each one's switch (config field /
+``scripts/train.py`` flag, which overrides the preset):
 
 - :mod:`learning.acceleration.graphed_step` (:class:`GraphedGradStep`): the estimator's gradient step on static
   buffers as one captured CUDA graph. ``EstimatorTrainCfg.cuda_graph`` / ``--estimator-cuda-graph``.

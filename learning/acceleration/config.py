@@ -18,8 +18,9 @@ same under both, so ``scripts/benchmark_parity.py`` compares ``fast`` with ``eag
 Each knob can be set on its own and then overrides the preset (``--estimator-cuda-graph`` /
 ``--no-estimator-cuda-graph``, ``--estimator-overlap plain|priority|off``, ``--ppo-cuda-graph`` /
 ``--no-ppo-cuda-graph``, ``--act-cuda-graph`` / ``--no-act-cuda-graph``). A preset leaves off what cannot run with
-the other settings: the single-process knobs under ``--distributed``, the estimator graph under
-``--estimator-compile``; set explicitly, those combinations are refused.
+the other settings or that the parity check (``scripts/benchmark_parity.py``, one process) does not cover: every
+knob under ``--distributed`` (``--act-cuda-graph`` may be set there explicitly; the other three need one process),
+the estimator graph under ``--estimator-compile``; set explicitly, the combinations that cannot run are refused.
 
 Importing this module is cheap (no torch, no Warp).
 """
@@ -208,8 +209,9 @@ def resolve_acceleration(
     preset_source: str | None = None,
 ) -> AccelerationCfg:
     """The knobs of a run on ``device``: preset ``preset`` (None: :func:`default_preset`), then ``overrides`` (knob
-    -> value; ``None``: not given). Preset values that cannot run here are turned off: the single-process knobs
-    when ``distributed``, the estimator graph when ``estimator_compile`` (``EstimatorTrainCfg.compile_scope`` set).
+    -> value; ``None``: not given). Preset values are turned off when ``distributed`` (all four: three need one
+    process, and the parity check covers one process) and the estimator graph when ``estimator_compile``
+    (``EstimatorTrainCfg.compile_scope`` set).
 
     Args:
         preset_source: how the preset was chosen, for :attr:`AccelerationCfg.sources` (e.g. ``"--eager"``).
@@ -234,10 +236,14 @@ def resolve_acceleration(
     if estimator_compile and _is_on(overrides.get("estimator_cuda_graph")):
         raise ValueError("--estimator-cuda-graph and --estimator-compile are exclusive; drop one")
     if distributed:
-        for knob in SINGLE_PROCESS_KNOBS:
+        for knob in KNOBS:
             if _is_on(getattr(cfg, knob)):
                 setattr(cfg, knob, "off" if knob == "estimator_overlap" else False)
-                cfg.sources[knob] = "turned off by --distributed: several processes"
+                cfg.sources[knob] = (
+                    "turned off by --distributed: several processes"
+                    if knob in SINGLE_PROCESS_KNOBS
+                    else "turned off by --distributed: the parity check covers one process"
+                )
     if estimator_compile and cfg.estimator_cuda_graph:
         cfg.estimator_cuda_graph = False
         cfg.sources["estimator_cuda_graph"] = "turned off by --estimator-compile"
