@@ -18,8 +18,11 @@ training time, compared at equal wall time::
 
 ``arm`` trains one arm in the folder ``--work-dir/<name>`` (name: ``<arm>_s<seed>``, plus ``_e<E>m<M>`` with a
 schedule) through ``scripts/train.py`` in chunks of ``--chunk`` iterations, each ending with a checkpoint. Run again
-with the same arguments, it resumes from the newest checkpoint at a chunk boundary, so every arm is cut at the same
-iterations and an arm fits 10-minute calls (``--max-minutes``: stop after the last chunk that fits). After every call
+with the same arguments, it resumes from the newest checkpoint at a chunk boundary, so an arm fits 10-minute calls
+(``--max-minutes``: stop after the last chunk that fits; ``--until N``: stop at iteration N). A resume starts new
+episodes and empties rsl-rl's episode statistics for a few dozen iterations, so the three arms of a parity check
+should be resumed at the same iterations (best: none, one call per arm; else the same ``--until`` for every arm);
+``compare`` records each arm's resume points and warns when they differ. After every call
 the folder holds ``curves.csv`` (every logged scalar, one row per iteration, from the TensorBoard files) and
 ``arm.json`` (settings, the knobs the checkpoint says it ran with, each call's argv, commit, device and date).
 ``compare`` and ``schedule`` read only those two files (they run on a CPU too).
@@ -444,6 +447,7 @@ def run_arm(args: argparse.Namespace) -> int:
         times = cumulative_train_time(read_curves_csv(curves_path))
         train_s = times.get(done - 1, 0.0)
     finished = (done >= args.iterations) if target is not None else (train_s >= args.train_minutes * 60.0)
+    stop = args.iterations if args.until is None else min(args.iterations, args.until)
     call: dict = {
         **provenance(),
         "argv": args.command,
@@ -453,7 +457,7 @@ def run_arm(args: argparse.Namespace) -> int:
     }
     record["calls"].append(call)
     rc: int | str = 0
-    if not finished:
+    if not finished and (target is None or done < stop):
         train = _load_script("train")
         budget = args.max_minutes
         if args.train_minutes is not None:
@@ -462,7 +466,7 @@ def run_arm(args: argparse.Namespace) -> int:
         train_argv = [
             "--device", device, "--num-envs", str(args.num_envs), "--terrain", args.terrain,
             "--variant", args.variant, "--seed", str(args.seed), "--log-dir", str(log_dir),
-            "--max-iterations", str((args.iterations - done) if target is not None else 10**7),
+            "--max-iterations", str((stop - done) if target is not None else 10**7),
             "--save-interval", str(args.chunk), "--acceleration", args.arm,
         ]  # fmt: skip
         if args.estimator_epochs is not None:
@@ -509,7 +513,12 @@ def run_arm(args: argparse.Namespace) -> int:
     call["to_iteration"] = done
     write_json(record_path, record)
     goal = f"{args.iterations} iterations" if target is not None else f"{args.train_minutes:g} training minutes"
-    state = "finished" if record["finished"] else "not finished: run the same command again to resume"
+    if record["finished"]:
+        state = "finished"
+    elif target is not None and done >= stop:
+        state = f"stopped at --until {args.until}: resume with a later --until or none"
+    else:
+        state = "not finished: run the same command again to resume"
     print(f"[parity] arm {name}: {done} iterations, {record['train_s']:.0f} s of training of {goal} ({state})")
     return rc if isinstance(rc, int) else 1
 
@@ -540,6 +549,13 @@ def arm_devices(record: dict) -> list[str]:
     return list(dict.fromkeys(c["device"] for c in record["calls"] if c.get("device")))
 
 
+def resume_points(record: dict) -> list[int]:
+    """The iterations at which a call of the arm resumed training (a resume starts new episodes and empties rsl-rl's
+    episode statistics, so arms compare best when resumed at the same iterations)."""
+    trained = [c for c in record["calls"] if c.get("train_argv") and c.get("from_iteration", 0) > 0]
+    return sorted({int(c["from_iteration"]) for c in trained})
+
+
 def _summary_of_arm(record: dict, curves: dict[str, Curve]) -> dict:
     fps = sorted(curves.get("Perf/total_fps", {}).values())
     return {
@@ -550,6 +566,7 @@ def _summary_of_arm(record: dict, curves: dict[str, Curve]) -> dict:
         "acceleration": record.get("acceleration"),
         "estimator_schedule": record.get("estimator_schedule"),
         "completed_iterations": record["completed_iterations"],
+        "resume_points": resume_points(record),
         "train_s": record.get("train_s"),
         "median_env_steps_per_s": fps[len(fps) // 2] if fps else None,
         "devices": arm_devices(record),
@@ -662,6 +679,8 @@ def run_compare(args: argparse.Namespace) -> int:
     verdict = judge_parity(curves, iterations, args.window, args.k, args.floor_rel, loss_shift=shift)
     devices = list(dict.fromkeys(d for rec in records.values() for d in arm_devices(rec)))
     out = args.out or _default_out(devices, "parity")
+    resumed = {role: resume_points(rec) for role, rec in records.items()}
+    resumes_match = len({tuple(r) for r in resumed.values()}) == 1
     spec = records["eager"]["spec"]
     result = {
         "benchmark": "learning_parity",
@@ -681,6 +700,8 @@ def run_compare(args: argparse.Namespace) -> int:
             f"seed), S = RMS of |eager seed 2 - eager|; pass if D <= {args.k:g} * S + {args.floor_rel:g} * RMS(eager)"
         ),
         "estimator_loss_shift": shift,
+        "resume_points": resumed,
+        "resume_points_match": resumes_match,
         "tolerances": verdict["tolerances"],
         "differences": verdict["differences"],
         "spreads": verdict["spreads"],
@@ -701,6 +722,8 @@ def run_compare(args: argparse.Namespace) -> int:
             else m.get("reason", "")
         )
         print(f"[parity] {'pass' if m['pass'] else 'FAIL'} {tag}: {shown}")
+    if not resumes_match:
+        print(f"[parity] warning: the arms were resumed at different iterations {resumed}; rerun with --until")
     print(f"[parity] verdict {verdict['verdict']}: {out}")
     return 0 if verdict["verdict"] == "pass" else 3
 
@@ -862,6 +885,13 @@ def build_parser() -> OneLineArgumentParser:
         "--max-minutes", type=float, default=None, help="this call's budget: stop after the last chunk that fits"
     )
     a.add_argument(
+        "--until",
+        type=int,
+        default=None,
+        help="parity arm: this call stops at this iteration (a multiple of --chunk), so that every arm is resumed "
+        "at the same iterations",
+    )
+    a.add_argument(
         "--fresh-loss",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -900,7 +930,7 @@ def check_args(args: argparse.Namespace) -> None:
     Raises:
         ParityInputError: naming the flag.
     """
-    positive = {"arm": ("iterations", "num_envs", "chunk"), "compare": ("window",), "schedule": ()}[args.mode]
+    positive = {"arm": ("iterations", "num_envs", "chunk", "until"), "compare": ("window",), "schedule": ()}[args.mode]
     for name in positive:
         if getattr(args, name) is not None and getattr(args, name) <= 0:
             raise ParityInputError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
@@ -916,6 +946,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise ParityInputError(f"--floor-rel must be >= 0, got {args.floor_rel}")
     if args.mode == "schedule" and not 0 < args.window_frac <= 1:
         raise ParityInputError(f"--window-frac must be in (0, 1], got {args.window_frac}")
+    if args.mode == "arm" and args.until is not None and args.until % args.chunk:
+        raise ParityInputError(f"--until {args.until} must be a multiple of --chunk {args.chunk}")
     if args.mode == "arm" and args.fresh_loss is None:
         args.fresh_loss = args.train_minutes is not None
 

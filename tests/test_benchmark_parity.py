@@ -211,6 +211,8 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert "not valid JSON" in capsys.readouterr().err
     assert parity.main(["arm", "--arm", "fast", "--chunk", "0"]) == 2
     assert "--chunk must be > 0, got 0" in capsys.readouterr().err
+    assert parity.main(["arm", "--arm", "fast", "--until", "75", "--work-dir", str(tmp_path / "a")]) == 2
+    assert "--until 75 must be a multiple of --chunk 50" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parity.main(["arm", "--arm", "turbo"])
     assert parity.device_slug("NVIDIA H100 80GB HBM3") == "h100" and parity.device_slug("NVIDIA H200") == "h200"
@@ -297,7 +299,8 @@ def test_three_tiny_cpu_arms_resume_and_compare(tmp_path, capsys):
     common = ["--num-envs", "4", "--terrain", "small", "--variant", "blind", "--device", "cpu", "--chunk", "2",
               "--work-dir", str(work)]  # fmt: skip
     fast = ["arm", "--arm", "fast", "--seed", "0", "--fresh-loss", *common]
-    assert parity.main([*fast, "--iterations", "2"]) == 0
+    assert parity.main([*fast, "--iterations", "3", "--until", "2"]) == 0
+    assert "stopped at --until 2" in capsys.readouterr().out
     assert parity.main([*fast, "--iterations", "3"]) == 0
     assert parity.main(["arm", "--arm", "eager", "--seed", "0", "--iterations", "3", *common]) == 0
     assert parity.main(["arm", "--arm", "eager", "--seed", "1", "--iterations", "3", *common]) == 0
@@ -322,3 +325,6 @@ def test_three_tiny_cpu_arms_resume_and_compare(tmp_path, capsys):
     assert rc == (0 if result["verdict"] == "pass" else 3) and result["iterations"] == 3
     assert "Curriculum/terrain_level" in result["metrics"] and "Loss/estimator_explicit" in result["metrics"]
     assert result["device"].startswith("CPU") and result["arms"]["eager"]["knobs"] == PRESETS["eager"]
+    # Only the fast arm was resumed (at 2): recorded, and named as a warning.
+    assert result["resume_points"] == {"fast": [2], "eager": [], "eager_seed2": []}
+    assert result["resume_points_match"] is False and "resumed at different iterations" in capsys.readouterr().out
