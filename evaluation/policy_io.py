@@ -22,6 +22,7 @@ loads with full pickle. Every refusal is an :class:`EvalInputError` with a one-l
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -307,6 +308,27 @@ class LoadedPolicy:
             fn(dones)
 
 
+def inference_cfg(train_cfg: dict | None) -> dict | None:
+    """A checkpoint's training config without the training-speed machinery (CUDA graphs of the PPO and estimator
+    updates and of the rollout's policy step, the overlapped estimator update): acting needs none of it, and
+    building it would allocate static buffers, a learner copy and CUDA streams for nothing. The model and the
+    normalisers are unchanged."""
+    if not isinstance(train_cfg, dict):
+        return train_cfg
+    cfg = copy.deepcopy(train_cfg)
+    algorithm = cfg.get("algorithm")
+    if isinstance(algorithm, dict):
+        for key in ("cuda_graph_update", "cuda_graph_act"):
+            if key in algorithm:
+                algorithm[key] = False
+        est = algorithm.get("estimator_cfg")
+        if isinstance(est, dict):
+            for key in ("cuda_graph", "overlap", "overlap_priority"):
+                if key in est:
+                    est[key] = False
+    return cfg
+
+
 def load_policy(env, variant: str, path: Path, device: str | None = None, trust: bool | None = None) -> LoadedPolicy:
     """Build a runner for ``variant`` on ``env`` from the checkpoint's own training config and load it.
 
@@ -323,7 +345,7 @@ def load_policy(env, variant: str, path: Path, device: str | None = None, trust:
     if meta.get("variant") != variant:
         raise EvalInputError(f"checkpoint {path} is of variant '{meta.get('variant')}', not '{variant}'")
     dev = device or str(env.device)
-    train_cfg = meta.get("config")
+    train_cfg = inference_cfg(meta.get("config"))
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the model architectures
             runner = make_runner(env, variant, log_dir=None, device=dev, train_cfg=train_cfg)

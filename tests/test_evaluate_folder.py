@@ -24,10 +24,11 @@ from evaluation.policy_io import EvalInputError, discover, select_checkpoints  #
 from evaluation.power import summarize_power  # noqa: E402
 from evaluation.progress import ProgressBar  # noqa: E402
 from evaluation.stats import wilson_interval  # noqa: E402
-from learning.checkpoint import save_atomic  # noqa: E402
+from learning.checkpoint import load_checkpoint, save_atomic  # noqa: E402
 from tests.conftest import load_script  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+KIVI_CKPT = ROOT / "checkpoints" / "kivi.pt"
 
 
 # --- Wilson score interval ----------------------------------------------------------------------------------------
@@ -255,6 +256,16 @@ def test_progress_bar_lines():
     assert any("job 2/3 noise x kivi step" in line for line in lines[1:-2]), "a log line every 30 s"
     assert lines[-2] == "[power] job 2/3 noise x kivi: P mean 80 W"
     assert lines[-1] == "[power] 2/3 jobs in 1m40s"
+    tty = io.StringIO()
+    tty.isatty = lambda: True
+    live = ProgressBar("scenarios", 2, 10, stream=tty, clock=clock)
+    live.start_job("obstacle x gru")
+    live.step(10)
+    live.end_job("3/20")
+    drawn = tty.getvalue()
+    assert drawn.startswith("\r\033[K[scenarios] [") and "\r\033[K[scenarios] job 1/2 obstacle x gru: 3/20\n" in drawn
+    assert drawn.endswith("\r\033[K[scenarios] [############............]  50% job 1/2, 0s elapsed, ~0s left")
+    assert drawn.count("step ") == 1, "steps within 0.25 s are not redrawn"
     quiet = io.StringIO()
     off = ProgressBar("power", 1, 10, stream=quiet, enabled=False)
     off.start_job("x")
@@ -325,7 +336,7 @@ def test_power_writers(tmp_path):
 def test_shared_env_reruns_are_identical_to_a_fresh_env():
     """Two runs on one env (as every variant of a condition runs) and one on a fresh env see the same trials: the
     same randomization, spawns, depth corruption draws and 10 Hz render phase (16 steps: not a multiple of 5)."""
-    ckpt = ROOT / "checkpoints" / "kivi.pt"
+    ckpt = KIVI_CKPT
     if not ckpt.is_file():
         pytest.skip("checkpoints/kivi.pt is absent")
     from evaluation.power import PowerCfg, power_env, power_job, power_terrain
@@ -360,3 +371,34 @@ def test_grass_hook_restarts_its_draws():
     assert all(torch.equal(a, b) for a, b in zip(first, again))
     assert not torch.equal(first[0], first[1]), "each render draws new blades"
     assert not torch.equal(first[0][0], depth[0]) and torch.equal(first[0][1], depth[1]), "grass only inside x range"
+
+
+def test_policies_load_without_the_training_machinery(monkeypatch):
+    """load_policy drops the CUDA graphs and the overlapped estimator update from the stored config (acting needs
+    none of them); the actions are the same as with the stored config."""
+    if not KIVI_CKPT.is_file():
+        pytest.skip("checkpoints/kivi.pt is absent")
+    import evaluation.policy_io as policy_io
+    from evaluation.eval_env import make_eval_env
+
+    stored = load_checkpoint(KIVI_CKPT)["kivi"]["config"]
+    lean = policy_io.inference_cfg(stored)
+    assert stored["algorithm"]["estimator_cfg"]["overlap"] is True, "kivi.pt was trained with the overlap"
+    assert (
+        lean["algorithm"]["estimator_cfg"]["overlap"] is False
+        and lean["algorithm"]["estimator_cfg"]["cuda_graph"] is False
+    )
+    lean["algorithm"]["estimator_cfg"].update(stored["algorithm"]["estimator_cfg"])
+    assert lean == stored, "nothing but the speed knobs changes"
+    env = make_eval_env("kivi", None, 2, 1.0)
+    obs = env.reset()[0]
+    a = policy_io.load_policy(env, "kivi", KIVI_CKPT)
+    assert a.runner.alg.overlap is None and a.runner.alg.graphed_act is None
+    monkeypatch.setattr(policy_io, "inference_cfg", lambda cfg: cfg)
+    b = policy_io.load_policy(env, "kivi", KIVI_CKPT)
+    assert b.runner.alg.overlap is not None
+    with torch.no_grad():
+        for _ in range(4):  # the estimator's memory carries over the steps
+            act = a(obs)
+            assert torch.equal(act, b(obs))
+            obs = env.step(act)[0]
