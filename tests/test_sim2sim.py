@@ -255,3 +255,12 @@ def test_cli_rows_json_and_video(tmp_path, mjcf):
     cap = cv2.VideoCapture(str(video))
     ok, frame = cap.read()
     assert ok and frame.shape == (240, 320, 3) and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 10
+
+
+def test_sim2sim_imports_no_training_code():
+    code = (
+        "import sys, sim2sim, sim2sim.cli, sim2sim.video; "
+        "print(sorted(m for m in ('torch', 'warp', 'sim', 'learning', 'evaluation') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
