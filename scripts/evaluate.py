@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--trust-checkpoint", action="store_true", help=TRUST_CHECKPOINT_HELP)
 
     pw = sub.add_parser("power", help="joint power under clean and corrupted depth on rough terrain")
-    common(pw, envs=256, seconds=10.0, vx=0.8, envs_help="envs per depth condition (default 256)")
+    common(pw, envs=256, seconds=10.0, vx=0.8, envs_help="256 per depth condition")
     pw.add_argument(
         "--conditions",
         default=None,
@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds excluded from the summary statistics (spawn transient; at most half the run)",
     )
     sc = sub.add_parser("scenarios", help="scenario tests (high platform, obstacle, tall grass, blocked camera)")
-    common(sc, envs=20, seconds=20.0, vx=0.6, envs_help="trials per test and variant (parallel envs; default 20)")
+    common(sc, envs=20, seconds=20.0, vx=0.6, envs_help="20: the trials of each test and variant")
     sc.add_argument(
         "--scenarios", default=None, help=f"comma-separated subset of {', '.join(SCENARIOS)} (default: all)"
     )
