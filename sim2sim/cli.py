@@ -29,6 +29,8 @@ from sim2sim.simulation import (
 from sim2sim.video import ChaseVideo
 
 PROG = "sim2sim.py"
+AHEAD_KINDS = ("step", "obstacle")
+"""Scene kinds whose feature lies ahead on +x: rows with a turning command are skipped there."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -208,8 +210,13 @@ def main(argv=None) -> int:
             )
             for w in jm.warnings:
                 print(f"[sim2sim] warning: {w}")
+        cmds = [n for n in commands if COMMANDS[n][2] == 0.0 or spec.kind not in AHEAD_KINDS]
+        if len(cmds) < len(commands):
+            print(
+                f"[sim2sim] {spec.name}: turning commands skipped (the feature lies ahead on +x, a turn never meets it)"
+            )
         for vis in vision:
-            for cmd_name in commands:
+            for cmd_name in cmds:
                 results = []
                 for ep in range(args.episodes):
                     rng = np.random.default_rng([args.seed, list(SCENES).index(spec.name), ep])  # paired across rows

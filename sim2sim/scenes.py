@@ -14,7 +14,8 @@ Features (the project's evaluation scenarios, ``evaluation/scenarios.py``, use t
 - ``obstacle``: a 0.4 x 0.6 x 0.6 m box (x by y by z) centred at (2.2, 0). Passed: the base ends beyond
   x = 2.7 m; a contact of the robot with the box counts as a collision.
 - ``rough``: smooth random ground (bilinear noise on a 0.2 m grid, 0.05 m cells, heights 0 to 0.08 m) over
-  x in [0.5, 6] m, ramped in over 0.5 m at both ends. Passed: the base ends beyond x = 4.0 m.
+  x in [0.5, 6] m, ramped in over 0.5 m at both ends. Passed: the base ends beyond x = 2.5 m (2 m into the patch,
+  half the distance of 10 s at 0.5 m/s).
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ class SceneSpec:
 
     Attributes:
         name: the ``--scenes`` name.
-        kind: ``flat`` | ``step`` | ``obstacle`` | ``rough``.
+        kind: ``flat`` | ``step`` | ``obstacle`` | ``rough``; features of ``step`` and ``obstacle`` lie ahead on the
+            +x axis (a turning command never reaches them).
         height: step / platform height, m (0 elsewhere).
         goal_x: base x (m) that counts as passed / climbed; None: no feature to pass (flat).
         goal_z: base z (m) needed at the end as well (on top of a step), or None.
@@ -81,7 +83,7 @@ SCENES: dict[str, SceneSpec] = {
         _step("step_0.20", 0.20),
         _step("high_platform", 0.28),
         SceneSpec("obstacle", "obstacle", goal_x=OBSTACLE_CENTRE[0] + OBSTACLE_SIZE[0] / 2 + 0.3),
-        SceneSpec("rough", "rough", goal_x=4.0),
+        SceneSpec("rough", "rough", goal_x=2.5),
     )
 }
 

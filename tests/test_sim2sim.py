@@ -237,19 +237,24 @@ def test_cli_rows_json_and_video(tmp_path, mjcf):
     policy = write_tiny_policy(tmp_path / "p", mode="zero")
     js, video = tmp_path / "rows.json", tmp_path / "ep.mp4"
     out = _cli(
-        "--policy", str(policy), "--mjcf", str(mjcf), "--scenes", "flat", "--commands", "fwd_0.5",
+        "--policy", str(policy), "--mjcf", str(mjcf), "--scenes", "flat,step_0.10", "--commands", "fwd_0.5,turn",
         "--episodes", "1", "--seconds", "0.4", "--settle", "0.2", "--json", str(js), "--video", str(video),
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     rows = json.loads(js.read_text())
     assert [(r["scene"], r["blocked"], r["command"]) for r in rows] == [
         ("flat", False, "fwd_0.5"),
+        ("flat", False, "turn"),
         ("flat", True, "fwd_0.5"),
+        ("flat", True, "turn"),
+        ("step_0.10", False, "fwd_0.5"),  # a turn never reaches the step: skipped there
+        ("step_0.10", True, "fwd_0.5"),
     ]
     for key in ("falls", "episodes", "vel_err", "yaw_drift", "max_torque", "saturation", "passed", "armature"):
         assert key in rows[0]
     assert rows[0]["episodes"] == 1 and rows[0]["falls"] == 0 and rows[0]["vel_err"] > 0.3  # zero actions do not walk
-    assert "| flat | clean | fwd_0.5 | 0/1 |" in out.stdout
+    assert rows[4]["passed"] == 0 and rows[0]["passed"] is None
+    assert "| flat | clean | fwd_0.5 | 0/1 |" in out.stdout and "turning commands skipped" in out.stdout
     import cv2
 
     cap = cv2.VideoCapture(str(video))
