@@ -22,6 +22,9 @@ class TrialTracker:
         self.start_pos = env.base_pos.clone()
         self.last_pos = env.base_pos.clone()
         self.max_x = env.base_pos[:, 0].clone()
+        self.max_abs_dy = torch.zeros(n, device=dev)  # m: largest lateral excursion |y - y_spawn| of the trial
+        self.yaw_change = torch.zeros(n, device=dev)  # rad: accumulated (unwrapped) heading change of the trial
+        self._yaw = env.base_rpy[:, 2].clone()
         self.steps = 0
 
     def before_step(self) -> None:
@@ -37,6 +40,12 @@ class TrialTracker:
             ok[:, None], self.env.base_pos, torch.where(new_fall[:, None], self._prev, self.last_pos)
         )
         self.max_x = torch.where(ok, torch.maximum(self.max_x, self.env.base_pos[:, 0]), self.max_x)
+        dy = (self.env.base_pos[:, 1] - self.start_pos[:, 1]).abs()
+        self.max_abs_dy = torch.where(ok, torch.maximum(self.max_abs_dy, dy), self.max_abs_dy)
+        yaw = self.env.base_rpy[:, 2]
+        turn = torch.atan2(torch.sin(yaw - self._yaw), torch.cos(yaw - self._yaw))
+        self.yaw_change = torch.where(ok, self.yaw_change + turn, self.yaw_change)
+        self._yaw = yaw.clone()
         self.fell_step = torch.where(new_fall, torch.full_like(self.fell_step, self.steps), self.fell_step)
         self.alive = ok
         self.steps += 1
@@ -45,6 +54,11 @@ class TrialTracker:
     @property
     def fallen(self) -> torch.Tensor:
         return ~self.alive
+
+    def seconds_alive(self, dt: float) -> torch.Tensor:
+        """``(N,)`` s each trial ran: to its fall, else every step so far."""
+        steps = torch.where(self.fell_step >= 0, self.fell_step + 1, torch.full_like(self.fell_step, self.steps))
+        return steps.float() * dt
 
     def distance(self) -> torch.Tensor:
         """``(N,)`` xy distance from the spawn to the last pose of the trial (m)."""

@@ -33,6 +33,8 @@ CSV_FIELDS = (
     "falls",
     "collisions",
     "mean_distance_m",
+    "off_course",
+    "mean_yaw_rate_deg_s",
     "checkpoint",
     "iteration",
 )

@@ -77,10 +77,17 @@ def _length(cfg: ScenarioCfg, minimum: float) -> float:
     return float(max(minimum, math.ceil(abs(cfg.vx) * cfg.seconds * 1.3 + 3.0)))
 
 
+# Every test field is 2 * FIELD_HALF_WIDTH m wide; a trial that falls with its base within OFF_COURSE_MARGIN m of a
+# side edge walked off the course (a heading drift under the constant command, not the test's feature): counted as a
+# fall, and reported apart as ``off_course``.
+FIELD_HALF_WIDTH = 3.0
+OFF_COURSE_MARGIN = 0.5
+
+
 def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
     rng = np.random.default_rng(cfg.seed)
     if name == "high_platform":
-        f = FieldBuilder(_length(cfg, 8.0))
+        f = FieldBuilder(_length(cfg, 8.0), half_width=FIELD_HALF_WIDTH)
         edge, h = 1.5, cfg.platform_height
         f.platform(edge, h)
         return Scenario(
@@ -91,7 +98,7 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
             info=dict(edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
         )
     if name == "obstacle":
-        f = FieldBuilder(_length(cfg, 8.0))
+        f = FieldBuilder(_length(cfg, 8.0), half_width=FIELD_HALF_WIDTH)
         box = f.box((2.2, 0.0), (0.4, 0.6), 0.6)
         far = box["x_range"][1]
         return Scenario(
@@ -102,7 +109,7 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
             info=dict(box=box, goal_x=far + 0.3),
         )
     if name == "tall_grass":
-        f = FieldBuilder(_length(cfg, 10.0))
+        f = FieldBuilder(_length(cfg, 10.0), half_width=FIELD_HALF_WIDTH)
         grass, edge, h = (0.5, 5.0), 5.5, 0.15
         f.rough(grass, 0.06, rng)
         f.platform(edge, h)
@@ -117,7 +124,7 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
             info=dict(grass_x=list(grass), edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
         )
     if name == "blocked_camera":
-        f = FieldBuilder(_length(cfg, 10.0))
+        f = FieldBuilder(_length(cfg, 10.0), half_width=FIELD_HALF_WIDTH)
         f.rough((0.5, f.x[-1] + 1.0), 0.04, rng)
         f.flatten_pad()
         dist = DepthDisturbanceCfg(full_block=FullBlockCfg(prob=1.0, value="near"))
@@ -237,6 +244,8 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
     elif scn.name == "blocked_camera":
         ok &= (pos[:, 0] - tracker.start_pos[:, 0]) >= scn.info["min_progress"]
     dist = tracker.distance()
+    off_course = fell & (pos[:, 1].abs() >= FIELD_HALF_WIDTH - OFF_COURSE_MARGIN)
+    yaw_rate = torch.rad2deg(tracker.yaw_change) / tracker.seconds_alive(env.dt).clamp_min(env.dt)
     successes, trials = int(ok.sum()), int(env.num_envs)
     low, high = wilson_interval(successes, trials)
     return dict(
@@ -253,6 +262,9 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
         falls=int(fell.sum()),
         collisions=int(collided.sum()) if box is not None else None,
         mean_distance_m=float(dist.mean()),
+        off_course=int(off_course.sum()),
+        mean_yaw_rate_deg_s=float(yaw_rate.mean()),
+        mean_abs_yaw_rate_deg_s=float(yaw_rate.abs().mean()),
         seconds=steps * env.dt,
         criterion=scn.criterion,
         per_trial=dict(
@@ -260,6 +272,10 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
             fell=fell.cpu().tolist(),
             final_x=[round(float(v), 3) for v in pos[:, 0].cpu()],
             final_z=[round(float(v), 3) for v in pos[:, 2].cpu()],
+            final_y=[round(float(v), 3) for v in pos[:, 1].cpu()],
+            max_abs_dy=[round(float(v), 3) for v in tracker.max_abs_dy.cpu()],
+            yaw_rate_deg_s=[round(float(v), 2) for v in yaw_rate.cpu()],
+            fell_step=tracker.fell_step.cpu().tolist(),
         ),
     )
 
@@ -327,7 +343,8 @@ def run_scenario_evaluation(
             results.append(r)
             note = (
                 f"{r['successes']}/{r['trials']} (95 % CI {100 * r['ci95_low']:.0f}-{100 * r['ci95_high']:.0f} %), "
-                f"falls {r['falls']}, mean distance {r['mean_distance_m']:.2f} m"
+                f"falls {r['falls']} ({r['off_course']} off the course's side), mean distance "
+                f"{r['mean_distance_m']:.2f} m, mean yaw rate {r['mean_yaw_rate_deg_s']:+.1f} deg/s"
             )
             if bar is not None:
                 bar.end_job(note)

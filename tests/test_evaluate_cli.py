@@ -124,6 +124,11 @@ def test_scenarios_outputs_and_resume(evaluate, kivi_ckpt, tmp_path, capsys):
     ok = [r for r in data["results"] if r["status"] == "ok"]
     assert len(ok) == 4 and all(r["variant"] == "kivi" and r["trials"] == 2 for r in ok)
     assert all(len(r["per_trial"]["success"]) == 2 and r["successes"] == sum(r["per_trial"]["success"]) for r in ok)
+    for r in ok:  # the drift bookkeeping: where a trial ended sideways, how far it strayed, how fast it turned
+        pt = r["per_trial"]
+        assert all(len(pt[k]) == 2 for k in ("final_y", "max_abs_dy", "yaw_rate_deg_s", "fell_step"))
+        assert all(m >= 0 for m in pt["max_abs_dy"]) and 0 <= r["off_course"] <= r["falls"]
+        assert abs(r["mean_yaw_rate_deg_s"]) <= r["mean_abs_yaw_rate_deg_s"] + 1e-9
     assert sum(r["status"] == "not trained" for r in data["results"]) == 4
 
     # --resume: the same command reuses every finished job (no rollout) and writes the same table
