@@ -91,8 +91,9 @@ def test_recipe_matches_the_committed_kivi(run_folder):
     from learning.runner_cfg import make_train_cfg
 
     kivi = _flat(load_checkpoint(KIVI)["kivi"]["config"])
-    assert kivi["algorithm.estimator_cfg.num_learning_epochs"] == 5
-    assert kivi["algorithm.estimator_cfg.num_mini_batches"] == 1
+    # the schedule kivi's stored config records (iterations 2600-4400), pinned in RECIPE
+    assert kivi["algorithm.estimator_cfg.num_learning_epochs"] == 1
+    assert kivi["algorithm.estimator_cfg.num_mini_batches"] == 4
     for v in ABLATIONS:
         ckpt = load_checkpoint(latest_checkpoint(run_folder / v))
         assert ckpt["kivi"]["variant"] == v and ckpt["iter"] == 2
