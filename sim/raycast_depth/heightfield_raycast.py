@@ -79,6 +79,51 @@ def _max3(v: wp.vec3) -> float:
 
 
 @wp.func
+def _edge_q(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, det: float, bu: float, bv: float, t: float):
+    """The rare path of ``ray_triangle_q``: ``(t, rank, win)`` of a hit within ``BARY_CAP`` of an edge."""
+    e1 = b - a
+    e2 = c - a
+    s = o - a
+    inv = 1.0 / det
+    out = wp.max(wp.max(-bu, -bv), bu + bv - 1.0)
+    rank = float(0.0)
+    win = float(0.0)
+    # near an edge, the rounding decides: edge functions ~ |s| |d| |e1 x e2| against det = |d| |e1 x e2| sin(angle
+    # between ray and plane)
+    n = wp.cross(e1, e2)
+    tol = wp.min(BARY_EPS + BARY_REL * (_max3(s) + 1.0) * _max3(d) * _max3(n) * wp.abs(inv), BARY_CAP)
+    if out > tol:
+        return -1.0, 0.0, 0.0
+    n_n = wp.dot(n, n)
+    d_d = wp.dot(d, d)
+    flat = det * det < SIN_FLAT * SIN_FLAT * d_d * n_n  # the ray (nearly) lies in the plane
+    if out > 0.0 or (flat and out + tol > 0.0):
+        # outside, or maybe outside a plane the ray lies in: a stand-in for a hit on a neighbour; t from the
+        # better conditioned of the plane hit and the ray's closest approach to the nearest edge (the plane hit
+        # of a ray grazing the plane lies far out along the ray)
+        rank = out + tol
+        win = SAME_HIT * rank * wp.sqrt(n_n) * wp.abs(inv)
+        ea = a
+        ee = e2  # edge bu = 0: a -> c
+        if -bv >= out:  # edge bv = 0: a -> b
+            ee = e1
+        elif -bu < out:  # edge bu + bv = 1: b -> c
+            ea = b
+            ee = c - b
+        e_e = wp.dot(ee, ee)
+        e_d = wp.dot(ee, d)
+        den = e_e * d_d - e_d * e_d  # |e|^2 |d|^2 sin^2(angle between ray and edge)
+        # the closest approach when the ray crosses the edge more steeply than the plane (or lies in the plane)
+        if den > 0.0 and (flat or den * n_n > det * det * e_e):
+            w = ea - (o + t * d)  # from the plane hit, which is near: no cancellation
+            sc = wp.clamp((e_d * wp.dot(d, w) - d_d * wp.dot(ee, w)) / den, 0.0, 1.0)
+            t = t + (e_d * sc + wp.dot(d, w)) / d_d
+    if t < 0.0:
+        return -1.0, 0.0, 0.0
+    return t, rank, win
+
+
+@wp.func
 def ray_triangle_q(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
     """``(t, rank, win)``: t >= 0 of ``o + t d`` hitting triangle abc (either side) or -1; Moller-Trumbore with a
     rounding-bounded edge tolerance (coordinates in cell units).
@@ -87,7 +132,8 @@ def ray_triangle_q(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
     or vertex is accepted by at least one of the triangles around it. A hit outside the triangle (or, near an edge,
     on a plane the ray nearly lies in: ``SIN_FLAT``) only stands in for a hit on a neighbour: ``rank`` = how
     far outside it may be (barycentric ``out + tol``; 0 for a hit inside) and ``win`` the t window in which another
-    hit is the same one (``SAME_HIT``); see ``_better``.
+    hit is the same one (``SAME_HIT``); see ``_better``. A hit farther than ``BARY_CAP`` from every edge (the common
+    case) takes the short path; the tolerance, the stand-in logic and the edge approach are in ``_edge_q``.
     """
     e1 = b - a
     e2 = c - a
@@ -104,44 +150,12 @@ def ray_triangle_q(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
     bv = wp.dot(d, q) * inv
     if bv < -BARY_CAP or bu + bv > 1.0 + BARY_CAP:
         return -1.0, 0.0, 0.0
-    out = wp.max(wp.max(-bu, -bv), bu + bv - 1.0)  # <= 0 inside
     t = wp.dot(e2, q) * inv
-    rank = float(0.0)
-    win = float(0.0)
-    if out > -BARY_CAP:
-        # near an edge, the rounding decides: edge functions ~ |s| |d| |e1 x e2| against det = |d| |e1 x e2| sin(angle
-        # between ray and plane)
-        n = wp.cross(e1, e2)
-        tol = wp.min(BARY_EPS + BARY_REL * (_max3(s) + 1.0) * _max3(d) * _max3(n) * wp.abs(inv), BARY_CAP)
-        if out > tol:
-            return -1.0, 0.0, 0.0
-        n_n = wp.dot(n, n)
-        d_d = wp.dot(d, d)
-        flat = det * det < SIN_FLAT * SIN_FLAT * d_d * n_n  # the ray (nearly) lies in the plane
-        if out > 0.0 or (flat and out + tol > 0.0):
-            # outside, or maybe outside a plane the ray lies in: a stand-in for a hit on a neighbour; t from the
-            # better conditioned of the plane hit and the ray's closest approach to the nearest edge (the plane hit
-            # of a ray grazing the plane lies far out along the ray)
-            rank = out + tol
-            win = SAME_HIT * rank * wp.sqrt(n_n) * wp.abs(inv)
-            ea = a
-            ee = e2  # edge bu = 0: a -> c
-            if -bv >= out:  # edge bv = 0: a -> b
-                ee = e1
-            elif -bu < out:  # edge bu + bv = 1: b -> c
-                ea = b
-                ee = c - b
-            e_e = wp.dot(ee, ee)
-            e_d = wp.dot(ee, d)
-            den = e_e * d_d - e_d * e_d  # |e|^2 |d|^2 sin^2(angle between ray and edge)
-            # the closest approach when the ray crosses the edge more steeply than the plane (or lies in the plane)
-            if den > 0.0 and (flat or den * n_n > det * det * e_e):
-                w = ea - (o + t * d)  # from the plane hit, which is near: no cancellation
-                sc = wp.clamp((e_d * wp.dot(d, w) - d_d * wp.dot(ee, w)) / den, 0.0, 1.0)
-                t = t + (e_d * sc + wp.dot(d, w)) / d_d
+    if bu < BARY_CAP or bv < BARY_CAP or bu + bv > 1.0 - BARY_CAP:  # within BARY_CAP of an edge
+        return _edge_q(o, d, a, b, c, det, bu, bv, t)
     if t < 0.0:
         return -1.0, 0.0, 0.0
-    return t, rank, win
+    return t, 0.0, 0.0
 
 
 @wp.func
@@ -168,25 +182,43 @@ def _better(t: float, rank: float, win: float, t_best: float, rank_best: float, 
 
 
 @wp.func
+def _local_ray(i: int, j: int, inv_hs: float, origin: wp.vec2, o: wp.vec3, d: wp.vec3):
+    """The ray in cell (i, j)'s frame, cell units: origin relative to the cell's integer corner (from the grid
+    coordinate ``(o - origin) * (1 / hs)``, the float the march steps on), direction ``d / hs``."""
+    ol = wp.vec3((o[0] - origin[0]) * inv_hs - float(i), (o[1] - origin[1]) * inv_hs - float(j), o[2] * inv_hs)
+    return ol, d * inv_hs
+
+
+@wp.func
+def _corner(heights: wp.array2d(dtype=float), i: int, j: int, di: int, dj: int, inv_hs: float) -> wp.vec3:
+    """Vertex (i + di, j + dj) in cell (i, j)'s frame, cell units."""
+    return wp.vec3(float(di), float(dj), heights[i + di, j + dj] * inv_hs)
+
+
+@wp.func
+def _cell_q(heights: wp.array2d(dtype=float), i: int, j: int, inv_hs: float, ol: wp.vec3, dl: wp.vec3):
+    """``(t, rank, win, tri)`` of the ray (cell (i, j)'s frame, see ``_local_ray``) on the two triangles of the cell:
+    tri 0 = (i, j)-(i+1, j)-(i+1, j+1), tri 1 = (i, j)-(i+1, j+1)-(i, j+1); t = -1: no hit; see ``_better``."""
+    p00 = _corner(heights, i, j, 0, 0, inv_hs)
+    p11 = _corner(heights, i, j, 1, 1, inv_hs)
+    t1, rank1, win1 = ray_triangle_q(ol, dl, p00, _corner(heights, i, j, 1, 0, inv_hs), p11)
+    t2, rank2, win2 = ray_triangle_q(ol, dl, p00, p11, _corner(heights, i, j, 0, 1, inv_hs))
+    if t1 < 0.0 or _better(t2, rank2, win2, t1, rank1, win1) == 1:
+        return t2, rank2, win2, 1
+    return t1, rank1, win1, 0
+
+
+@wp.func
 def cell_hit_q(heights: wp.array2d(dtype=float), i: int, j: int, hs: float, origin: wp.vec2, o: wp.vec3, d: wp.vec3):
     """``(t, rank, win)`` of the ray's hit on the two triangles of cell (i, j) (t = -1: none); see ``_better``.
 
-    Works in cell-local cell units: the ray origin's grid coordinate ``(o - origin) * (1 / hs)`` (the same float the
-    march steps on) minus the integer cell index, so neighbouring cells see the same ray up to a rounding of the size
-    of the distance to the cell, not of the world coordinate. The parameter t is unchanged (metres for a unit d).
+    Works in cell-local cell units (``_local_ray``), so neighbouring cells see the same ray up to a rounding of the
+    size of the distance to the cell, not of the world coordinate. The parameter t is unchanged (metres for a unit d).
     """
     inv_hs = 1.0 / hs
-    ol = wp.vec3((o[0] - origin[0]) * inv_hs - float(i), (o[1] - origin[1]) * inv_hs - float(j), o[2] * inv_hs)
-    dl = d * inv_hs
-    p00 = wp.vec3(0.0, 0.0, heights[i, j] * inv_hs)
-    p10 = wp.vec3(1.0, 0.0, heights[i + 1, j] * inv_hs)
-    p11 = wp.vec3(1.0, 1.0, heights[i + 1, j + 1] * inv_hs)
-    p01 = wp.vec3(0.0, 1.0, heights[i, j + 1] * inv_hs)
-    t1, rank1, win1 = ray_triangle_q(ol, dl, p00, p10, p11)
-    t2, rank2, win2 = ray_triangle_q(ol, dl, p00, p11, p01)
-    if t1 < 0.0 or _better(t2, rank2, win2, t1, rank1, win1) == 1:
-        return t2, rank2, win2
-    return t1, rank1, win1
+    ol, dl = _local_ray(i, j, inv_hs, origin, o, d)
+    t, rank, win, tri = _cell_q(heights, i, j, inv_hs, ol, dl)
+    return t, rank, win
 
 
 @wp.func
@@ -196,6 +228,23 @@ def cell_hit(
     """t >= 0 of the ray's hit on the two triangles of cell (i, j), or -1 (the hit the march ranked the cell by)."""
     t, rank, win = cell_hit_q(heights, i, j, hs, origin, o, d)
     return t
+
+
+@wp.func
+def triangle_hit(
+    heights: wp.array2d(dtype=float), i: int, j: int, tri: int, hs: float, origin: wp.vec2, o: wp.vec3, d: wp.vec3
+) -> float:
+    """t of the ray's hit on triangle ``tri`` of cell (i, j) (see ``_cell_q``), or -1: the same floats as the
+    march's (and ``cell_hit``'s) test of that triangle, one triangle instead of two."""
+    inv_hs = 1.0 / hs
+    ol, dl = _local_ray(i, j, inv_hs, origin, o, d)
+    p00 = _corner(heights, i, j, 0, 0, inv_hs)
+    p11 = _corner(heights, i, j, 1, 1, inv_hs)
+    if tri == 0:
+        t0, rank0, win0 = ray_triangle_q(ol, dl, p00, _corner(heights, i, j, 1, 0, inv_hs), p11)
+        return t0
+    t1, rank1, win1 = ray_triangle_q(ol, dl, p00, p11, _corner(heights, i, j, 0, 1, inv_hs))
+    return t1
 
 
 @wp.func
@@ -212,32 +261,6 @@ def _boundary_t(cell: int, off: int, op: float, inv_dp: float, step: int) -> flo
 
 
 @wp.func
-def _side_cell(
-    heights: wp.array2d(dtype=float),
-    si: int,
-    sj: int,
-    hs: float,
-    origin: wp.vec2,
-    o: wp.vec3,
-    d: wp.vec3,
-    z: float,
-    best: float,
-    best_rank: float,
-    best_win: float,
-    hit_i: int,
-    hit_j: int,
-):
-    """Fold the hit of cell (si, sj), which the walk steps around at a vertex crossing (ray height z there), into
-    the best hit so far."""
-    if si >= 0 and si < heights.shape[0] - 1 and sj >= 0 and sj < heights.shape[1] - 1:
-        if z <= _cell_max(heights, si, sj) + CELL_SLACK:
-            th, rh, wh = cell_hit_q(heights, si, sj, hs, origin, o, d)
-            if _better(th, rh, wh, best, best_rank, best_win) == 1:
-                return th, rh, wh, si, sj
-    return best, best_rank, best_win, hit_i, hit_j
-
-
-@wp.func
 def _axis_step(dp: float):
     """Along one grid axis with the ray's rate ``dp`` (cells per unit t): the step direction (+1, -1, 0), the offset of
     the next boundary from the cell index (1 when moving up) and ``1 / dp`` (0 for an axis the ray does not move on)."""
@@ -246,6 +269,423 @@ def _axis_step(dp: float):
     if dp < 0.0:
         return -1, 0, 1.0 / dp
     return 0, 0, 0.0
+
+
+# March phases. The march is one loop whose body is one call (``_march_step``); the functions it calls assign no
+# variable inside an ``if`` (they branch by returning): Warp merges such an assignment with a select that reads the
+# variable even where the branch did not run, and inside a loop the compiler then keeps every such temporary alive
+# from one iteration to the next, which cost the kernel ~60 registers.
+PHASE_DONE = wp.constant(-1)
+PHASE_BLOCK = wp.constant(0)  # at the entry of block (bi, bj): skip it or walk it
+PHASE_CELL = wp.constant(1)  # test the walk's cell (ci, cj), then step
+PHASE_SIDE = wp.constant(2)  # test the diagonal neighbour a vertex crossing of (ci, cj) steps around, then step
+
+
+@wp.func
+def _entry_cell(block: int, bi: int, bj: int, entry: int, su: int, sv: int, nx1: int, ny1: int, pu: float, pv: float):
+    """Cell (i, j) where the ray enters block (bi, bj) at grid point (pu, pv) after skipped blocks: exact along the
+    axis crossed (``entry`` 1: u, 2: v), floor along the other."""
+    lo_i = bi * block
+    hi_i = wp.min(lo_i + block, nx1)
+    lo_j = bj * block
+    hi_j = wp.min(lo_j + block, ny1)
+    if entry == 1:
+        return wp.where(su < 0, hi_i - 1, lo_i), wp.clamp(int(wp.floor(pv)), lo_j, hi_j - 1)
+    return wp.clamp(int(wp.floor(pu)), lo_i, hi_i - 1), wp.where(sv < 0, hi_j - 1, lo_j)
+
+
+@wp.func
+def _block_step(
+    block_max: wp.array2d(dtype=float),
+    block: int,
+    entry: int,
+    ci: int,
+    cj: int,
+    bi: int,
+    bj: int,
+    tc: float,
+    tu: float,
+    tv: float,
+    tbu: float,
+    tbv: float,
+    t1: float,
+    su: int,
+    sv: int,
+    off_u: int,
+    off_v: int,
+    ou: float,
+    ov: float,
+    dl: wp.vec3,
+    inv_du: float,
+    inv_dv: float,
+    nx1: int,
+    ny1: int,
+    o2: float,
+    d2: float,
+):
+    """``PHASE_BLOCK``: walk block (bi, bj), crossed over [tc, tbx], if its max height reaches the ray (finding the
+    entry cell after skipped blocks), else skip to the next block. Returns
+    ``(phase, entry, ci, cj, bi, bj, tc, tu, tv, tbu, tbv)``."""
+    tbx = wp.min(wp.min(tbu, tbv), t1)
+    if wp.min(o2 + tc * d2, o2 + tbx * d2) <= block_max[bi, bj] + BLOCK_SLACK:
+        if entry == 0:
+            return PHASE_CELL, 0, ci, cj, bi, bj, tc, tu, tv, tbu, tbv
+        ei, ej = _entry_cell(block, bi, bj, entry, su, sv, nx1, ny1, ou + tc * dl[0], ov + tc * dl[1])
+        eu = _boundary_t(ei, off_u, ou, inv_du, su)
+        ev = _boundary_t(ej, off_v, ov, inv_dv, sv)
+        return PHASE_CELL, 0, ei, ej, bi, bj, tc, eu, ev, tbu, tbv
+    if tbx >= t1:
+        return PHASE_DONE, entry, ci, cj, bi, bj, tc, tu, tv, tbu, tbv
+    # skip the block; the cell is found where a walk resumes
+    if tbu < tbv:
+        nbi = bi + su
+        phase_u = wp.where(nbi < 0 or nbi >= block_max.shape[0], PHASE_DONE, PHASE_BLOCK)
+        nbu = _boundary_t(nbi * block, off_u * block, ou, inv_du, su)
+        return phase_u, 1, ci, cj, nbi, bj, tbx, tu, tv, nbu, tbv
+    nbj = bj + sv
+    phase_v = wp.where(nbj < 0 or nbj >= block_max.shape[1], PHASE_DONE, PHASE_BLOCK)
+    nbv = _boundary_t(nbj * block, off_v * block, ov, inv_dv, sv)
+    return phase_v, 2, ci, cj, bi, nbj, tbx, tu, tv, tbu, nbv
+
+
+@wp.func
+def _cell_test(
+    heights: wp.array2d(dtype=float),
+    ti: int,
+    tj: int,
+    z: float,
+    t1: float,
+    best: float,
+    best_rank: float,
+    best_win: float,
+    hit_i: int,
+    hit_j: int,
+    hit_tri: int,
+    ou: float,
+    ov: float,
+    oz: float,
+    dl: wp.vec3,
+    inv_hs: float,
+):
+    """Fold the hit of cell (ti, tj), which the ray reaches at height z at its lowest (metres), into the best so far.
+    Returns ``(best, best_rank, best_win, hit_i, hit_j, hit_tri, t1)``."""
+    if ti < 0 or ti >= heights.shape[0] - 1 or tj < 0 or tj >= heights.shape[1] - 1:
+        return best, best_rank, best_win, hit_i, hit_j, hit_tri, t1
+    if not (z <= _cell_max(heights, ti, tj) + CELL_SLACK):
+        return best, best_rank, best_win, hit_i, hit_j, hit_tri, t1
+    th, rh, wh, trih = _cell_q(heights, ti, tj, inv_hs, wp.vec3(ou - float(ti), ov - float(tj), oz), dl)
+    if _better(th, rh, wh, best, best_rank, best_win) == 0:
+        return best, best_rank, best_win, hit_i, hit_j, hit_tri, t1
+    return th, rh, wh, ti, tj, trih, wp.min(t1, th + wh)  # no cell entered after this can beat it
+
+
+@wp.func
+def _cell_advance(
+    phase: int,
+    ci: int,
+    cj: int,
+    bi: int,
+    bj: int,
+    tc: float,
+    tu: float,
+    tv: float,
+    tbu: float,
+    tbv: float,
+    t1: float,
+    block: int,
+    su: int,
+    sv: int,
+    off_u: int,
+    off_v: int,
+    ou: float,
+    ov: float,
+    inv_du: float,
+    inv_dv: float,
+    nx1: int,
+    ny1: int,
+):
+    """After a cell test: at a vertex crossing, test the diagonal neighbour the step goes around first
+    (``PHASE_SIDE``); else step to the next cell, which may enter the next block along the same axis (the same
+    boundary t at both levels). Returns ``(phase, ci, cj, bi, bj, tc, tu, tv, tbu, tbv)``."""
+    tx = wp.min(tu, tv)
+    step_u = tu < tv
+    near = wp.where(step_u, tv <= tu * NEAR_VERTEX, tu <= tv * NEAR_VERTEX)
+    if phase == PHASE_CELL and near and tx < t1:
+        return PHASE_SIDE, ci, cj, bi, bj, tc, tu, tv, tbu, tbv
+    if tx >= t1:
+        return PHASE_DONE, ci, cj, bi, bj, tc, tu, tv, tbu, tbv
+    # each boundary t is computed from its index (no accumulated error), as the block's
+    if step_u:
+        nci = ci + su
+        ntu = (float(nci + off_u) - ou) * inv_du
+        if nci < 0 or nci >= nx1:
+            return PHASE_DONE, nci, cj, bi, bj, tx, ntu, tv, tbu, tbv
+        if nci < bi * block or nci >= bi * block + block:
+            nbi = bi + su
+            nbu = _boundary_t(nbi * block, off_u * block, ou, inv_du, su)
+            return PHASE_BLOCK, nci, cj, nbi, bj, tx, ntu, tv, nbu, tbv
+        return PHASE_CELL, nci, cj, bi, bj, tx, ntu, tv, tbu, tbv
+    ncj = cj + sv
+    ntv = (float(ncj + off_v) - ov) * inv_dv
+    if ncj < 0 or ncj >= ny1:
+        return PHASE_DONE, ci, ncj, bi, bj, tx, tu, ntv, tbu, tbv
+    if ncj < bj * block or ncj >= bj * block + block:
+        nbj = bj + sv
+        nbv = _boundary_t(nbj * block, off_v * block, ov, inv_dv, sv)
+        return PHASE_BLOCK, ci, ncj, bi, nbj, tx, tu, ntv, tbu, nbv
+    return PHASE_CELL, ci, ncj, bi, bj, tx, tu, ntv, tbu, tbv
+
+
+@wp.func
+def _march_step(
+    heights: wp.array2d(dtype=float),
+    block_max: wp.array2d(dtype=float),
+    block: int,
+    phase: int,
+    entry: int,
+    ci: int,
+    cj: int,
+    bi: int,
+    bj: int,
+    tc: float,
+    tu: float,
+    tv: float,
+    tbu: float,
+    tbv: float,
+    t1: float,
+    best: float,
+    best_rank: float,
+    best_win: float,
+    hit_i: int,
+    hit_j: int,
+    hit_tri: int,
+    su: int,
+    sv: int,
+    off_u: int,
+    off_v: int,
+    ou: float,
+    ov: float,
+    oz: float,
+    dl: wp.vec3,
+    inv_du: float,
+    inv_dv: float,
+    inv_hs: float,
+    o2: float,
+    d2: float,
+):
+    """One iteration of the march (see ``march_heightfield_tri``): a block test, or one cell test and the step after
+    it. ``tc``: the t at which the ray entered the current cell (in ``PHASE_BLOCK``: block); ``entry``: 0 if
+    (ci, cj, tu, tv) is the ray's cell there, else it is found when a walk resumes after skipped blocks (1: the block
+    was entered across a u boundary, 2: across a v boundary)."""
+    nx1 = heights.shape[0] - 1
+    ny1 = heights.shape[1] - 1
+    if phase == PHASE_BLOCK:
+        b_phase, b_entry, b_ci, b_cj, b_bi, b_bj, b_tc, b_tu, b_tv, b_tbu, b_tbv = _block_step(
+            block_max,
+            block,
+            entry,
+            ci,
+            cj,
+            bi,
+            bj,
+            tc,
+            tu,
+            tv,
+            tbu,
+            tbv,
+            t1,
+            su,
+            sv,
+            off_u,
+            off_v,
+            ou,
+            ov,
+            dl,
+            inv_du,
+            inv_dv,
+            nx1,
+            ny1,
+            o2,
+            d2,
+        )
+        return (
+            b_phase,
+            b_entry,
+            b_ci,
+            b_cj,
+            b_bi,
+            b_bj,
+            b_tc,
+            b_tu,
+            b_tv,
+            b_tbu,
+            b_tbv,
+            t1,
+            best,
+            best_rank,
+            best_win,
+            hit_i,
+            hit_j,
+            hit_tri,
+        )
+    # PHASE_CELL: the walk's cell, crossed over [tc, min(tu, tv)]; PHASE_SIDE: its diagonal neighbour at the vertex
+    tx = wp.min(tu, tv)
+    step_u = tu < tv
+    side = phase == PHASE_SIDE
+    ti = wp.where(side and not step_u, ci + su, ci)
+    tj = wp.where(side and step_u, cj + sv, cj)
+    z = wp.where(side, o2 + tx * d2, wp.min(o2 + tc * d2, o2 + wp.min(tx, t1) * d2))
+    n_best, n_rank, n_win, n_hi, n_hj, n_tri, n_t1 = _cell_test(
+        heights, ti, tj, z, t1, best, best_rank, best_win, hit_i, hit_j, hit_tri, ou, ov, oz, dl, inv_hs
+    )
+    a_phase, a_ci, a_cj, a_bi, a_bj, a_tc, a_tu, a_tv, a_tbu, a_tbv = _cell_advance(
+        phase,
+        ci,
+        cj,
+        bi,
+        bj,
+        tc,
+        tu,
+        tv,
+        tbu,
+        tbv,
+        n_t1,
+        block,
+        su,
+        sv,
+        off_u,
+        off_v,
+        ou,
+        ov,
+        inv_du,
+        inv_dv,
+        nx1,
+        ny1,
+    )
+    return (
+        a_phase,
+        entry,
+        a_ci,
+        a_cj,
+        a_bi,
+        a_bj,
+        a_tc,
+        a_tu,
+        a_tv,
+        a_tbu,
+        a_tbv,
+        n_t1,
+        n_best,
+        n_rank,
+        n_win,
+        n_hi,
+        n_hj,
+        n_tri,
+    )
+
+
+@wp.func
+def _clip_axis(op: float, inv_dp: float, step: int, n1: float, t0: float, t1: float):
+    """Clip the ray's t interval [t0, t1] to the grid slab [-GRID_EPS, n1 + GRID_EPS] of one axis (grid
+    coordinate ``op`` at t = 0, ``1 / rate`` inv_dp; ``step`` 0: the ray does not move along it)."""
+    if step == 0:
+        if op < -GRID_EPS or op > n1 + GRID_EPS:
+            return t0, -1.0
+        return t0, t1
+    ta = (-GRID_EPS - op) * inv_dp
+    tb = (n1 + GRID_EPS - op) * inv_dp
+    return wp.max(t0, wp.min(ta, tb)), wp.min(t1, wp.max(ta, tb))
+
+
+@wp.func
+def march_heightfield_tri(
+    heights: wp.array2d(dtype=float),
+    block_max: wp.array2d(dtype=float),
+    block: int,
+    hs: float,
+    origin: wp.vec2,
+    o: wp.vec3,
+    d: wp.vec3,
+    t_end: float,
+):
+    """Cell (i, j) and triangle (see ``_cell_q``) of the nearest hit of ``o + t d``, t in [0, t_end], on the
+    heightfield; (-1, -1, 0) if none."""
+    nx = heights.shape[0]
+    ny = heights.shape[1]
+    inv_hs = 1.0 / hs
+    ou = (o[0] - origin[0]) * inv_hs  # the same floats cell_hit works from
+    ov = (o[1] - origin[1]) * inv_hs
+    oz = o[2] * inv_hs
+    dl = d * inv_hs
+    su, off_u, inv_du = _axis_step(dl[0])
+    sv, off_v, inv_dv = _axis_step(dl[1])
+    # clip to the grid box [0, nx-1] x [0, ny-1] (cell units, widened by GRID_EPS) and [0, t_end]
+    t0u, t1u = _clip_axis(ou, inv_du, su, float(nx - 1), 0.0, t_end)
+    t0, t1 = _clip_axis(ov, inv_dv, sv, float(ny - 1), t0u, t1u)
+    if t0 > t1:
+        return -1, -1, 0
+
+    # start cell: a hair behind the entry point, so an entry on a cell boundary starts in the cell before it
+    ci = wp.clamp(int(wp.floor(ou + t0 * dl[0] - float(su) * ENTRY_BACKOFF)), 0, nx - 2)
+    cj = wp.clamp(int(wp.floor(ov + t0 * dl[1] - float(sv) * ENTRY_BACKOFF)), 0, ny - 2)
+    bi = ci // block
+    bj = cj // block
+    tu = _boundary_t(ci, off_u, ou, inv_du, su)
+    tv = _boundary_t(cj, off_v, ov, inv_dv, sv)
+    # block exits: the same expression as the exit boundary of its last cell, so both levels agree
+    tbu = _boundary_t(bi * block, off_u * block, ou, inv_du, su)
+    tbv = _boundary_t(bj * block, off_v * block, ov, inv_dv, sv)
+    best = float(BIG)  # best hit so far (see _better), how far outside its triangle, its same-hit window
+    best_rank = float(0.0)
+    best_win = float(0.0)
+    hit_i = int(-1)
+    hit_j = int(-1)
+    hit_tri = int(0)
+    tc = t0
+    o2 = o[2]
+    d2 = d[2]
+    phase = int(PHASE_BLOCK)
+    entry = int(0)
+    while phase != PHASE_DONE:
+        phase, entry, ci, cj, bi, bj, tc, tu, tv, tbu, tbv, t1, best, best_rank, best_win, hit_i, hit_j, hit_tri = (
+            _march_step(
+                heights,
+                block_max,
+                block,
+                phase,
+                entry,
+                ci,
+                cj,
+                bi,
+                bj,
+                tc,
+                tu,
+                tv,
+                tbu,
+                tbv,
+                t1,
+                best,
+                best_rank,
+                best_win,
+                hit_i,
+                hit_j,
+                hit_tri,
+                su,
+                sv,
+                off_u,
+                off_v,
+                ou,
+                ov,
+                oz,
+                dl,
+                inv_du,
+                inv_dv,
+                inv_hs,
+                o2,
+                d2,
+            )
+        )
+    return hit_i, hit_j, hit_tri
 
 
 @wp.func
@@ -260,165 +700,12 @@ def march_heightfield(
     t_end: float,
 ):
     """Cell (i, j) of the nearest hit of ``o + t d``, t in [0, t_end], on the heightfield; (-1, -1) if none."""
-    nx = heights.shape[0]
-    ny = heights.shape[1]
-    inv_hs = 1.0 / hs
-    ou = (o[0] - origin[0]) * inv_hs  # the same floats cell_hit works from
-    ov = (o[1] - origin[1]) * inv_hs
-    du = d[0] * inv_hs
-    dv = d[1] * inv_hs
-    su, off_u, inv_du = _axis_step(du)
-    sv, off_v, inv_dv = _axis_step(dv)
-    # clip to the grid box [0, nx-1] x [0, ny-1] (cell units, widened by GRID_EPS) and [0, t_end]
-    t0 = float(0.0)
-    t1 = t_end
-    lo_b = -GRID_EPS
-    if su != 0:
-        ta = (lo_b - ou) * inv_du
-        tb = (float(nx - 1) + GRID_EPS - ou) * inv_du
-        t0 = wp.max(t0, wp.min(ta, tb))
-        t1 = wp.min(t1, wp.max(ta, tb))
-    elif ou < lo_b or ou > float(nx - 1) + GRID_EPS:
-        t1 = -1.0
-    if sv != 0:
-        ta = (lo_b - ov) * inv_dv
-        tb = (float(ny - 1) + GRID_EPS - ov) * inv_dv
-        t0 = wp.max(t0, wp.min(ta, tb))
-        t1 = wp.min(t1, wp.max(ta, tb))
-    elif ov < lo_b or ov > float(ny - 1) + GRID_EPS:
-        t1 = -1.0
-    hit_i = int(-1)
-    hit_j = int(-1)
-    if t0 > t1:
-        return hit_i, hit_j
-
-    # start cell: a hair behind the entry point, so an entry on a cell boundary starts in the cell before it
-    ci = wp.clamp(int(wp.floor(ou + t0 * du - float(su) * ENTRY_BACKOFF)), 0, nx - 2)
-    cj = wp.clamp(int(wp.floor(ov + t0 * dv - float(sv) * ENTRY_BACKOFF)), 0, ny - 2)
-    bi = ci // block
-    bj = cj // block
-    nbx = block_max.shape[0]
-    nby = block_max.shape[1]
-    tu = _boundary_t(ci, off_u, ou, inv_du, su)
-    tv = _boundary_t(cj, off_v, ov, inv_dv, sv)
-    cells = int(1)  # ci, cj, tu, tv are the ray's cell on entering the current block (else set when walked)
-    enter_u = int(0)  # the current block was entered across a u boundary
-    # block exits: the same expression as the exit boundary of its last cell, so both levels agree
-    tbu = _boundary_t(bi * block, off_u * block, ou, inv_du, su)
-    tbv = _boundary_t(bj * block, off_v * block, ov, inv_dv, sv)
-    best = float(BIG)  # best hit so far (see _better), how far outside its triangle, its same-hit window
-    best_rank = float(0.0)
-    best_win = float(0.0)
-    t = t0
-    done = int(0)
-    while done == 0:
-        tbx = wp.min(wp.min(tbu, tbv), t1)
-        zmin = wp.min(o[2] + t * d[2], o[2] + tbx * d[2])
-        walked = int(0)
-        if zmin <= block_max[bi, bj] + BLOCK_SLACK:
-            walked = 1
-            lo_i = bi * block
-            hi_i = wp.min(lo_i + block, nx - 1)
-            lo_j = bj * block
-            hi_j = wp.min(lo_j + block, ny - 1)
-            if cells == 0:
-                # after skipped blocks: the entry cell (exact along the axis crossed, floor along the other)
-                if enter_u == 1:
-                    ci = lo_i
-                    if su < 0:
-                        ci = hi_i - 1
-                    cj = wp.clamp(int(wp.floor(ov + t * dv)), lo_j, hi_j - 1)
-                else:
-                    cj = lo_j
-                    if sv < 0:
-                        cj = hi_j - 1
-                    ci = wp.clamp(int(wp.floor(ou + t * du)), lo_i, hi_i - 1)
-                tu = _boundary_t(ci, off_u, ou, inv_du, su)
-                tv = _boundary_t(cj, off_v, ov, inv_dv, sv)
-            tc = t
-            inner = int(1)
-            while inner == 1:
-                tcx = wp.min(wp.min(tu, tv), tbx)
-                zc = wp.min(o[2] + tc * d[2], o[2] + tcx * d[2])
-                if zc <= _cell_max(heights, ci, cj) + CELL_SLACK:
-                    th, rh, wh = cell_hit_q(heights, ci, cj, hs, origin, o, d)
-                    if _better(th, rh, wh, best, best_rank, best_win) == 1:
-                        best = th
-                        best_rank = rh
-                        best_win = wh
-                        hit_i = ci
-                        hit_j = cj
-                        # no cell entered after this can beat it
-                        t1 = wp.min(t1, best + best_win)
-                        tbx = wp.min(tbx, best + best_win)
-                # leaving the cell through (near) a vertex, inside the block or into the next: also test the
-                # diagonal neighbour the step goes around
-                step_u = tu < tv
-                si = ci
-                sj = cj + sv
-                t_x = tu
-                near = tv <= tu * NEAR_VERTEX
-                if not step_u:
-                    si = ci + su
-                    sj = cj
-                    t_x = tv
-                    near = tu <= tv * NEAR_VERTEX
-                if near and t_x < t1:
-                    best, best_rank, best_win, hit_i, hit_j = _side_cell(
-                        heights, si, sj, hs, origin, o, d, o[2] + t_x * d[2], best, best_rank, best_win, hit_i, hit_j
-                    )
-                    t1 = wp.min(t1, best + best_win)
-                    tbx = wp.min(tbx, best + best_win)
-                if tcx >= tbx:
-                    inner = 0
-                else:
-                    # next cell; each boundary t is computed from its index (no accumulated error), as the block's
-                    if step_u:
-                        ci += su
-                        tc = tu
-                        tu = (float(ci + off_u) - ou) * inv_du
-                    else:
-                        cj += sv
-                        tc = tv
-                        tv = (float(cj + off_v) - ov) * inv_dv
-                    if ci < lo_i or ci >= hi_i or cj < lo_j or cj >= hi_j:
-                        inner = 0
-        if tbx >= t1:
-            done = 1
-        else:
-            t = tbx
-            if tbu < tbv:
-                bi += su
-                enter_u = 1
-                tbu = _boundary_t(bi * block, off_u * block, ou, inv_du, su)
-                if bi < 0 or bi >= nbx:
-                    done = 1
-            else:
-                bj += sv
-                enter_u = 0
-                tbv = _boundary_t(bj * block, off_v * block, ov, inv_dv, sv)
-                if bj < 0 or bj >= nby:
-                    done = 1
-            # a walk hands its cell over to the next block (no floor); after a skip it is set when needed
-            cells = walked
-            if walked == 1 and done == 0:
-                if enter_u == 1:
-                    ci = bi * block
-                    if su < 0:
-                        ci = wp.min(ci + block, nx - 1) - 1
-                    cj = wp.clamp(cj, bj * block, wp.min(bj * block + block, ny - 1) - 1)
-                else:
-                    cj = bj * block
-                    if sv < 0:
-                        cj = wp.min(cj + block, ny - 1) - 1
-                    ci = wp.clamp(ci, bi * block, wp.min(bi * block + block, nx - 1) - 1)
-                tu = _boundary_t(ci, off_u, ou, inv_du, su)
-                tv = _boundary_t(cj, off_v, ov, inv_dv, sv)
-    return hit_i, hit_j
+    i, j, tri = march_heightfield_tri(heights, block_max, block, hs, origin, o, d, t_end)
+    return i, j
 
 
-@wp.func_grad(march_heightfield)
-def adj_march_heightfield(
+@wp.func_grad(march_heightfield_tri)
+def adj_march_heightfield_tri(
     heights: wp.array2d(dtype=float),
     block_max: wp.array2d(dtype=float),
     block: int,
@@ -429,9 +716,29 @@ def adj_march_heightfield(
     t_end: float,
     adj_ret_0: int,
     adj_ret_1: int,
+    adj_ret_2: int,
 ):
     # integer outputs: no gradient flows through the cell search
     pass
+
+
+@wp.func
+def _depth_t(
+    heights: wp.array2d(dtype=float),
+    block_max: wp.array2d(dtype=float),
+    block: int,
+    hs: float,
+    origin: wp.vec2,
+    o: wp.vec3,
+    d: wp.vec3,
+    far: float,
+) -> float:
+    """t of the ray's nearest hit within ``far``, or -1: the march finds the cell and triangle, and the hit is
+    recomputed from them in straight-line code (differentiable: ``wp.Tape`` gradients w.r.t. pose and heights)."""
+    ci, cj, tri = march_heightfield_tri(heights, block_max, block, hs, origin, o, d, far)
+    if ci < 0:
+        return -1.0
+    return triangle_hit(heights, ci, cj, tri, hs, origin, o, d)
 
 
 @wp.kernel
@@ -459,8 +766,4 @@ def heightfield_depth_kernel(
     if e < 0:  # masked-out env (see DepthSensor.reset_masked)
         return
     o, d = camera_ray(base_pos[e], base_quat[e], shake_quat[e], mount_pos, mount_quat, intr, u, v)
-    ci, cj = march_heightfield(heights, block_max, block, hs, origin, o, d, far)
-    t = float(-1.0)
-    if ci >= 0:
-        t = cell_hit(heights, ci, cj, hs, origin, o, d)
-    depth[e, v, u] = clip_depth(t, near, far, near_value)
+    depth[e, v, u] = clip_depth(_depth_t(heights, block_max, block, hs, origin, o, d, far), near, far, near_value)
