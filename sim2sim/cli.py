@@ -167,6 +167,7 @@ def main(argv=None) -> int:
     if not vision:
         return _fail("nothing to run: a blind policy has only 'clean' rows", 2)
     options = {
+        "policy_iteration": c.iteration,
         "seconds": args.seconds,
         "timestep": physics.timestep,
         "armature": physics.armature,
@@ -195,6 +196,13 @@ def main(argv=None) -> int:
             return _fail(str(e))
         if si == 0:
             jm = sim.jm
+            for attr, key in (
+                ("dof_armature", "armature"),
+                ("dof_damping", "damping"),
+                ("dof_frictionloss", "frictionloss"),
+            ):
+                values = np.unique(getattr(sim.model, attr)[jm.dof_adr])  # what ran: the option or the MJCF's own
+                options[key] = float(values[0]) if len(values) == 1 else getattr(sim.model, attr)[jm.dof_adr].tolist()
             print(f"[sim2sim] policy {args.policy} ({c.variant}, iteration {c.iteration}); model {args.mjcf}")
             print(f"[sim2sim] model joint order: {', '.join(jm.model_order)} (mapped by name)")
             print(

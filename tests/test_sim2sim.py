@@ -254,6 +254,7 @@ def test_cli_rows_json_and_video(tmp_path, mjcf):
         assert key in rows[0]
     assert rows[0]["episodes"] == 1 and rows[0]["falls"] == 0 and rows[0]["vel_err"] > 0.3  # zero actions do not walk
     assert rows[4]["passed"] == 0 and rows[0]["passed"] is None
+    assert rows[0]["armature"] == 0.0 and rows[0]["pd_hz"] == 200.0  # what ran: the MJCF's armature, the contract's PD
     assert "| flat | clean | fwd_0.5 | 0/1 |" in out.stdout and "turning commands skipped" in out.stdout
     import cv2
 
