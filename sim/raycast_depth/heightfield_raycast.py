@@ -26,23 +26,37 @@ could step around the cell holding the hit; block walks restarted from ``floor``
   border) by about the rounding bound report it (the tests see points within 1.1e-5 m of the surface);
 - cell and block boundary t are computed from the index (``_boundary_t``, the same expression at both levels); a
   walked block hands its cell to the next block; the walk starts from a point a hair behind the grid entry;
-- a step whose two boundary t agree to ``NEAR_VERTEX`` (a vertex crossing) also tests the diagonal neighbour it
-  steps around;
+- a step whose two boundary t agree to ``NEAR_VERTEX`` (a vertex crossing) is preceded by a test of the diagonal
+  neighbour it steps around;
 - the walk keeps the best hit and stops once it enters cells past it (instead of at the first cell with a hit),
   so a hit accepted just past a cell's exit cannot hide a nearer one in the next cell.
 
-Cost. A cell step that rejects the cell by its max height (the common path) adds a multiply, two compares and a few
-selects for the vertex-crossing test, and computes the next boundary t as ``(index - origin) * (1 / d)`` (int add,
-convert, subtract, multiply) instead of one add; no extra memory reads (the neighbour's four heights are read only
-at a vertex crossing, ~1e-4 of the steps). A cell that passes the max test adds a division and 9 multiplies (cell
-units); only a hit within ``BARY_CAP`` of an edge pays the bound (~25 flops) and, outside, the edge approach (~25).
-Per block: one boundary t recomputed (two after a walked block) instead of an add, and no divisions (the old
-code had four per walked block). Per ray: two int divisions. Measured on the CPU (Warp, one thread,
-camera rays over rough terrain and stairs, ~7 cell steps and ~5 blocks per ray): 12-30 % more time per ray; not
-measured on a GPU.
+Structure. The march is one loop whose body is one call (``_march_step``): per iteration either a block test
+(``PHASE_BLOCK``: skip the block or start walking it) or one cell test and the step after it (``PHASE_CELL``; the
+vertex-crossing neighbour is the next iteration's cell, ``PHASE_SIDE``), so the cell test is inlined once; the
+functions the loop calls branch by returning, never by re-assigning a variable inside an ``if`` (Warp merges such
+an assignment with a select that reads the variable where the branch did not run, and in a loop the compiler then
+keeps each such temporary alive across iterations). The triangle tests take a short path unless a hit is within
+``BARY_CAP`` of an edge (``_edge_q``: the tolerance and the stand-in logic).
 
-Differentiable: the march only returns the hit cell (integers, custom no-op adjoint); the hit distance is
-recomputed in straight-line code, so ``wp.Tape`` gives exact gradients of depth w.r.t. base pose and heights.
+Cost. Against the non-watertight march (39261ba), per cell step: the next boundary t is ``(index - origin) * (1 / d)``
+(int add, convert, subtract, multiply) instead of one add, plus a multiply, two compares and a few selects for the
+vertex-crossing test; no extra memory reads (a vertex crossing, ~1e-4 of the steps, costs one more iteration). A
+cell that passes the max test adds 9 multiplies (cell units); only a hit within ``BARY_CAP`` of an edge pays the
+bound (~25 flops) and, outside, the edge approach (~25). Per block: one boundary t recomputed instead of an add, no
+divisions. Per ray: two int divisions; the kernel recomputes the hit triangle only (the old one a whole cell).
+Registers of ``heightfield_depth_kernel`` (forward; sm_90, Warp 1.19's NVRTC 13.4, release, 256-thread blocks;
+``benchmarks/warp_kernel_registers.py``, results in ``benchmarks/results/2026-12-22_cpu_nvrtc_sm90_heightfield_
+registers.json``): 114 for 39261ba, 188 for 4ef358e (a second inlined cell test for the vertex crossing, and the
+select-merged temporaries of two nested loops), 76 now, with no spill or stack (``DEPTH_KERNEL_REGISTER_BUDGET``); by
+the 65536 registers of an SM that is room for 3 resident blocks of 256 threads against 2 (39261ba) and 1 (4ef358e).
+CPU (Warp, one thread, the 64x48 camera at the benchmark's random poses on the ``default`` terrain, 1801 x 3401
+heights): 1.09-1.15 times the time per ray of 39261ba, against 1.19-1.32 for 4ef358e (runs on a shared machine),
+with depths identical to 4ef358e's. Not measured on a GPU.
+
+Differentiable: the march only returns the hit cell and triangle (integers, custom no-op adjoint); the kernel
+recomputes that triangle's hit in straight-line code (``triangle_hit``: the same floats as the march's and
+``cell_hit``'s test of it), so ``wp.Tape`` gives exact gradients of depth w.r.t. base pose and heights.
 """
 
 from __future__ import annotations
@@ -79,48 +93,52 @@ def _max3(v: wp.vec3) -> float:
 
 
 @wp.func
+def _edge_approach(
+    o: wp.vec3, d: wp.vec3, ea: wp.vec3, ee: wp.vec3, t: float, d_d: float, n_n: float, det: float, flat: bool
+) -> float:
+    """t of the ray's closest approach to the edge ``ea + s ee`` (s in [0, 1]) if the ray crosses the edge more steeply
+    than the triangle's plane (or lies in the plane), else the plane hit t (``n_n`` = |e1 x e2|^2, ``d_d`` = |d|^2)."""
+    e_e = wp.dot(ee, ee)
+    e_d = wp.dot(ee, d)
+    den = e_e * d_d - e_d * e_d  # |e|^2 |d|^2 sin^2(angle between ray and edge)
+    if not (den > 0.0 and (flat or den * n_n > det * det * e_e)):
+        return t
+    w = ea - (o + t * d)  # from the plane hit, which is near: no cancellation
+    sc = wp.clamp((e_d * wp.dot(d, w) - d_d * wp.dot(ee, w)) / den, 0.0, 1.0)
+    return t + (e_d * sc + wp.dot(d, w)) / d_d
+
+
+@wp.func
 def _edge_q(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, det: float, bu: float, bv: float, t: float):
-    """The rare path of ``ray_triangle_q``: ``(t, rank, win)`` of a hit within ``BARY_CAP`` of an edge."""
+    """The rare path of ``ray_triangle_q``: ``(t, rank, win)`` of a plane hit t at barycentric (bu, bv) within
+    ``BARY_CAP`` of an edge."""
     e1 = b - a
     e2 = c - a
-    s = o - a
     inv = 1.0 / det
     out = wp.max(wp.max(-bu, -bv), bu + bv - 1.0)
-    rank = float(0.0)
-    win = float(0.0)
     # near an edge, the rounding decides: edge functions ~ |s| |d| |e1 x e2| against det = |d| |e1 x e2| sin(angle
     # between ray and plane)
     n = wp.cross(e1, e2)
-    tol = wp.min(BARY_EPS + BARY_REL * (_max3(s) + 1.0) * _max3(d) * _max3(n) * wp.abs(inv), BARY_CAP)
+    tol = wp.min(BARY_EPS + BARY_REL * (_max3(o - a) + 1.0) * _max3(d) * _max3(n) * wp.abs(inv), BARY_CAP)
     if out > tol:
         return -1.0, 0.0, 0.0
     n_n = wp.dot(n, n)
     d_d = wp.dot(d, d)
     flat = det * det < SIN_FLAT * SIN_FLAT * d_d * n_n  # the ray (nearly) lies in the plane
-    if out > 0.0 or (flat and out + tol > 0.0):
-        # outside, or maybe outside a plane the ray lies in: a stand-in for a hit on a neighbour; t from the
-        # better conditioned of the plane hit and the ray's closest approach to the nearest edge (the plane hit
-        # of a ray grazing the plane lies far out along the ray)
-        rank = out + tol
-        win = SAME_HIT * rank * wp.sqrt(n_n) * wp.abs(inv)
-        ea = a
-        ee = e2  # edge bu = 0: a -> c
-        if -bv >= out:  # edge bv = 0: a -> b
-            ee = e1
-        elif -bu < out:  # edge bu + bv = 1: b -> c
-            ea = b
-            ee = c - b
-        e_e = wp.dot(ee, ee)
-        e_d = wp.dot(ee, d)
-        den = e_e * d_d - e_d * e_d  # |e|^2 |d|^2 sin^2(angle between ray and edge)
-        # the closest approach when the ray crosses the edge more steeply than the plane (or lies in the plane)
-        if den > 0.0 and (flat or den * n_n > det * det * e_e):
-            w = ea - (o + t * d)  # from the plane hit, which is near: no cancellation
-            sc = wp.clamp((e_d * wp.dot(d, w) - d_d * wp.dot(ee, w)) / den, 0.0, 1.0)
-            t = t + (e_d * sc + wp.dot(d, w)) / d_d
-    if t < 0.0:
+    if not (out > 0.0 or (flat and out + tol > 0.0)):
+        return wp.where(t < 0.0, -1.0, t), 0.0, 0.0  # inside
+    # outside, or maybe outside a plane the ray lies in: a stand-in for a hit on a neighbour; t from the better
+    # conditioned of the plane hit and the ray's closest approach to the nearest edge (the plane hit of a ray grazing
+    # the plane lies far out along the ray)
+    on_ab = -bv >= out  # edge bv = 0: a -> b
+    on_bc = not on_ab and -bu < out  # edge bu + bv = 1: b -> c; else edge bu = 0: a -> c
+    ea = wp.where(on_bc, b, a)
+    ee = wp.where(on_ab, e1, wp.where(on_bc, c - b, e2))
+    t_s = _edge_approach(o, d, ea, ee, t, d_d, n_n, det, flat)
+    if t_s < 0.0:
         return -1.0, 0.0, 0.0
-    return t, rank, win
+    rank = out + tol
+    return t_s, rank, SAME_HIT * rank * wp.sqrt(n_n) * wp.abs(inv)
 
 
 @wp.func
@@ -271,10 +289,10 @@ def _axis_step(dp: float):
     return 0, 0, 0.0
 
 
-# March phases. The march is one loop whose body is one call (``_march_step``); the functions it calls assign no
+# March phases. The march is one loop whose body is one call (``_march_step``); the functions it calls re-assign no
 # variable inside an ``if`` (they branch by returning): Warp merges such an assignment with a select that reads the
 # variable even where the branch did not run, and inside a loop the compiler then keeps every such temporary alive
-# from one iteration to the next, which cost the kernel ~60 registers.
+# from one iteration to the next (see the module docstring's "Cost").
 PHASE_DONE = wp.constant(-1)
 PHASE_BLOCK = wp.constant(0)  # at the entry of block (bi, bj): skip it or walk it
 PHASE_CELL = wp.constant(1)  # test the walk's cell (ci, cj), then step
@@ -739,6 +757,11 @@ def _depth_t(
     if ci < 0:
         return -1.0
     return triangle_hit(heights, ci, cj, tri, hs, origin, o, d)
+
+
+# Register budget of heightfield_depth_kernel's forward pass on sm_90 (tests/test_warp_kernel_registers.py): at most
+# 80 registers a thread leave room for 3 resident blocks of 256 threads on an SM's 65536 (the kernel needs 76).
+DEPTH_KERNEL_REGISTER_BUDGET = 80
 
 
 @wp.kernel
