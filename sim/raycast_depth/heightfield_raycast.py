@@ -51,8 +51,8 @@ registers.json``): 114 for 39261ba, 188 for 4ef358e (a second inlined cell test 
 select-merged temporaries of two nested loops), 76 now, with no spill or stack (``DEPTH_KERNEL_REGISTER_BUDGET``); by
 the 65536 registers of an SM that is room for 3 resident blocks of 256 threads against 2 (39261ba) and 1 (4ef358e).
 CPU (Warp, one thread, the 64x48 camera at the benchmark's random poses on the ``default`` terrain, 1801 x 3401
-heights): 1.09-1.15 times the time per ray of 39261ba, against 1.19-1.32 for 4ef358e (runs on a shared machine),
-with depths identical to 4ef358e's. Not measured on a GPU.
+heights, 196608 rays): 1.11-1.14 times the time per ray of 39261ba (216-415 ns, three runs on a shared machine),
+against 1.26-1.30 for 4ef358e, with depths identical to 4ef358e's. Not measured on a GPU.
 
 Differentiable: the march only returns the hit cell and triangle (integers, custom no-op adjoint); the kernel
 recomputes that triangle's hit in straight-line code (``triangle_hit``: the same floats as the march's and
