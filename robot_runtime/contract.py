@@ -276,9 +276,7 @@ def parse_contract(data: dict, path: Path | str = "<contract>") -> Contract:
     if inputs["obs"] != (obs_dim,):
         raise ContractError(f"input 'obs' has shape {inputs['obs']} but observation.dim is {obs_dim}")
     if inputs["history"] != (hist, obs_dim):
-        raise ContractError(
-            f"input 'history' has shape {inputs['history']} but observation is {hist} x {obs_dim}"
-        )
+        raise ContractError(f"input 'history' has shape {inputs['history']} but observation is {hist} x {obs_dim}")
     policy_hz = _number(_get(rates, "policy_hz", "rates."), "rates.policy_hz", positive=True)
     pd_hz = _number(_get(rates, "pd_hz", "rates."), "rates.pd_hz", positive=True)
     decimation = _int(_get(rates, "decimation", "rates."), "rates.decimation")
