@@ -102,9 +102,10 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
         forward = (vx >= c.forward_lin_vel_x[0]) & (vx <= c.forward_lin_vel_x[1])
         assert (forward | (vx == 0)).all(), vx  # forward, or one of the standing_share draws
         assert (cmd[directional, 1] == 0).all()
-        assert torch.allclose(
-            cmd[directional, 2], (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw), atol=1e-5
-        )
+        # heading_share of the draws steer back to +x, the others keep the paper's constant yaw rate of zero
+        steered = env.heading_steered[directional]
+        steer = (-c.heading_gain * yaw[directional]).clamp(*c.ang_vel_yaw)
+        assert torch.allclose(cmd[directional, 2], torch.where(steered, steer, torch.zeros_like(steer)), atol=1e-5)
         other_yaw.append(yaw[~directional])
         other_cmd.append(cmd[~directional])
     other_yaw, other_cmd = torch.cat(other_yaw), torch.cat(other_cmd)
@@ -112,14 +113,19 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
     assert ((other_cmd[:, 0] < 0) | (other_cmd[:, 1] != 0)).any(), "the other tiles keep the full command ranges"
     # Turn the directional robots to a heading of 1 rad: the next step's yaw-rate command steers them back
     # (between command resamplings, which come every 10 s).
+    # A steered draw's yaw-rate command follows the heading error at every step, an unsteered one keeps its own:
+    # make the first directional robot's draw steered and the second's not (the kernel reads the flag each step).
+    first, second = torch.nonzero(directional).flatten().tolist()
+    env.heading_steered[first], env.heading_steered[second] = True, False
     before = env.commands[directional, 2].clone()
     env.base_quat[directional] = quat_from_yaw(torch.ones(int(directional.sum())))
     env.step(torch.zeros(env.num_envs, 12))
     _, _, yaw = roll_pitch_yaw(env.base_quat)
     assert (yaw[directional] - 1.0).abs().max() < 0.1, yaw
     expected = (-c.heading_gain * yaw).clamp(*c.ang_vel_yaw)
-    assert torch.allclose(env.commands[directional, 2], expected[directional], atol=1e-5)
-    assert (env.commands[directional, 2] < before - 0.3).all(), "turning left must command a turn to the right"
+    assert torch.allclose(env.commands[first, 2], expected[first], atol=1e-5)
+    assert env.commands[first, 2] < before[0] - 0.3, "turning left must command a turn to the right"
+    assert env.commands[second, 2] == before[1], "an unsteered draw keeps its yaw rate"
 
 
 def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():

@@ -388,6 +388,10 @@ def test_policies_load_without_the_training_machinery(monkeypatch):
         lean["algorithm"]["estimator_cfg"]["overlap"] is False
         and lean["algorithm"]["estimator_cfg"]["cuda_graph"] is False
     )
+    for key in ("cuda_graph_update", "cuda_graph_act"):
+        assert lean["algorithm"].get(key, False) is False
+        if key in stored["algorithm"]:
+            lean["algorithm"][key] = stored["algorithm"][key]
     lean["algorithm"]["estimator_cfg"].update(stored["algorithm"]["estimator_cfg"])
     assert lean == stored, "nothing but the speed knobs changes"
     env = make_eval_env("kivi", None, 2, 1.0)
