@@ -131,7 +131,7 @@ def build_contract(
             "normalization": "(clip(depth_m, near, far) - near) / (far - near); holes filled before the clip",
             "raw": {"sensor": "RealSense D435i", "width": 848, "height": 480, "units": "mm (uint16), 0 = no data"},
             "preprocess": {
-                "function": "sim.raycast_depth.preprocess.preprocess_depth_cv",
+                "function": "robot_runtime.depth.preprocess_depth_cv",
                 "kwargs": {
                     "near": cam.near,
                     "far": cam.far,
