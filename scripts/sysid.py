@@ -283,8 +283,13 @@ def main(argv: list[str] | None = None) -> int:
         "loss_history": [[it, loss] for it, loss in result.history if it % 10 == 0 or it == len(result.history) - 1],
     }
     args.out_json.write_text(json.dumps(report, indent=2) + "\n")
+    described = ", ".join(f"{k} {v}" for k, v in source.items())
     plot_fit(
-        log, result, args.out_png, title=f"sysid {source}: loss {result.loss_before:.3e} -> {result.loss_after:.3e}"
+        log,
+        result,
+        args.out_png,
+        title=f"sysid ({described}; {args.inertials} inertials): loss {result.loss_before:.3e} -> "
+        f"{result.loss_after:.3e}",
     )
     print(f"loss {result.loss_before:.4e} -> {result.loss_after:.4e} in {result.seconds:.0f} s")
     header = f"{'joint':10s}" + "".join(f"{n:>22s}" for n in PARAM_NAMES)

@@ -34,7 +34,7 @@ class FitConfig:
     segment_steps: int = 20  # 0.1 s per shooting segment
     substeps: int = 10  # physics steps per control step (0.5 ms)
     iterations: int = 300
-    lr: float = 0.05  # Adam step on log(p)
+    lr: float = 0.1  # Adam step on log(p)
     lr_final_fraction: float = 0.02
     friction_eps: float = 0.01  # rad/s, tanh smoothing of the Coulomb friction
     fit: tuple[str, ...] = PARAM_NAMES  # the parameters that move; the others stay at the initial values
