@@ -150,20 +150,35 @@ def _free_run_rms(log, params, cfg, usd_path) -> dict[str, list[float]]:
     }
 
 
-def _randomization_centres(log, result) -> dict[str, float]:
+def _randomization_centres(log, result) -> dict[str, object]:
     """What the fit implies for the env's PD randomization (docs/SYSID.md): the motor strength scales both gains
-    (kp_factor), the joint's viscous damping adds to the PD's kd (kd_factor = strength + damping / kd)."""
+    (centre of ``kp_factor``), the joint's viscous damping adds to the PD's kd (``kd_factor`` centre = strength +
+    damping / kd). Medians over the joints (a joint whose gravity load the description gets wrong biases its own fit,
+    not the median); means beside them; the armature per joint kind (no randomization field: the description's)."""
+    import numpy as np
+
+    from sim import lite3
+
     kd = log.kd if log.kd is not None else result.config.kd
     p = result.params
+    kd_factor = p.strength + p.damping / kd
+    kinds = [name.split("_", 1)[1] for name in log.joint_names]
     return {
-        "kp_factor": float(p.strength.mean()),
-        "kd_factor": float((p.strength + p.damping / kd).mean()),
-        "armature_kg_m2_mean": float(p.armature.mean()),
+        "kp_factor_median": float(np.median(p.strength)),
+        "kd_factor_median": float(np.median(kd_factor)),
+        "kp_factor_mean": float(p.strength.mean()),
+        "kd_factor_mean": float(kd_factor.mean()),
+        "armature_median_kg_m2": {
+            kind: float(np.median([a for a, k in zip(p.armature, kinds) if k == kind]))
+            for kind in lite3.JOINT_KINDS
+            if kind in kinds
+        },
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    commit = _commit()  # the code this run loads, before anything can change it
     from sim.runtime import quiet_warp
 
     quiet_warp()
@@ -262,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "date": datetime.date.today().isoformat(),
         "device": "cpu",
-        **_commit(),
+        **commit,
         "argv": ["scripts/sysid.py", *(argv if argv is not None else sys.argv[1:])],
         "log": {
             **source,

@@ -50,7 +50,7 @@ def plot_fit(log: JointLog, result: FitResult, path: str | Path, *, title: str =
     axes[0, 1].set_title("position error of the shooting segments", fontsize=8)
     axes[0, 2].set_title("velocity error of the shooting segments", fontsize=8)
     fig.suptitle(title or "measured vs simulated", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.975))
     path = Path(path)
     fig.savefig(path, dpi=80)
     plt.close(fig)
