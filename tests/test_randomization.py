@@ -51,7 +51,8 @@ def test_env_applies_the_samples_to_pd_model_and_solver(env):
     env.reset_all()
     p, L = env.randomizer.params, env.layout
     assert torch.allclose(env.kp, 30.0 * p.kp_factor) and torch.allclose(env.kd, 1.0 * p.kd_factor)
-    assert torch.all((env.kp >= 27.0 - 1e-4) & (env.kp <= 33.0 + 1e-4))
+    lo, hi = env.rand_cfg.kp_factor
+    assert torch.all((env.kp >= 30.0 * lo - 1e-4) & (env.kp <= 30.0 * hi + 1e-4))
     assert torch.equal(env.delay_substeps, p.delay_substeps)
     base_mass = env._body_mass[:, L.base_body]
     assert torch.allclose(base_mass, env._nominal_base_mass + p.payload)

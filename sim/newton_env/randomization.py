@@ -3,7 +3,7 @@
 | parameter               | range              | applied to                                         |
 |-------------------------|--------------------|----------------------------------------------------|
 | payload                 | [-1, 3] kg         | base mass (inertia scaled with it)                 |
-| kp_factor               | [0.9, 1.1]         | Kp of the explicit PD law (per env, per joint)     |
+| kp_factor               | [0.84, 1.04] *     | Kp of the explicit PD law (per env, per joint)     |
 | kd_factor               | [0.9, 1.1]         | Kd of the explicit PD law                          |
 | com_shift               | [-50, 50] mm       | base centre of mass, x/y/z                         |
 | static_friction         | [0.5, 1.25]        | see note                                           |
@@ -12,6 +12,11 @@
 | system_delay            | [0, 20] ms         | action latency, in physics substeps (0..4)         |
 | camera_shake            | [-2, 2] deg        | depth camera rotation per render (sensor's shake)  |
 | depth noise             | sensor config      | sim.raycast_depth disturbances                     |
+
+* The paper's width (+-0.1) about the motor strength identified by ``scripts/sysid.py`` (median 0.94 over the joints;
+the paper: [0.9, 1.1]). ``kd_factor`` stays centred on 1.00, the identified strength + joint damping / Kd (the motor
+strength scales both gains; a joint's viscous damping adds to the PD's). docs/SYSID.md, "Fed back into domain
+randomization".
 
 Note on friction: MuJoCo has one Coulomb coefficient per contact (no static/dynamic split). Both values
 are sampled as in the table (so the table stays the paper's); ``friction_applied`` chooses which one
@@ -31,8 +36,8 @@ class RandomizationCfg:
 
     enabled: bool = True
     payload_kg: tuple[float, float] = (-1.0, 3.0)
-    kp_factor: tuple[float, float] = (0.9, 1.1)
-    kd_factor: tuple[float, float] = (0.9, 1.1)
+    kp_factor: tuple[float, float] = (0.84, 1.04)  # centred on the identified motor strength (docs/SYSID.md)
+    kd_factor: tuple[float, float] = (0.9, 1.1)  # identified strength + damping / Kd: 1.00 (docs/SYSID.md)
     com_shift_m: tuple[float, float] = (-0.05, 0.05)
     static_friction: tuple[float, float] = (0.5, 1.25)
     dynamic_friction: tuple[float, float] = (0.3, 1.1)
