@@ -202,7 +202,14 @@ class SegmentRollout:
         W, J = self.robot.worlds, self.robot.num_joints
         p = self.params
         s = self.solver
-        wp.launch(broadcast_joint_values_kernel, (W, J), inputs=[p["armature"]], outputs=[self.model.joint_armature])
+        dev = self.model.device
+        wp.launch(
+            broadcast_joint_values_kernel,
+            (W, J),
+            inputs=[p["armature"]],
+            outputs=[self.model.joint_armature],
+            device=dev,
+        )
         self.loss.zero_()
         dt = CONTROL_DT / self.substeps
         k = 0
@@ -222,6 +229,7 @@ class SegmentRollout:
                     self.kd,
                 ],
                 outputs=[self.tau_motor[step]],
+                device=dev,
             )
             for _ in range(self.substeps):
                 state_in, state_out = self.states[k], self.states[k + 1]
@@ -230,6 +238,7 @@ class SegmentRollout:
                     (W, J),
                     inputs=[state_in.joint_qd, self.tau_motor[step], p["damping"], p["friction"], self.friction_eps],
                     outputs=[self.joint_f[k]],
+                    device=dev,
                 )
                 self.control.joint_f = self.joint_f[k]
                 s.M, s.J, s.P, s.H, s.L = self._matrices[k]
@@ -251,6 +260,7 @@ class SegmentRollout:
                     self.weight_qd,
                 ],
                 outputs=[self.loss],
+                device=dev,
             )
 
     def _record_armature_grad(self, tape: wp.Tape, first: int, H: wp.array) -> None:
@@ -262,6 +272,7 @@ class SegmentRollout:
                 model.articulation_count,
                 inputs=[s.articulation_H_start, s.articulation_H_rows, s.articulation_dof_start, H.grad],
                 outputs=[model.joint_armature.grad],
+                device=model.device,
             )
 
         found = [
@@ -324,7 +335,7 @@ def simulate(
     states = [model.state(), model.state()]
     control = model.control()
     p = {name: wp.array(v.astype(np.float32), dtype=float, device=dev) for name, v in params.as_dict().items()}
-    wp.launch(broadcast_joint_values_kernel, (W, J), inputs=[p["armature"]], outputs=[model.joint_armature])
+    wp.launch(broadcast_joint_values_kernel, (W, J), inputs=[p["armature"]], outputs=[model.joint_armature], device=dev)
     effort = wp.array(robot.effort_limit.astype(np.float32), dtype=float, device=dev)
     targets = wp.array(np.asarray(target, np.float32), dtype=float, device=dev)
     tau = wp.zeros(W * J, dtype=float, device=dev)
@@ -343,6 +354,7 @@ def simulate(
             (W, J),
             inputs=[state.joint_q, state.joint_qd, targets, step, p["strength"], effort, float(kp), float(kd)],
             outputs=[tau],
+            device=dev,
         )
         for _ in range(substeps):
             wp.launch(
@@ -350,6 +362,7 @@ def simulate(
                 (W, J),
                 inputs=[states[0].joint_qd, tau, p["damping"], p["friction"], float(friction_eps)],
                 outputs=[joint_f],
+                device=dev,
             )
             solver.step(states[0], states[1], control, None, dt)
             states.reverse()
