@@ -23,18 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
-from evaluation.eval_env import make_eval_env  # noqa: E402
-from evaluation.policy_io import EvalInputError, load_policy  # noqa: E402
-from evaluation.scenarios import SCENARIOS, ScenarioCfg, build_scenario  # noqa: E402
-
-
-def _rpy(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Roll, pitch, yaw (rad) of xyzw quaternions ``(..., 4)``."""
-    x, y, z, w = q.unbind(-1)
-    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = torch.asin(torch.clamp(2 * (w * y - z * x), -1, 1))
-    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+from evaluation.policy_io import EvalInputError, load_policy, uses_vision  # noqa: E402
+from evaluation.scenarios import SCENARIOS, ScenarioCfg, build_scenario, scenario_env  # noqa: E402
+from sim.newton_env.quaternion import roll_pitch_yaw  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -54,18 +45,7 @@ def main(argv=None) -> int:
         return 2
     cfg = ScenarioCfg(num_trials=a.num_envs, seconds=a.seconds, vx=a.vx, seed=a.seed, device=a.device)
     scn = build_scenario(a.scenario, cfg)
-    env = make_eval_env(
-        a.variant,
-        scn.terrain,
-        a.num_envs,
-        a.seconds,
-        command=(a.vx, 0.0, 0.0),
-        disturbances=scn.disturbances,
-        device=a.device,
-        seed=a.seed,
-        spawn_spread=0.1,
-        depth_hook=scn.depth_hook if a.variant != "blind" else None,
-    )
+    env = scenario_env(scn, cfg, uses_vision(a.variant))
     try:
         policy = load_policy(env, a.variant, a.checkpoint, a.device)
     except EvalInputError as err:
@@ -87,10 +67,10 @@ def main(argv=None) -> int:
             policy.reset(dones)
             fell = dones.bool() & ~extras.get("time_outs", torch.zeros_like(dones)).bool() & alive
             if k % 25 == 0:
-                yaw = _rpy(quat)[2]
+                yaw = roll_pitch_yaw(quat)[2]
                 trajectory.append(dict(step=k, x=pos[:, 0].tolist(), y=pos[:, 1].tolist(), yaw=yaw.tolist()))
             for i in torch.nonzero(fell).flatten().tolist():
-                r, pi, y = (float(v) for v in _rpy(quat[i]))
+                r, pi, y = (float(v) for v in roll_pitch_yaw(quat[i]))
                 per_trial["fell_step"][i] = k
                 for key, v in zip(("x", "y", "z", "roll", "pitch", "yaw"), (*pos[i].tolist(), r, pi, y)):
                     per_trial[key][i] = v
