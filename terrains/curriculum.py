@@ -50,6 +50,7 @@ class TerrainCurriculum:
         self.type_names = list(terrain.tile_type_names)  # per column (not per TERRAIN_TYPES index)
         self.tile_origins = torch.as_tensor(terrain.tile_origins, dtype=torch.float32, device=self.device)
         self.col_type_ids = torch.as_tensor(terrain.tile_type_ids, dtype=torch.long, device=self.device)
+        self.aim_points = torch.as_tensor(terrain.aim_points(), dtype=torch.float32, device=self.device)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(int(seed))
         self.cols = torch.div(
@@ -73,6 +74,11 @@ class TerrainCurriculum:
         if env_ids is None:
             return self.tile_origins[self.levels, self.cols]
         return self.tile_origins[self.levels[env_ids], self.cols[env_ids]]
+
+    def spawn_aims(self) -> torch.Tensor:
+        """World ``(x, y)`` ``(num_envs, 2)`` of the tall obstacle nearest each env's spawn point on its current tile
+        (``Terrain.aim_points``; NaN where the tile has none)."""
+        return self.aim_points[self.levels, self.cols]
 
     def update(self, env_ids: torch.Tensor, distance: torch.Tensor, commanded_distance: torch.Tensor) -> None:
         """Apply the rule to ``env_ids`` after their episode.

@@ -136,6 +136,20 @@ class Terrain:
         i0, i1, j0, j1 = self.tile_index_range(row, col)
         return self.obstacle_mask[i0:i1, j0:j1]
 
+    def aim_points(self) -> np.ndarray:
+        """``np.float32 (num_rows, num_cols, 2)``: world ``(x, y)`` (m) of each tile's tall obstacle nearest its spawn
+        point (``tile_origins``), NaN on tiles without a tall obstacle (the target of aimed spawns,
+        ``TerrainSceneCfg.aim_share``)."""
+        out = np.full((self.num_rows, self.num_cols, 2), np.nan, dtype=np.float32)
+        for r in range(self.num_rows):
+            for c in range(self.num_cols):
+                tall = [o for o in self.tile_params[r][c].get("obstacles", ()) if o.get("tall")]
+                if tall:
+                    ox, oy = self.tile_origins[r, c, :2]
+                    o = min(tall, key=lambda o: (o["world_x"] - ox) ** 2 + (o["world_y"] - oy) ** 2)
+                    out[r, c] = (o["world_x"], o["world_y"])
+        return out
+
     @staticmethod
     def type_id(name: str) -> int:
         return TERRAIN_TYPES.index(name)

@@ -179,3 +179,46 @@ def test_reset_capacity_default_and_validation(scene):
     assert DepthSensor(DepthSensorCfg(camera=CAM), scene, 8, "cpu").reset_capacity == 8
     with pytest.raises(ValueError, match="reset_capacity"):
         DepthSensorCfg(reset_capacity=0)
+
+
+@pytest.mark.parametrize("value", ["near", "far"])
+def test_blind_episodes_block_every_frame_until_the_next_reset(scene, reference, value):
+    from sim.raycast_depth.disturbances import FullBlockCfg
+
+    n = 64
+    cfg = DepthSensorCfg(
+        camera=CAM,
+        update_period=2,
+        disturbances=DepthDisturbanceCfg(full_block=FullBlockCfg(episode_share=0.5, value=value)),
+    )
+    sensor = DepthSensor(cfg, scene, n, "cpu")
+    pos = torch.zeros(n, 3)
+    pos[:, 2] = 0.3
+    quat = torch.tensor([[0.0, 0.0, 0.0, 1.0]] * n)
+    blocked = 0.0 if value == "near" else 1.0
+    sensor.reset_masked(torch.ones(n, dtype=torch.bool), pos, quat)
+    blind = sensor.blind.clone()
+    assert 10 < int(blind.sum()) < 54  # about half of the episodes
+    for s in range(7):
+        pos[:, 2] = 0.3 + 0.01 * s
+        frames = sensor.step(pos, quat)
+        assert (frames[blind] == blocked).all()
+        assert (frames[~blind] != blocked).any(dim=(1, 2, 3)).all()  # the others see the ground
+    # a reset redraws the envs it restarts and leaves the others as they were
+    restart = torch.arange(n) < n // 2
+    sensor.reset_masked(restart, pos, quat, compact=True)
+    assert torch.equal(sensor.blind[~restart], blind[~restart])
+    assert not torch.equal(sensor.blind[restart], blind[restart])
+    sensor.step(pos, quat)
+    assert (sensor.frames[sensor.blind] == blocked).all()
+    sensor.reset(torch.arange(n), pos, quat)
+    assert (sensor.frames[sensor.blind] == blocked).all() and (sensor.frames[~sensor.blind] != blocked).any()
+
+
+def test_blind_episodes_are_off_by_default_and_on_in_training():
+    from sim.raycast_depth.disturbances import FullBlockCfg
+
+    assert DepthDisturbanceCfg().full_block.episode_share == 0.0
+    assert 0.0 < DepthDisturbanceCfg.train().full_block.episode_share < 0.2
+    with pytest.raises(ValueError, match="episode_share"):
+        FullBlockCfg(episode_share=1.5)

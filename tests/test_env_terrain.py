@@ -191,3 +191,35 @@ def test_obstacle_encounters_and_collisions_are_logged(terrain_env):
     assert float(log["Obstacles/met_share"]) == 0.5 and float(log["Obstacles/collided_share"]) == 0.25
     env.reset_all()
     assert not env.met_obstacle.any() and not env.hit_obstacle.any()
+
+
+def test_aimed_spawns_face_the_nearest_tall_obstacle(terrain_env):
+    """``TerrainSceneCfg.aim_share`` of the episodes on non-directional tiles with a tall obstacle spawn facing the
+    one nearest the spawn point with a forward first command; ``Terrain.aim_points`` marks those obstacles."""
+    from sim.newton_env.quaternion import roll_pitch_yaw
+
+    env = terrain_env
+    t, c = env.cfg.terrain, env.cfg.commands
+    aims = env.terrain.aim_points()
+    for r in range(env.terrain.num_rows):
+        for col in range(env.terrain.num_cols):
+            tall = [o for o in env.terrain.tile_params[r][col]["obstacles"] if o["tall"]]
+            assert np.isnan(aims[r, col]).all() == (not tall)
+    assert 0.0 < t.aim_share < 1.0
+    aimed_count = 0
+    for _ in range(8):
+        env.reset_all()
+        aim = env.curriculum.spawn_aims()
+        eligible = ~torch.isnan(aim[:, 0]) & ~env._directional_envs()
+        aimed = env.aimed_spawn
+        assert not (aimed & ~eligible).any()
+        _, _, yaw = roll_pitch_yaw(env.base_quat)
+        to_aim = torch.atan2(aim[:, 1] - env.spawn_pos[:, 1], aim[:, 0] - env.spawn_pos[:, 0])
+        err = torch.atan2(torch.sin(yaw - to_aim), torch.cos(yaw - to_aim))
+        assert (err[aimed].abs() <= t.aim_yaw_jitter + 1e-4).all(), err[aimed]
+        vx = env.commands[aimed, 0]
+        assert ((vx >= c.forward_lin_vel_x[0]) & (vx <= c.forward_lin_vel_x[1])).all()
+        assert (env.commands[aimed, 1] == 0).all()  # steered or not, the target is the spawn heading: no turn
+        assert (env.commands[aimed, 2].abs() <= 1e-5).all(), env.commands[aimed, 2]
+        aimed_count += int(aimed.sum())
+    assert aimed_count > 0, "no aimed spawn in 8 resets"

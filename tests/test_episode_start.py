@@ -200,3 +200,51 @@ def test_commanded_displacement_integrates_the_commands_in_the_world_frame():
 def test_bad_buffer_shape_is_refused():
     with pytest.raises(ValueError, match="zeroed must be a contiguous"):
         make(zeroed=torch.zeros(5, N, 11))
+
+
+def test_aimed_spawns_face_their_obstacle_and_start_with_a_forward_command():
+    directional = torch.arange(N) < 8
+    aimed = torch.zeros(N, dtype=torch.bool)
+    jitter = math.radians(5.0)
+    start, b = make(
+        directional=directional,
+        aim_share=0.5,
+        aim_yaw_jitter=jitter,
+        aimed=aimed,
+        heading_command=True,
+        heading_share=0.5,
+        forward_share=0.0,
+        standing_share=0.5,
+    )
+    spawn = torch.zeros(N, 3)
+    aim = torch.stack([torch.cos(torch.linspace(0, 6, N)), torch.sin(torch.linspace(0, 6, N))], 1) * 2.0
+    aim[16:24] = float("nan")  # tiles without a tall obstacle
+    everyone = torch.ones(N, dtype=torch.bool)
+    shares = []
+    for _ in range(10):
+        start.reset_pose(everyone, spawn, torch.ones(N, 12), aim)
+        q = wp.to_torch(b["joint_q"]).view(N, 19)
+        yaw = 2.0 * torch.atan2(q[:, 5], q[:, 6])
+        b["rpy"][:, 2] = yaw
+        start.resample_commands(everyone)
+        assert not aimed[directional].any() and not aimed[16:24].any()
+        p = b["spawn_pos"][:, :2]
+        to_aim = torch.atan2(aim[:, 1] - p[:, 1], aim[:, 0] - p[:, 0])
+        err = torch.atan2(torch.sin(yaw - to_aim), torch.cos(yaw - to_aim))
+        assert (err[aimed].abs() <= jitter + 1e-5).all()
+        assert (err[~aimed & ~directional].abs() > jitter).any()  # the others keep a uniform heading
+        c = b["commands"]
+        # the first command after an aimed spawn is forward (never standing, despite standing_share = 0.5),
+        # its target the spawn heading
+        assert (c[aimed, 0] >= 0.3).all() and (c[aimed, 1] == 0).all()
+        torch.testing.assert_close(b["heading"][aimed], yaw[aimed])
+        assert (c[aimed, 2].abs() < 1e-5).all()
+        shares.append(aimed[24:].float().mean())
+    assert 0.35 < float(torch.stack(shares).mean()) < 0.65
+    # the next draw of the same episodes (no reset) follows the usual distribution: some stand
+    b["reset_mask"][:] = False
+    stood = 0
+    for _ in range(5):
+        start.resample_commands(everyone)
+        stood += int((b["commands"][aimed, :2].norm(dim=1) == 0).sum())
+    assert stood > 0

@@ -327,12 +327,24 @@ class TerrainSceneCfg:
     commands across the trenches' direction or into a corridor's side wall, a distance the curriculum then reads as
     failure."""
     directional_yaw_range: tuple[float, float] = (-0.3, 0.3)  # rad, heading at reset on directional tiles
+    aim_share: float = 0.3
+    """Share of the episodes on other tiles with a tall obstacle that spawn facing it (the one nearest the spawn
+    point, 1-3.5 m away: ``ObstaclesCfg``) within ``aim_yaw_jitter``, with a forward first command (``[vx, 0, 0]``,
+    no standing draw; steered to the spawn heading with ``CommandsCfg.heading_share``): the set-up of the paper's
+    obstacle test, whose straight path a uniform heading sends into a tall obstacle in 12 % of such episodes
+    (default terrain, 4 m ahead, 0.2 m half-width). The paper says only that obstacles
+    appear on every terrain as training gets harder; 0 gives that behaviour."""
+    aim_yaw_jitter: float = math.radians(5.0)  # rad, half-width of the uniform heading error of an aimed spawn
 
     def __post_init__(self) -> None:
         _require(self.kind in ("flat", "generated"), self, "kind", "must be 'flat' or 'generated'", self.kind)
         _require(self.flat_size > 0, self, "flat_size", "must be > 0", self.flat_size)
         _check_range(self, "spawn_yaw_range", self.spawn_yaw_range)
         _check_range(self, "directional_yaw_range", self.directional_yaw_range)
+        _require(0.0 <= self.aim_share <= 1.0, self, "aim_share", "must be in [0, 1]", self.aim_share)
+        _require(
+            0.0 <= self.aim_yaw_jitter <= math.pi, self, "aim_yaw_jitter", "must be in [0, pi]", self.aim_yaw_jitter
+        )
         self.directional_types = tuple(self.directional_types)
         for name in self.directional_types:
             check_type_name(name, "TerrainSceneCfg.directional_types")

@@ -221,11 +221,15 @@ class KiViEnv(VecEnv):
         if self.terrain is not None:  # without curriculum: env e spawns on tile e (mod the tile count)
             origins = torch.as_tensor(self.terrain.tile_origins.reshape(-1, 3), dtype=torch.float32, device=dev)
             self._fixed_spawn = origins[torch.arange(n, device=dev) % origins.shape[0]]
+            aims = torch.as_tensor(self.terrain.aim_points().reshape(-1, 2), dtype=torch.float32, device=dev)
+            self._fixed_aim = aims[torch.arange(n, device=dev) % aims.shape[0]]
         else:
             self._fixed_spawn = torch.zeros(n, 3, device=dev)
+            self._fixed_aim = torch.full((n, 2), float("nan"), device=dev)
         self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
         self.heading_target = torch.zeros(n, device=dev)  # rad, world: the heading commands' targets
         self.heading_steered = torch.zeros(n, dtype=torch.bool, device=dev)  # whose draw steers to its target
+        self.aimed_spawn = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode spawned facing an obstacle
         self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
         self.met_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode came near an obstacle
         self.hit_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... and touched it with a non-foot body
@@ -353,6 +357,9 @@ class KiViEnv(VecEnv):
             heading_command=c.heading_command,
             heading_share=c.heading_share,
             steered=self.heading_steered,
+            aim_share=t.aim_share,
+            aim_yaw_jitter=t.aim_yaw_jitter,
+            aimed=self.aimed_spawn,
         )
 
     def _make_episode_end(self) -> EpisodeEnd:
@@ -626,7 +633,9 @@ class KiViEnv(VecEnv):
             self._apply_randomization(mask)
         # Spawn pose (spread, heading, joints x factor, feet on the ground), zero velocities, actions, their
         # histories, contact forces and episode length: one launch (sim/newton_env/episode_start.py).
-        self._episode_start.reset_pose(mask, self._spawn_surface_points(), self.randomizer.init_joint_factor(mask))
+        self._episode_start.reset_pose(
+            mask, self._spawn_surface_points(), self.randomizer.init_joint_factor(mask), self._spawn_aims()
+        )
         with section("resets/fk_and_solver"):
             newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._wp_artic_mask)
             self.solver.reset(self.state, world_mask=self._wp_world_mask, flags=0)
@@ -641,6 +650,13 @@ class KiViEnv(VecEnv):
         if self.curriculum is not None:
             return self.curriculum.spawn_positions()
         return self._fixed_spawn
+
+    def _spawn_aims(self) -> torch.Tensor:
+        """World ``(x, y)`` ``(N, 2)`` (m) of the tall obstacle nearest each env's spawn point, NaN where its tile has
+        none (``Terrain.aim_points``; the targets of ``TerrainSceneCfg.aim_share``)."""
+        if self.curriculum is not None:
+            return self.curriculum.spawn_aims()
+        return self._fixed_aim
 
     def _apply_randomization(self, mask: torch.Tensor) -> None:
         """Put the sampled parameters of the envs in ``mask`` into effect.

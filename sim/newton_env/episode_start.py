@@ -22,6 +22,7 @@ from sim.raycast_depth.disturbances import warp_seed
 def reset_pose_kernel(
     mask: wp.array(dtype=wp.bool),
     spawn: wp.array(dtype=wp.vec3),
+    aim: wp.array(dtype=wp.vec2),
     directional: wp.array(dtype=wp.bool),
     joint_factor: wp.array2d(dtype=float),
     default_q: wp.array(dtype=float),
@@ -31,6 +32,8 @@ def reset_pose_kernel(
     spread: float,
     yaw_range: wp.vec2,
     directional_yaw_range: wp.vec2,
+    aim_share: float,
+    aim_yaw_jitter: float,
     lift: float,
     thigh: float,
     shank: float,
@@ -42,9 +45,12 @@ def reset_pose_kernel(
     contact_force: wp.array(dtype=wp.vec3),
     episode_length: wp.array(dtype=wp.int64),
     reset_mask: wp.array(dtype=wp.bool),
+    aimed: wp.array(dtype=wp.bool),
 ):
     """Env ``i`` in ``mask``: spawn point + uniform xy offset in ``[-spread, spread]``, yaw uniform in ``yaw_range``
-    (``directional_yaw_range`` on directional tiles), joints ``default_q * joint_factor`` clamped to the limits,
+    (``directional_yaw_range`` on directional tiles); elsewhere, with probability ``aim_share`` where ``aim[i]``
+    (world xy, m) is finite, the yaw faces ``aim[i]`` from the spawn point +- ``aim_yaw_jitter`` and ``aimed[i]``
+    is set (else cleared); joints ``default_q * joint_factor`` clamped to the limits,
     base height so that the lowest foot centre is ``lift`` above the spawn point (straighter legs than the default
     would otherwise start up to 9 cm inside the ground, and the solver's push-out makes worlds blow up); zero
     velocities, zero rows of ``zeroed (K, N, 12)`` (actions and their histories), zero contact forces and episode
@@ -60,10 +66,21 @@ def reset_pose_kernel(
     oy = wp.randf(rng, -spread, spread)
     yaw = wp.randf(rng, yaw_range[0], yaw_range[1])
     d_yaw = wp.randf(rng, directional_yaw_range[0], directional_yaw_range[1])
+    u_aim = wp.randf(rng)
+    jitter = wp.randf(rng, -aim_yaw_jitter, aim_yaw_jitter)
+    is_dir = False
     if directional.shape[0] > 0:
-        if directional[i]:
-            yaw = d_yaw
+        is_dir = directional[i]
     p = spawn[i] + wp.vec3(ox, oy, 0.0)
+    a = aim[i]
+    dx = a[0] - p[0]
+    dy = a[1] - p[1]
+    face = (not is_dir) and u_aim < aim_share and dx * dx + dy * dy > 1.0e-4  # False for a NaN aim
+    if is_dir:
+        yaw = d_yaw
+    if face:
+        yaw = wp.atan2(dy, dx) + jitter
+    aimed[i] = face
     spawn_pos[i] = p
     drop = float(-1.0e6)
     for j in range(12):
@@ -100,6 +117,7 @@ def resample_commands_kernel(
     mask: wp.array(dtype=wp.bool),
     directional: wp.array(dtype=wp.bool),
     reset_mask: wp.array(dtype=wp.bool),
+    aimed: wp.array(dtype=wp.bool),
     integrate: int,
     low: wp.vec3,
     high: wp.vec3,
@@ -130,6 +148,8 @@ def resample_commands_kernel(
        else ``(vx, vy)`` uniform in ``[low, high]``, zeroed when ``|(vx, vy)| < small_threshold``. The target
        heading ``heading[i]`` (rad, world) is uniform in ``heading_range`` (0, i.e. +x, on directional tiles).
        ``steered[i]``: with ``heading_command`` (always on directional tiles) with probability ``heading_share``.
+       The first draw of an episode that spawned facing an obstacle (``reset_mask[i]`` and ``aimed[i]``) is a
+       forward one (never standing), its target heading the spawn heading.
        Unsteered draws keep a constant yaw rate: 0 on standing and forward draws and on directional tiles, else
        uniform in ``[low[2], high[2]]``.
     3. Steered envs: yaw rate ``heading_gain * wrap(heading - yaw)`` clipped to ``[low[2], high[2]]`` (legged_gym's
@@ -159,14 +179,17 @@ def resample_commands_kernel(
         if wp.sqrt(vx * vx + vy * vy) < small_threshold:
             vx = 0.0
             vy = 0.0
-        if is_dir or u < forward_share:
+        aim_first = reset_mask[i] and aimed[i]  # the first draw after an aimed spawn
+        if is_dir or u < forward_share or aim_first:
             vx = fwd
             vy = 0.0
             wz = 0.0
-        if u >= 1.0 - standing_share:
+        if u >= 1.0 - standing_share and not aim_first:
             vx = 0.0
             vy = 0.0
             wz = 0.0
+            target = yaw
+        if aim_first:
             target = yaw
         if is_dir:  # the tile's goal direction, standing or not
             target = 0.0
@@ -200,6 +223,8 @@ class EpisodeStart:
         command_low, command_high: ``(vx, vy, yaw rate)`` ranges; small_threshold, forward_vx, heading_range,
             forward_share, standing_share, heading_command, heading_share, heading_gain: as in ``CommandsCfg``.
         dt: policy step (s), for ``commanded_disp``.
+        aim_share, aim_yaw_jitter: ``TerrainSceneCfg``'s aimed spawns (share, rad); aimed: ``(N,) bool`` which
+            envs' episode spawned facing an obstacle (written at their reset; None: an internal buffer).
     """
 
     def __init__(
@@ -240,6 +265,9 @@ class EpisodeStart:
         heading_command: bool = False,
         heading_share: float = 1.0,
         steered: torch.Tensor | None = None,
+        aim_share: float = 0.0,
+        aim_yaw_jitter: float = 0.0,
+        aimed: torch.Tensor | None = None,
     ) -> None:
         n = spawn_pos.shape[0]
         self.device, self.generator, self.num_envs = spawn_pos.device, generator, n
@@ -256,6 +284,8 @@ class EpisodeStart:
             float(spread),
             wp.vec2(*yaw_range),
             wp.vec2(*directional_yaw_range),
+            float(aim_share),
+            float(aim_yaw_jitter),
             float(lift),
             float(thigh),
             float(shank),
@@ -270,6 +300,13 @@ class EpisodeStart:
             wp.from_torch(episode_length, dtype=wp.int64),
             wp.from_torch(reset_mask, dtype=wp.bool),
         ]
+        if aimed is None:
+            aimed = torch.zeros(n, dtype=torch.bool, device=self.device)
+        if aimed.shape != (n,):
+            raise ValueError(f"EpisodeStart: aimed must be ({n},), got {tuple(aimed.shape)}")
+        self.aimed = aimed
+        self._wp_aimed = wp.from_torch(aimed, dtype=wp.bool)
+        self._no_aim = torch.full((n, 2), float("nan"), device=self.device)
         if steered is None:
             steered = torch.zeros(n, dtype=torch.bool, device=self.device)
         if heading.shape != (n,) or commanded_disp.shape != (n, 2) or steered.shape != (n,):
@@ -300,21 +337,27 @@ class EpisodeStart:
             wp.from_torch(steered, dtype=wp.bool),
         ]
 
-    def reset_pose(self, mask: torch.Tensor, spawn: torch.Tensor, joint_factor: torch.Tensor) -> None:
+    def reset_pose(
+        self, mask: torch.Tensor, spawn: torch.Tensor, joint_factor: torch.Tensor, aim: torch.Tensor | None = None
+    ) -> None:
         """Reset the envs of ``mask (N,) bool`` to ``spawn (N, 3)`` surface points (m) with joints
-        ``default * joint_factor (N, 12)``."""
+        ``default * joint_factor (N, 12)``; ``aim (N, 2)``: world xy (m) an aimed spawn faces, NaN (or None: every
+        env) for none."""
+        aim = self._no_aim if aim is None else aim
         wp.launch(
             reset_pose_kernel,
             dim=self.num_envs,
             inputs=[
                 wp.from_torch(mask.contiguous(), dtype=wp.bool),
                 wp.from_torch(spawn.contiguous(), dtype=wp.vec3),
+                wp.from_torch(aim.contiguous(), dtype=wp.vec2),
                 self.directional,
                 wp.from_torch(joint_factor.contiguous()),
                 *self.joint_consts,
                 warp_seed(self.device, self.generator),
                 *self.pose_params,
                 *self.pose_out,
+                self._wp_aimed,
             ],
             device=self.pose_out[1].device,
             stream=warp_stream(self.device),
@@ -331,6 +374,7 @@ class EpisodeStart:
                 wp.from_torch(mask.contiguous(), dtype=wp.bool),
                 self.directional,
                 self.pose_out[6],
+                self._wp_aimed,
                 int(integrate),
                 *self.command_params,
                 warp_seed(self.device, self.generator),

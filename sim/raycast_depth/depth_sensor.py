@@ -65,6 +65,8 @@ class DepthSensor:
         camera: the ``DepthCamera`` (``camera.depth`` is the last metric render, metres).
         reset_capacity: envs one compact ``reset_masked`` refills; reset_overflow: ``()`` long device tensor, the
         envs the latest compact refill could not refill (see ``DepthSensorCfg.reset_capacity``).
+        blind: ``(N,) bool``, envs whose current episode has every frame blocked (``FullBlockCfg.episode_share``,
+        drawn at their reset).
     """
 
     def __init__(self, cfg: DepthSensorCfg, scene: RaycastScene, num_envs: int, device: str | None = None):
@@ -97,6 +99,10 @@ class DepthSensor:
         self._norm = torch.zeros(n, h, w, device=self.device)
         self._arange = torch.arange(n, device=self.device)
         self._step = 0
+        block = cfg.disturbances.full_block
+        self.blind = torch.zeros(n, dtype=torch.bool, device=self.device)  # this episode's camera is blocked
+        self._blind_share = block.episode_share
+        self._blind_value = 0.0 if block.value == "near" else 1.0  # normalised near / far
 
     @property
     def step_count(self) -> int:
@@ -107,6 +113,17 @@ class DepthSensor:
         cam = self.cfg.camera
         apply_disturbances(depth, self.cfg.disturbances, self.generator, cam.near, cam.far, cam.near_value)
         return preprocess_depth_torch(depth, cam.near, cam.far, out=out)
+
+    def _draw_blind(self, mask: torch.Tensor) -> None:
+        """New episodes (``mask (N,) bool``): blocked for the whole episode with ``FullBlockCfg.episode_share``."""
+        if self._blind_share > 0.0:
+            draw = torch.rand(self.num_envs, device=self.device, generator=self.generator) < self._blind_share
+            torch.where(mask, draw, self.blind, out=self.blind)
+
+    def _blind_frames(self) -> None:
+        """Both frames of the envs whose episode is blocked: the blocked value (no host sync)."""
+        if self._blind_share > 0.0:
+            self.frames.masked_fill_(self.blind.view(-1, 1, 1, 1), self._blind_value)
 
     def _render(self, base_pos, base_quat, env_ids=None) -> torch.Tensor:
         sample_shake_quat(self.cfg.disturbances.shake, self.camera.shake_quat, self.generator)
@@ -139,6 +156,7 @@ class DepthSensor:
             new = self.ring[slot, self._arange]
             torch.where(deliver, self.frames[:, 1], self.frames[:, 0], out=self.frames[:, 0])
             torch.where(deliver, new, self.frames[:, 1], out=self.frames[:, 1])
+        self._blind_frames()
         self._step = s + 1
         return self.frames
 
@@ -162,6 +180,11 @@ class DepthSensor:
         img = self._disturb_normalise(depth, depth)
         self.ring[:, env_ids] = img.unsqueeze(0)
         self.frames[env_ids] = img.unsqueeze(1)
+        if self._blind_share > 0.0:
+            mask = torch.zeros(n, dtype=torch.bool, device=self.device)
+            mask[env_ids] = True
+            self._draw_blind(mask)
+            self._blind_frames()
         return self.frames
 
     def reset_masked(
@@ -179,6 +202,7 @@ class DepthSensor:
         if mask.shape != (n,) or mask.dtype != torch.bool:
             raise ValueError(f"mask must be a bool tensor of shape ({n},), got {mask.dtype} {tuple(mask.shape)}")
         mask = mask.to(self.device)
+        self._draw_blind(mask)
         compact = compact and self.reset_capacity < n
         if compact:
             mask = self._compact_refill(mask, base_pos, base_quat)  # the envs it refilled
@@ -195,6 +219,7 @@ class DepthSensor:
             m3 = mask.view(-1, 1, 1)
             torch.where(m3.unsqueeze(0), img.unsqueeze(0), self.ring, out=self.ring)
             torch.where(m3.unsqueeze(1), img.unsqueeze(1), self.frames, out=self.frames)
+        self._blind_frames()
         return self.frames
 
     def _compact_refill(self, mask: torch.Tensor, base_pos: torch.Tensor, base_quat: torch.Tensor) -> torch.Tensor:

@@ -94,13 +94,20 @@ class DropoutCfg:
 
 @dataclass
 class FullBlockCfg:
-    """Camera fully blocked: whole image = ``value`` ("near" -> cfg near value, normalises to 0, or "far")."""
+    """Camera fully blocked: whole image = ``value`` ("near" -> cfg near value, normalises to 0, or "far").
+
+    ``prob``: chance per render (one frame). ``episode_share``: chance per episode, drawn at each env's reset by
+    ``DepthSensor``, that every frame of the episode is blocked (the paper's blocked-camera test: depth occluded for
+    the whole walk; single blocked frames do not teach a policy to walk on without vision).
+    """
 
     prob: float = 0.0
     value: str = "near"
+    episode_share: float = 0.0
 
     def __post_init__(self):
         self.prob = _prob("FullBlockCfg", self.prob)
+        self.episode_share = _prob("FullBlockCfg.episode_share", self.episode_share)
         if self.value not in BLOCK_VALUES:
             raise ValueError(f"FullBlockCfg.value must be one of {BLOCK_VALUES}, got {self.value!r}")
 
@@ -183,7 +190,7 @@ class DepthDisturbanceCfg:
             shake=ShakeCfg(prob=1.0, max_deg=2.0),
             occlusion=OcclusionCfg(prob=0.1, num_patches=2, max_size=0.25),
             dropout=DropoutCfg(prob=0.5, rate=0.01),
-            full_block=FullBlockCfg(prob=0.01),
+            full_block=FullBlockCfg(prob=0.01, episode_share=0.05),
             latency=LatencyCfg(prob=0.5, max_extra_steps=1),
             tall_grass=TallGrassCfg(prob=0.05, num_blades=4),
         )
