@@ -88,6 +88,15 @@ def build_parser() -> OneLineArgumentParser:
         help="wall-clock budget: stop (and save) after the last chunk of --save-interval iterations that "
         "fits, e.g. for a time-boxed GPU run that resumes later",
     )
+    p.add_argument(
+        "--armature-factor",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        default=(1.0, 1.0),
+        help="log-uniform factor on the leg joints' armature per env (RandomizationCfg.armature_factor; default "
+        "1 1: the fixed 0.01 kg m^2 the committed checkpoint trained with; 0.2 3.0 spans 0.002-0.03)",
+    )
     add_estimator_train_args(p)
     p.add_argument(
         "--distributed",
@@ -163,6 +172,9 @@ def resolve_defaults(args: argparse.Namespace, verbose: bool = True) -> argparse
         raise SystemExit(f"train.py: --save-interval must be > 0, got {args.save_interval}")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise SystemExit(f"train.py: --max-minutes must be > 0, got {args.max_minutes}")
+    lo, hi = args.armature_factor
+    if not 0 < lo <= hi:
+        raise SystemExit(f"train.py: --armature-factor must be 0 < LOW <= HIGH, got {lo} {hi}")
     try:
         args.estimator_train = estimator_train_overrides(args)
         args.acceleration_cfg = acceleration_from_args(args, args.device, distributed=args.distributed)
@@ -255,7 +267,7 @@ class StopOnSigint:
 def make_env(args, sim_seed: int | None = None):
     """The env of ``args``; ``sim_seed`` (default ``args.seed``) seeds the sim (``seed + rank`` when distributed),
     the terrain always uses ``args.seed`` so that every rank trains on the same terrain."""
-    from sim.newton_env import EnvCfg, KiViEnv
+    from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg
     from sim.newton_env.sensors import SensorsCfg
 
     sim_seed = args.seed if sim_seed is None else sim_seed
@@ -265,6 +277,7 @@ def make_env(args, sim_seed: int | None = None):
         sim=make_sim_cfg(args, seed=sim_seed),
         terrain=terrain,
         sensors=None if args.variant == "blind" else SensorsCfg(),
+        randomization=RandomizationCfg(armature_factor=tuple(getattr(args, "armature_factor", (1.0, 1.0)))),
     )
     return KiViEnv(cfg)
 

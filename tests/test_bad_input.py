@@ -218,6 +218,8 @@ CASES = [
     ("train", lambda f, t: _train_args(t) + ["--max-iterations", "1.5"], "argument --max-iterations: invalid int"),
     ("train", lambda f, t: _train_args(t) + ["--save-interval", "0"], "--save-interval must be > 0"),
     ("train", lambda f, t: _train_args(t) + ["--max-minutes", "nan"], "--max-minutes must be > 0"),
+    ("train", lambda f, t: _train_args(t) + ["--armature-factor", "0", "2"], "--armature-factor must be 0 < LOW"),
+    ("train", lambda f, t: _train_args(t) + ["--armature-factor", "3", "2"], "--armature-factor must be 0 < LOW"),
     ("train", lambda f, t: _train_args(t) + ["--seed", "-1"], "--seed must be >= 0"),
     ("train", lambda f, t: _train_args(t) + ["--variant", "zebra"], "argument --variant: invalid choice: 'zebra'"),
     ("train", lambda f, t: _train_args(t) + ["--terrain", "moon"], "argument --terrain: invalid choice: 'moon'"),

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from sim.lite3 import lite3_description
 from sim.newton_env import EnvCfg, KiViEnv, RandomizationCfg, SimCfg
 from sim.newton_env.randomization import DomainRandomizer
 
@@ -85,3 +86,46 @@ def test_nominal_config_switches_everything_off():
     r.sample(torch.ones(8, dtype=torch.bool))
     assert torch.all(r.params.kp_factor == 1.0) and torch.all(r.params.payload == 0.0)
     assert torch.all(r.init_joint_factor(torch.ones(8, dtype=torch.bool)) == 1.0)
+
+
+def test_armature_factor_is_log_uniform_and_off_by_default():
+    g = torch.Generator().manual_seed(1)
+    r = DomainRandomizer(RandomizationCfg(), 64, physics_dt=0.005, decimation=4, device="cpu", generator=g)
+    r.sample(torch.ones(64, dtype=torch.bool))
+    assert not r.randomizes_armature and torch.all(r.params.log_armature_factor == 0.0)
+    cfg = RandomizationCfg(armature_factor=(0.25, 4.0))
+    r = DomainRandomizer(cfg, 8192, physics_dt=0.005, decimation=4, device="cpu", generator=g)
+    r.sample(torch.ones(8192, dtype=torch.bool))
+    factor = torch.exp(r.params.log_armature_factor)
+    assert r.randomizes_armature and factor.min() >= 0.25 - 1e-6 and factor.max() <= 4.0 + 1e-5
+    # Log-uniform on [1/4, 4]: half the draws below 1 (a uniform draw in the factor would put 20 % there).
+    assert abs((factor < 1.0).float().mean().item() - 0.5) < 0.03
+    # The delay column still rounds to whole substeps in [0, 4] beside the new column.
+    assert set(r.params.delay_substeps.unique().tolist()) == {0, 1, 2, 3, 4}
+    with pytest.raises(ValueError, match="armature_factor"):
+        RandomizationCfg(armature_factor=(0.0, 2.0))
+
+
+def test_env_pushes_each_worlds_armature_to_the_solver():
+    n = 6
+    env = KiViEnv(EnvCfg(sim=SimCfg(num_envs=n, seed=3), randomization=RandomizationCfg(armature_factor=(0.5, 2.0))))
+    env.reset_all()
+    nominal = lite3_description().armature  # robots/lite3.usd is built from it
+    assert torch.allclose(env._nominal_joint_armature, torch.full((n, 12), nominal))
+    expected = nominal * torch.exp(env.randomizer.params.log_armature_factor)  # (N,)
+    assert torch.allclose(env._joint_armature, expected[:, None].expand(n, 12))
+    # MuJoCo-Warp's per-world dof_armature (worlds, 18): the free joint's 6 dofs untouched, each leg dof the draw.
+    mj = env.solver.mjw_model.dof_armature.numpy()
+    assert mj.shape == (n, 18)
+    np.testing.assert_allclose(np.sort(mj[:, 6:].mean(axis=1)), np.sort(expected.numpy()), rtol=1e-5)
+    assert np.ptp(mj[:, 6:], axis=1).max() < 1e-7 and np.ptp(expected.numpy()) > 0.05 * nominal
+    # A reset of some envs redraws only theirs, and the solver sees it after the push.
+    before = env._joint_armature[:, 0].clone()
+    mask = torch.zeros(n, dtype=torch.bool)
+    mask[[1, 4]] = True
+    env.reset_envs(mask)
+    env._push_model_changes(force=True)
+    after = env._joint_armature[:, 0]
+    assert torch.equal(after[~mask], before[~mask]) and not torch.equal(after[mask], before[mask])
+    mj = env.solver.mjw_model.dof_armature.numpy()
+    np.testing.assert_allclose(np.sort(mj[:, 6]), np.sort(after.numpy()), rtol=1e-5)

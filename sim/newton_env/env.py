@@ -254,6 +254,8 @@ class KiViEnv(VecEnv):
         self._nominal_base_com = self._body_com[:, L.base_body].clone()
         self._nominal_base_inertia = self._body_inertia[:, L.base_body].clone()
         self._nominal_base_inv_inertia = self._body_inv_inertia[:, L.base_body].clone()
+        self._joint_armature = wp.to_torch(self.model.joint_armature).view(n, L.dofs_per_world)[:, 6:]  # (N, 12)
+        self._nominal_joint_armature = self._joint_armature.clone()
         self._model_dirty = False
         self._model_pending = torch.zeros(n, dtype=torch.bool, device=dev)  # envs whose samples await the push
         shape_mu = wp.to_torch(self.model.shape_material_mu)
@@ -677,8 +679,8 @@ class KiViEnv(VecEnv):
             self._model_dirty = True
 
     def _write_model_params(self, mask: torch.Tensor) -> None:
-        """Write the sampled base mass, inertia, centre of mass and friction of the envs in ``mask`` into Newton's
-        model arrays."""
+        """Write the sampled base mass, inertia, centre of mass, friction and (where drawn) leg-joint armature of
+        the envs in ``mask`` into Newton's model arrays."""
         p, L = self.randomizer.params, self.layout
         m2 = mask[:, None]
         b = L.base_body
@@ -694,6 +696,9 @@ class KiViEnv(VecEnv):
         )
         mu = self.randomizer.applied_friction()[:, None].expand_as(self._robot_shape_mu)
         torch.where(m2, mu, self._robot_shape_mu, out=self._robot_shape_mu)
+        if self.randomizer.randomizes_armature:
+            armature = self._nominal_joint_armature * torch.exp(p.log_armature_factor)[:, None]
+            self._joint_armature.copy_(torch.where(m2, armature, self._joint_armature))
 
     def _push_model_changes(self, force: bool = False) -> None:
         """Write the marked envs' masses/friction into the model and hand it to the solver (every
@@ -703,9 +708,10 @@ class KiViEnv(VecEnv):
             with self._section("resets/model_push"):
                 self._write_model_params(self._model_pending)
                 self._model_pending.zero_()
-                self.solver.notify_model_changed(
-                    newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
-                )
+                flags = newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+                if self.randomizer.randomizes_armature:
+                    flags |= newton.ModelFlags.JOINT_DOF_INERTIAL_PROPERTIES
+                self.solver.notify_model_changed(flags)
             self._model_dirty = False
 
     def _resample_commands(self, mask: torch.Tensor, integrate: bool = False) -> None:

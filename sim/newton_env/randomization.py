@@ -12,6 +12,7 @@
 | system_delay            | [0, 20] ms         | action latency, in physics substeps (0..4)         |
 | camera_shake            | [-2, 2] deg        | depth camera rotation per render (sensor's shake)  |
 | depth noise             | sensor config      | sim.raycast_depth disturbances                     |
+| armature_factor         | (1, 1), opt-in     | x the 12 leg joints' armature, log-uniform per env |
 
 * The paper's width (+-0.1) about the motor strength identified by ``scripts/sysid.py`` (median 0.94 over the joints;
 the paper: [0.9, 1.1]). ``kd_factor`` stays centred on 1.00, the identified strength + joint damping / Kd (the motor
@@ -21,10 +22,15 @@ randomization".
 Note on friction: MuJoCo has one Coulomb coefficient per contact (no static/dynamic split). Both values
 are sampled as in the table (so the table stays the paper's); ``friction_applied`` chooses which one
 becomes MuJoCo's coefficient ("dynamic" by default: the one that bounds a slipping foot).
+
+Armature (not in the paper's table): the reflected rotor inertia of the leg joints (0.01 kg m^2 in our description,
+0 in DeepRobotics' MJCF) changes the policy's gait in MuJoCo (docs/DEPLOYMENT.md, section 8). A range such as
+(0.5, 2.0) draws it per env; the push to MuJoCo-Warp then also carries ``JOINT_DOF_INERTIAL_PROPERTIES``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -45,6 +51,10 @@ class RandomizationCfg:
     init_joint_pos_factor: tuple[float, float] = (0.5, 1.5)
     system_delay_s: tuple[float, float] = (0.0, 0.020)
     camera_shake_deg: tuple[float, float] = (-2.0, 2.0)
+    # Factor on the leg joints' reflected rotor inertia (``RobotCfg.armature``), one per env for all 12 joints,
+    # drawn log-uniformly; (1, 1) keeps the nominal value. Opt-in: sim-to-sim in MuJoCo (docs/DEPLOYMENT.md,
+    # section 8) shows the policy's gait changes with armature; the committed checkpoint trained at (1, 1).
+    armature_factor: tuple[float, float] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
         for name in (
@@ -57,10 +67,13 @@ class RandomizationCfg:
             "init_joint_pos_factor",
             "system_delay_s",
             "camera_shake_deg",
+            "armature_factor",
         ):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"RandomizationCfg.{name} must be (low, high) with low <= high, got {(lo, hi)}")
+        if not self.armature_factor[0] > 0:
+            raise ValueError(f"RandomizationCfg.armature_factor must be > 0 (log-uniform), got {self.armature_factor}")
         if self.friction_applied not in ("static", "dynamic"):
             raise ValueError(
                 f"RandomizationCfg.friction_applied must be 'static' or 'dynamic', got {self.friction_applied!r}"
@@ -90,6 +103,7 @@ class RandomizedParams:
     static_friction: torch.Tensor  # (N,)
     dynamic_friction: torch.Tensor  # (N,)
     delay_substeps: torch.Tensor  # (N,) int32
+    log_armature_factor: torch.Tensor  # (N,) natural log of the factor on the nominal leg-joint armature
 
     @property
     def friction(self) -> torch.Tensor:
@@ -107,8 +121,9 @@ class DomainRandomizer:
         self.max_delay = decimation
         self.physics_dt = physics_dt
         n = num_envs
-        # Per column of one (N, 31) table (and one uniform draw per reset): payload, com shift (3), kp (12), kd (12),
-        # static and dynamic friction, delay (in substeps, before rounding); the parameters are views of it.
+        # Per column of one (N, 32) table (and one uniform draw per reset): payload, com shift (3), kp (12), kd (12),
+        # static and dynamic friction, delay (in substeps, before rounding), log armature factor; the parameters are
+        # views of it.
         delay = (cfg.system_delay_s[0] / physics_dt, cfg.system_delay_s[1] / physics_dt)
         ranges = [
             (cfg.payload_kg, 1),
@@ -118,13 +133,15 @@ class DomainRandomizer:
             (cfg.static_friction, 1),
             (cfg.dynamic_friction, 1),
             (delay, 1),
+            ((math.log(cfg.armature_factor[0]), math.log(cfg.armature_factor[1])), 1),
         ]
         widths = [w for _, w in ranges]
         self._low = torch.tensor([lo for (lo, _), w in ranges for _ in range(w)], device=device)
         self._span = torch.tensor([hi - lo for (lo, hi), w in ranges for _ in range(w)], device=device)
-        nominal = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0]  # payload, com, kp, kd, frictions, delay before any draw
+        nominal = [0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]  # payload, com, kp, kd, frictions, delay, armature
         self._table = torch.tensor([v for v, w in zip(nominal, widths) for _ in range(w)], device=device).repeat(n, 1)
-        payload, com, kp, kd, sf, df, _ = self._table.split(widths, dim=1)
+        payload, com, kp, kd, sf, df, _, log_arm = self._table.split(widths, dim=1)
+        self._delay_column = sum(widths[:6])
         self.params = RandomizedParams(
             payload=payload[:, 0],
             com_shift=com,
@@ -133,6 +150,7 @@ class DomainRandomizer:
             static_friction=sf[:, 0],
             dynamic_friction=df[:, 0],
             delay_substeps=torch.zeros(n, dtype=torch.int32, device=device),
+            log_armature_factor=log_arm[:, 0],
         )
 
     def sample(self, mask: torch.Tensor) -> None:
@@ -145,8 +163,13 @@ class DomainRandomizer:
             torch.rand(self.num_envs, self._low.shape[0], generator=self.generator, device=self.device),
         )
         torch.where(mask[:, None], u, self._table, out=self._table)
-        delay = torch.round(self._table[:, -1]).clamp(0, self.max_delay).to(torch.int32)
+        delay = torch.round(self._table[:, self._delay_column]).clamp(0, self.max_delay).to(torch.int32)
         torch.where(mask, delay, self.params.delay_substeps, out=self.params.delay_substeps)
+
+    @property
+    def randomizes_armature(self) -> bool:
+        """True when the armature factor is drawn (a range other than (1, 1)): the env then writes and pushes it."""
+        return self.cfg.enabled and self.cfg.armature_factor != (1.0, 1.0)
 
     def applied_friction(self) -> torch.Tensor:
         p = self.params
