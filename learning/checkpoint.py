@@ -264,12 +264,22 @@ def env_state_dict(env) -> dict | None:
 
 
 def load_env_state(env, state: dict | None) -> bool:
-    """Give ``state`` to ``env.load_state_dict`` if both exist; returns whether it was restored."""
+    """Give ``state`` to ``env.load_state_dict`` if both exist; returns whether it was restored.
+
+    Raises:
+        CheckpointError: the state does not fit this env (e.g. a curriculum of another terrain size), naming why.
+    """
     if state is None:
         return False
     fn = getattr(env, "load_state_dict", None)
     if not callable(fn):
         warnings.warn("checkpoint holds an env state but the env has no load_state_dict(); not restored", stacklevel=2)
         return False
-    fn(state)
+    try:
+        fn(state)
+    except (KeyError, ValueError) as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        raise CheckpointError(
+            f"its env state does not fit this env: {msg} (resume with the terrain it trained on)"
+        ) from e
     return True

@@ -236,6 +236,29 @@ def check_resume(args: argparse.Namespace) -> None:
         check_resumable(ckpt, args.variant, make_train_cfg(args.variant)["obs_groups"], known, str(args.resume))
     except CheckpointError as e:
         raise SystemExit(f"train.py: --resume: {e}") from None
+    problem = terrain_grid_problem(ckpt, args.terrain)
+    if problem:
+        raise SystemExit(f"train.py: --resume {args.resume}: {problem}")
+
+
+def terrain_grid_problem(ckpt: dict, terrain: str) -> str | None:
+    """``None`` if the checkpoint's curriculum (if any) was saved on a terrain of preset ``terrain``'s rows x
+    columns, else one line naming both (the curriculum's levels only mean something on the same grid)."""
+    from learning.checkpoint import ENV_STATE_KEY
+
+    saved = (ckpt.get(ENV_STATE_KEY) or {}).get("curriculum") if isinstance(ckpt, dict) else None
+    if not isinstance(saved, dict) or "num_rows" not in saved:
+        return None
+    generator, _ = terrain_preset(terrain)
+    if generator is None:
+        return None  # flat ground: no curriculum to restore
+    grid, want = (saved["num_rows"], saved.get("num_cols")), (generator.num_rows, generator.num_cols)
+    if grid == want:
+        return None
+    return (
+        f"its curriculum is for a {grid[0]} x {grid[1]} terrain, --terrain {terrain} is {want[0]} x {want[1]} "
+        "(resume with the terrain it trained on, e.g. --terrain default)"
+    )
 
 
 class StopOnSigint:

@@ -80,6 +80,10 @@ def files(tmp_path_factory) -> dict[str, Path]:
         f[name] = d / f"{name}.pt"
         f[name].write_bytes(content)
     torch.save([1, 2, 3], f.setdefault("list", d / "list.pt"))
+    # A checkpoint whose curriculum was saved on the default 10 x 20 terrain (resumed on the CPU's small one).
+    curriculum = {"levels": torch.zeros(4, dtype=torch.long), "cols": torch.zeros(4, dtype=torch.long)}
+    env_state = {"common_step_counter": 0, "curriculum": dict(curriculum, num_rows=10, num_cols=20)}
+    torch.save(dict(good, env_state=env_state), f.setdefault("big_terrain", d / "big_terrain.pt"))
     torch.save({"actor_state_dict": {}}, f.setdefault("no_meta", d / "no_meta.pt"))
     unknown = dict(good, kivi=dict(good["kivi"], variant="warp_drive"))
     torch.save(unknown, f.setdefault("unknown_variant", d / "unknown_variant.pt"))
@@ -206,6 +210,11 @@ CASES = [
     ),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["evil"])], "refused by the safe loader"),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(t / "missing.pt")], "does not exist"),
+    (
+        "train",
+        lambda f, t: _train_args(t) + ["--resume", str(f["big_terrain"]), "--terrain", "small"],
+        "its curriculum is for a 10 x 20 terrain, --terrain small is 2 x 6",
+    ),
     ("train", lambda f, t: _train_args(t) + ["--resume", str(f["empty_dir"])], "no model_<N>.pt checkpoint"),
     # train.py: outputs and numbers
     ("train", lambda f, t: _train_args(t) + ["--log-dir", str(f["a_file"] / "logs")], "cannot create folder"),
@@ -662,3 +671,14 @@ def test_sigint_saves_a_final_checkpoint_and_resume_continues(scripts, tmp_path,
     assert per_iteration >= 1 and step(resumed) == pytest.approx(step(saved) + per_iteration), (
         "Adam continued from the saved state"
     )
+
+
+def test_an_env_state_that_does_not_fit_is_a_checkpoint_error():
+    from learning.checkpoint import CheckpointError, load_env_state
+
+    class Env:
+        def load_state_dict(self, state):
+            raise ValueError("state is for a 10 x 20 terrain, this one is 2 x 6")
+
+    with pytest.raises(CheckpointError, match="env state does not fit this env: state is for a 10 x 20 terrain"):
+        load_env_state(Env(), {"curriculum": {}})
