@@ -82,13 +82,15 @@ def device_name(device: str) -> str:
 
 
 def source_commit() -> str:
-    """The commit the code runs at: ``git rev-parse --short HEAD`` (with ``+dirty`` for a modified tree), else the
-    ``KIVI_COMMIT`` environment variable (a copy of the tree without ``.git``, e.g. on an offline GPU host), else
-    ``"unknown"``."""
+    """The commit the code runs at: the ``KIVI_COMMIT`` environment variable where set (a copy of the tree sent to an
+    offline GPU host, whose ``.git`` may be missing or older than the files), else ``git rev-parse --short HEAD``
+    (with ``+dirty`` for a modified tree), else ``"unknown"``."""
     import os
     import subprocess
     from pathlib import Path
 
+    if os.environ.get("KIVI_COMMIT"):
+        return os.environ["KIVI_COMMIT"]
     root = Path(__file__).resolve().parents[1]
     try:
         head = subprocess.run(
@@ -104,7 +106,7 @@ def source_commit() -> str:
         ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
-        return os.environ.get("KIVI_COMMIT", "unknown")
+        return "unknown"
 
 
 def provenance() -> dict:

@@ -103,3 +103,13 @@ def test_seconds_per_call_runs_the_real_synchronize(monkeypatch):
 def test_seconds_per_call_rejects_empty_runs(calls, repeats):
     with pytest.raises(ValueError, match=f"calls={calls}, repeats={repeats}"):
         seconds_per_call(lambda: None, calls=calls, device="cpu", repeats=repeats)
+
+
+def test_source_commit_takes_kivi_commit_over_the_checkout(monkeypatch):
+    from sim.runtime import source_commit
+
+    monkeypatch.delenv("KIVI_COMMIT", raising=False)
+    found = source_commit()
+    assert found and found != "d00d1e5"
+    monkeypatch.setenv("KIVI_COMMIT", "d00d1e5")
+    assert source_commit() == "d00d1e5"
