@@ -25,6 +25,7 @@ class TrialTracker:
         self.max_abs_dy = torch.zeros(n, device=dev)  # m: largest lateral excursion |y - y_spawn| of the trial
         self.yaw_change = torch.zeros(n, device=dev)  # rad: accumulated (unwrapped) heading change of the trial
         self._yaw = env.base_rpy[:, 2].clone()
+        self.goal_step = torch.full((n,), -1, dtype=torch.long, device=dev)  # first step at the goal, -1: never
         self.steps = 0
 
     def before_step(self) -> None:
@@ -50,6 +51,18 @@ class TrialTracker:
         self.alive = ok
         self.steps += 1
         return ok
+
+    def mark_goal(self, at_goal: torch.Tensor) -> None:
+        """Latch the goal of the trials that are at it now (``at_goal (N,) bool``) and have not fallen: the step of
+        the first such call is kept in ``goal_step`` (call after :meth:`after_step`; a trial that fell never
+        reaches it later)."""
+        new = at_goal & self.alive & (self.goal_step < 0)
+        self.goal_step = torch.where(new, torch.full_like(self.goal_step, self.steps - 1), self.goal_step)
+
+    @property
+    def reached_goal(self) -> torch.Tensor:
+        """``(N,) bool``: the trial was at its goal (:meth:`mark_goal`) before any fall."""
+        return self.goal_step >= 0
 
     @property
     def fallen(self) -> torch.Tensor:

@@ -27,6 +27,8 @@ CSV_FIELDS = (
     "status",
     "successes",
     "trials",
+    "completed",
+    "fell_after_goal",
     "rate",
     "ci95_low",
     "ci95_high",
@@ -48,12 +50,19 @@ def cell_text(result: dict | None) -> str:
     return f"{result['successes']}/{result['trials']} ({low:.0f}-{high:.0f} %)"
 
 
-def markdown_table(results: list[dict], variants: list[str], scenarios: list[str]) -> str:
-    """Rows = tests, columns = variants, cells = :func:`cell_text`."""
+def completed_text(result: dict | None) -> str:
+    """``"86/200"``: trials at the goal at the end of T with no fall at all (``completed``), or ``"-"``."""
+    if result is None or result.get("status") != "ok" or result.get("completed") is None:
+        return "-"
+    return f"{result['completed']}/{result['trials']}"
+
+
+def markdown_table(results: list[dict], variants: list[str], scenarios: list[str], cell=cell_text) -> str:
+    """Rows = tests, columns = variants, cells = ``cell(result)`` (default :func:`cell_text`)."""
     by = {(r["scenario"], r["variant"]): r for r in results}
     lines = ["| Test | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
     for s in scenarios:
-        lines.append(f"| {TITLES[s]} | " + " | ".join(cell_text(by.get((s, v))) for v in variants) + " |")
+        lines.append(f"| {TITLES[s]} | " + " | ".join(cell(by.get((s, v))) for v in variants) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -74,10 +83,13 @@ def write_scenario_outputs(
     crit = "\n".join(f"- **{TITLES[s]}**: {criteria[s]}" for s in scenarios)
     ckpts = {r["variant"]: (r["checkpoint"], r["iteration"]) for r in results if r.get("status") == "ok"}
     used = "\n".join(f"- {v}: `{c}` (iteration {it})" for v, (c, it) in ckpts.items()) or "- none (no trained variant)"
+    completed = markdown_table(results, variants, scenarios, cell=completed_text)
     paths["md"].write_text(
-        f"{table}\nCells: successes/trials ({INTERVAL_METHOD} of the success rate, in whole percent). "
-        f"Trials are parallel envs, {meta.get('seconds')} s each at vx = {meta.get('vx')} m/s.\n\n"
-        f"Success criteria:\n\n{crit}\n\nCheckpoints:\n\n{used}\n\n{provenance_line(meta)}\n"
+        f"{table}\nCells: successes/trials ({INTERVAL_METHOD} of the success rate, in whole percent): the goal "
+        f"reached before any fall. Trials are parallel envs, {meta.get('seconds')} s each at vx = "
+        f"{meta.get('vx')} m/s.\n\nCompleted: at the goal at the end with no fall in all {meta.get('seconds')} s "
+        f"(the stricter former criterion):\n\n{completed}\n"
+        f"\nGoals (success criteria):\n\n{crit}\n\nCheckpoints:\n\n{used}\n\n{provenance_line(meta)}\n"
     )
     by = {(r["scenario"], r["variant"]): r for r in results}
     with open(paths["csv"], "w", newline="") as f:

@@ -3,21 +3,25 @@
 Every test: trials = parallel envs (default 20) on a small custom heightfield (``scenario_terrain``), each
 with its own draw of the training domain randomization, spawn offset (+-0.1 m) and heading (+-5 deg about +x),
 a constant forward command (vx, default 0.6 m/s; vy = yaw rate = 0), for T seconds (default 20 s). A *fall*
-is an env termination (base contact, |roll| or |pitch| > 1 rad, non-finite state). Success criteria:
+is an env termination (base contact, |roll| or |pitch| > 1 rad, non-finite state). A trial *succeeds* when its
+base first reaches the test's goal (``at_goal``) before any fall, as a trial on the robot ends once it is past the
+feature; what it does in the rest of the T seconds does not count. ``completed`` counts the stricter former
+criterion as well: at the goal at the end of T with no fall at all, which at 1.0 m/s and 20 s asks for 20 m of
+open-loop straight walking on a 6 m wide field (``fell_after_goal``: successes that fell later, mostly off its
+side after a heading drift). Goals:
 
 - ``high_platform``: flat ground, then from x = 1.5 m a platform of height h (default 0.28 m, near the Lite3's
-  limit). Success: no fall, and at the end the base is past the edge (x >= 2.0 m) and on top
-  (base z >= h + 0.18 m).
+  limit). Goal: the base past the edge (x >= 2.0 m) and on top (base z >= h + 0.18 m).
 - ``obstacle``: flat ground, a 0.4 x 0.6 m (x by y) box, 0.6 m tall, centred at (2.2, 0) in the path.
-  Success: no fall, no collision (no body origin, foot centre or base-box corner ever within 0.03 m of the box
-  footprint below its top), and the base ends past the box (x >= 2.4 + 0.3 m).
+  Goal: the base past the box (x >= 2.4 + 0.3 m) with no collision so far (no body origin, foot centre or base-box
+  corner within 0.03 m of the box footprint below its top).
 - ``tall_grass``: rough ground (amplitude 0.06 m) over x in [0.5, 5.0] m covered by tall grass (the structured
   grass occluder on every depth render while the base is over the stretch: 24 blades, 0.1-0.5 m depth, up to
-  60 % of the image height), then a 0.15 m platform from x = 5.5 m. Success: no fall, and the base ends on the
-  platform (x >= 6.0 m, z >= 0.15 + 0.18 m).
+  60 % of the image height), then a 0.15 m platform from x = 5.5 m. Goal: the base on the platform (x >= 6.0 m,
+  z >= 0.15 + 0.18 m).
 - ``blocked_camera``: rough ground (amplitude 0.04 m), depth fully occluded on every frame (all pixels at the
-  near value). Success: no fall during the T = 20 s walk, and walking: forward progress (final base x minus spawn x)
-  >= ``BLOCKED_MIN_PROGRESS`` (25 %) of the commanded distance vx * T (a robot standing still does not pass).
+  near value). Goal: forward progress (base x minus spawn x) >= ``BLOCKED_MIN_PROGRESS`` (25 %) of the commanded
+  distance vx * T (a robot standing still does not pass).
 
 Blind variants see the same terrains (they have no camera, so grass / blocking do not affect them). Every test
 builds one env for the variants with a camera and one for those without; each variant runs on it re-seeded, so
@@ -92,8 +96,8 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         f.platform(edge, h)
         return Scenario(
             name,
-            f"no fall; end: base x >= {edge + 0.5:.1f} m and base z >= {h:.2f} + {STANDING_CLEARANCE} m "
-            f"(on the {h:.2f} m platform)",
+            f"reaches base x >= {edge + 0.5:.1f} m and base z >= {h:.2f} + {STANDING_CLEARANCE} m "
+            f"(on the {h:.2f} m platform) before any fall",
             f.finish("platforms"),
             info=dict(edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
         )
@@ -103,8 +107,8 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         far = box["x_range"][1]
         return Scenario(
             name,
-            f"no fall; no collision with the 0.4x0.6x0.6 m box at x=2.2 m (margin {COLLISION_MARGIN} m); "
-            f"end: base x >= {far + 0.3:.1f} m",
+            f"reaches base x >= {far + 0.3:.1f} m (past the 0.4x0.6x0.6 m box at x=2.2 m) before any fall and "
+            f"with no collision with the box (margin {COLLISION_MARGIN} m)",
             f.finish("walls"),
             info=dict(box=box, goal_x=far + 0.3),
         )
@@ -117,8 +121,8 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         hook = region_tall_grass_hook(grass, seed=cfg.seed)
         return Scenario(
             name,
-            f"no fall; tall grass over rough x in [{grass[0]}, {grass[1]}] m; end: base x >= {edge + 0.5} m "
-            f"and z >= {h} + {STANDING_CLEARANCE} m (on the {h} m platform)",
+            f"tall grass over rough x in [{grass[0]}, {grass[1]}] m; reaches base x >= {edge + 0.5} m "
+            f"and z >= {h} + {STANDING_CLEARANCE} m (on the {h} m platform) before any fall",
             f.finish("rough"),
             depth_hook=hook,
             info=dict(grass_x=list(grass), edge_x=edge, height=h, goal_x=edge + 0.5, goal_z=h + STANDING_CLEARANCE),
@@ -131,13 +135,27 @@ def build_scenario(name: str, cfg: ScenarioCfg) -> Scenario:
         min_progress = BLOCKED_MIN_PROGRESS * abs(cfg.vx) * cfg.seconds
         return Scenario(
             name,
-            f"no fall during {cfg.seconds:g} s of walking with the depth image fully occluded; "
-            f"forward progress >= {min_progress:.1f} m ({BLOCKED_MIN_PROGRESS:.0%} of vx * T)",
+            f"depth image fully occluded; forward progress >= {min_progress:.1f} m ({BLOCKED_MIN_PROGRESS:.0%} "
+            f"of vx * T) before any fall",
             f.finish("rough"),
             disturbances=dist,
             info=dict(min_progress=min_progress),
         )
     raise ValueError(f"unknown scenario '{name}'; known: {', '.join(SCENARIOS)}")
+
+
+def at_goal(scn: Scenario, pos: torch.Tensor, start_pos: torch.Tensor, collided: torch.Tensor) -> torch.Tensor:
+    """``(N,) bool``: base positions ``pos (N, 3)`` (m, world) at test ``scn``'s goal: on the platform past its edge
+    (high platform, tall grass), past the box with no collision so far (obstacle), ``min_progress`` m along x from
+    ``start_pos`` (blocked camera)."""
+    info = scn.info
+    if scn.name in ("high_platform", "tall_grass"):
+        return (pos[:, 0] >= info["goal_x"]) & (pos[:, 2] >= info["goal_z"])
+    if scn.name == "obstacle":
+        return ~collided & (pos[:, 0] >= info["goal_x"])
+    if scn.name == "blocked_camera":
+        return (pos[:, 0] - start_pos[:, 0]) >= info["min_progress"]
+    raise ValueError(f"at_goal: unknown scenario '{scn.name}'")
 
 
 def _base_box_corners(env) -> torch.Tensor:
@@ -220,29 +238,26 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
     box = scn.info.get("box")
 
     def on_step(k, tracker, alive):
-        if box is None:
-            return
-        p = _collision_points(env)
-        m = COLLISION_MARGIN
-        inside = (
-            (p[..., 0] > box["x_range"][0] - m)
-            & (p[..., 0] < box["x_range"][1] + m)
-            & (p[..., 1] > box["y_range"][0] - m)
-            & (p[..., 1] < box["y_range"][1] + m)
-            & (p[..., 2] < box["top"] + m)
-        ).any(dim=1)
-        collided.logical_or_(inside & (alive | (tracker.fell_step == k)))
+        if box is not None:
+            p = _collision_points(env)
+            m = COLLISION_MARGIN
+            inside = (
+                (p[..., 0] > box["x_range"][0] - m)
+                & (p[..., 0] < box["x_range"][1] + m)
+                & (p[..., 1] > box["y_range"][0] - m)
+                & (p[..., 1] < box["y_range"][1] + m)
+                & (p[..., 2] < box["top"] + m)
+            ).any(dim=1)
+            collided.logical_or_(inside & (alive | (tracker.fell_step == k)))
+        tracker.mark_goal(at_goal(scn, env.base_pos, tracker.start_pos, collided))
 
     tracker = run_policy(env, policy, steps, on_step, progress)
     pos = tracker.last_pos
     fell = tracker.fallen
-    ok = ~fell
-    if scn.name in ("high_platform", "tall_grass"):
-        ok &= (pos[:, 0] >= scn.info["goal_x"]) & (pos[:, 2] >= scn.info["goal_z"])
-    elif scn.name == "obstacle":
-        ok &= ~collided & (pos[:, 0] >= scn.info["goal_x"])
-    elif scn.name == "blocked_camera":
-        ok &= (pos[:, 0] - tracker.start_pos[:, 0]) >= scn.info["min_progress"]
+    ok = tracker.reached_goal
+    # The former criterion: at the goal at the end of the T seconds, with no fall at all (20 m of open-loop
+    # walking at 1 m/s on a 6 m wide field: mostly a test of heading drift after the feature).
+    completed = ~fell & at_goal(scn, pos, tracker.start_pos, collided)
     dist = tracker.distance()
     off_course = fell & (pos[:, 1].abs() >= FIELD_HALF_WIDTH - OFF_COURSE_MARGIN)
     yaw_rate = torch.rad2deg(tracker.yaw_change) / tracker.seconds_alive(env.dt).clamp_min(env.dt)
@@ -256,6 +271,8 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
         iteration=policy.iteration,
         successes=successes,
         trials=trials,
+        completed=int(completed.sum()),
+        fell_after_goal=int((ok & fell).sum()),
         rate=successes / trials,
         ci95_low=low,
         ci95_high=high,
@@ -269,6 +286,8 @@ def run_scenario(scn: Scenario, variant: str, path, cfg: ScenarioCfg, env=None, 
         criterion=scn.criterion,
         per_trial=dict(
             success=ok.cpu().tolist(),
+            completed=completed.cpu().tolist(),
+            goal_step=tracker.goal_step.cpu().tolist(),
             fell=fell.cpu().tolist(),
             final_x=[round(float(v), 3) for v in pos[:, 0].cpu()],
             final_z=[round(float(v), 3) for v in pos[:, 2].cpu()],
@@ -343,7 +362,8 @@ def run_scenario_evaluation(
             results.append(r)
             note = (
                 f"{r['successes']}/{r['trials']} (95 % CI {100 * r['ci95_low']:.0f}-{100 * r['ci95_high']:.0f} %), "
-                f"falls {r['falls']} ({r['off_course']} off the course's side), mean distance "
+                f"completed to the end {r['completed']}, falls {r['falls']} ({r['fell_after_goal']} after the goal, "
+                f"{r['off_course']} off the course's side), mean distance "
                 f"{r['mean_distance_m']:.2f} m, mean yaw rate {r['mean_yaw_rate_deg_s']:+.1f} deg/s"
             )
             if bar is not None:

@@ -106,7 +106,7 @@ def test_scenarios_outputs_and_resume(evaluate, kivi_ckpt, tmp_path, capsys):
         assert t == "2" and 0 <= int(s) <= 2
         expected = {"0": "(0-66 %)", "1": "(9-91 %)", "2": "(34-100 %)"}[s]  # Wilson 95 % of 0, 1, 2 of 2
         assert interval == expected, cells[1]
-    assert "Wilson score interval" in md and "Success criteria" in md
+    assert "Wilson score interval" in md and "Goals (success criteria)" in md and "Completed: at the goal" in md
     assert f"- kivi: `{kivi_ckpt}` (iteration" in md, "the table names the checkpoint it evaluated"
     rows = list(csv.DictReader(open(out / "scenarios.csv")))
     assert [(r["test"], r["variant"]) for r in rows] == [
@@ -129,6 +129,10 @@ def test_scenarios_outputs_and_resume(evaluate, kivi_ckpt, tmp_path, capsys):
         assert all(len(pt[k]) == 2 for k in ("final_y", "max_abs_dy", "yaw_rate_deg_s", "fell_step"))
         assert all(m >= 0 for m in pt["max_abs_dy"]) and 0 <= r["off_course"] <= r["falls"]
         assert abs(r["mean_yaw_rate_deg_s"]) <= r["mean_abs_yaw_rate_deg_s"] + 1e-9
+        # completed (the former criterion) implies success; a success that fell later is counted apart
+        assert all(s or not c for s, c in zip(pt["success"], pt["completed"])) and r["completed"] <= r["successes"]
+        assert r["fell_after_goal"] == sum(s and f for s, f in zip(pt["success"], pt["fell"]))
+        assert all((g >= 0) == s for g, s in zip(pt["goal_step"], pt["success"]))
     assert sum(r["status"] == "not trained" for r in data["results"]) == 4
 
     # --resume: the same command reuses every finished job (no rollout) and writes the same table
