@@ -179,7 +179,8 @@ def make_eval_env(
             spawn_spread=spawn_spread,
             spawn_yaw_range=(-yaw_jitter, yaw_jitter),
             directional_types=(),
-        ),  # every trial keeps the constant command and the +-yaw_jitter heading
+            aim_share=0.0,
+        ),  # every trial keeps the constant command and the +-yaw_jitter heading (no aimed spawns)
         randomization=rand,
         sensors=sensors,
     )

@@ -141,6 +141,7 @@ def test_eval_env_on_curriculum_tiles_keeps_its_constant_command():
     )
     assert env._directional_envs() is None
     env.reset()
+    assert not env.aimed_spawn.any(), "an evaluation trial never spawns aimed at an obstacle (it would draw a command)"
     for _ in range(3):
         env.step(torch.zeros(env.num_envs, 12))
         assert torch.equal(env.commands, torch.tensor([[0.6, 0.0, 0.0]]).expand(env.num_envs, 3))
