@@ -108,6 +108,16 @@ def test_directional_tiles_head_along_x_with_forward_commands(terrain_env):
         assert torch.allclose(cmd[directional, 2], torch.where(steered, steer, torch.zeros_like(steer)), atol=1e-5)
         other_yaw.append(yaw[~directional])
         other_cmd.append(cmd[~directional])
+    # A uniform (not forward, not standing, not aimed-spawn) draw comes in about a fifth of the resets of an env:
+    # draw until one shows up (40 resets of the non-directional envs leave a miss at < 1e-10), whatever seed state
+    # the tests before this one left behind.
+    for _ in range(40):
+        full = torch.cat(other_cmd)
+        if ((full[:, 0] < 0) | (full[:, 1] != 0)).any():
+            break
+        env.reset_all()
+        other_yaw.append(roll_pitch_yaw(env.base_quat)[2][~directional])
+        other_cmd.append(env.commands[~directional])
     other_yaw, other_cmd = torch.cat(other_yaw), torch.cat(other_cmd)
     assert (other_yaw.abs() > 0.5).any(), "the other tiles keep a uniform heading"
     assert ((other_cmd[:, 0] < 0) | (other_cmd[:, 1] != 0)).any(), "the other tiles keep the full command ranges"
