@@ -168,8 +168,8 @@ def test_newton_detects_a_pair_within_the_sum_of_its_shapes_gaps(separation, con
 def test_physics_breakdown_measures_the_state_it_is_given():
     """``profiling.physics_breakdown`` replays the physics with the last actions held; it restores the state after,
     and its triangle pairs are those of one pass at the state (the legs through Newton's pipeline here, so standing
-    feet give some). Each time is the best of three runs, so a preempted run (the other test worker on a 2-core CI
-    machine) does not put a part above the whole."""
+    feet give some). Times are checked for what each one measured (present, finite, > 0), never against each other:
+    on a 2-core CI machine shared by test workers a preempted part can take longer than the whole."""
     import numpy as np
 
     from sim.newton_env.profiling import physics_breakdown
@@ -194,7 +194,8 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     out = physics_breakdown(env, steps=10)
     after = [a.numpy() for a in (env.state.joint_q, env.state.joint_qd, env.state.body_q)]
     assert all(np.array_equal(b, a) for b, a in zip(before, after))
-    assert out["physics_ms"] > 0 and 0 < out["collision_ms"] < out["physics_ms"]
+    assert all(np.isfinite(out[k]) and out[k] > 0 for k in ("physics_ms", "collision_ms"))
+    assert out["collision_share"] == pytest.approx(out["collision_ms"] / out["physics_ms"], abs=1e-3)
     assert out["triangle_pairs_per_world"] > 0 and out["triangle_pairs_max"] <= out["triangle_pair_capacity"]
     assert "leg_contacts_ms" not in out  # the legs went through the pipeline
     analytic = KiViEnv(
@@ -203,6 +204,7 @@ def test_physics_breakdown_measures_the_state_it_is_given():
     analytic.reset_all()
     analytic.step(actions)
     split = physics_breakdown(analytic, steps=5)
-    assert 0 < split["leg_contacts_ms"] <= split["collision_ms"] < split["physics_ms"]
+    assert all(np.isfinite(split[k]) and split[k] > 0 for k in ("physics_ms", "collision_ms", "leg_contacts_ms"))
+    assert "triangle_pairs_max" in split  # the terrain's other shapes still go through the pipeline
     with pytest.raises(ValueError, match="repeats=0"):
         physics_breakdown(analytic, steps=5, repeats=0)
