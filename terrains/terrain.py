@@ -150,6 +150,33 @@ class Terrain:
                     out[r, c] = (o["world_x"], o["world_y"])
         return out
 
+    def tall_obstacle_mask(self) -> np.ndarray:
+        """``np.bool_ (nx, ny)``, indexed like ``heights``: the samples of ``obstacle_mask`` inside a *tall*
+        obstacle's footprint (box: ``|dx| <= size_x / 2`` and ``|dy| <= size_y / 2``; cylinder: within half its
+        diameter of the centre), the obstacles to walk around. All False without tall obstacles."""
+        nx, ny = self.heights.shape
+        hs = self.horizontal_scale
+        out = np.zeros((nx, ny), dtype=bool)
+        for row in self.tile_params:
+            for params in row:
+                for o in params.get("obstacles", ()):
+                    if not o.get("tall"):
+                        continue
+                    rx, ry = 0.5 * o["size_x"], 0.5 * o["size_y"]
+                    i0 = max(0, int(np.floor((o["world_x"] - rx - self.origin[0]) / hs)))
+                    i1 = min(nx, int(np.ceil((o["world_x"] + rx - self.origin[0]) / hs)) + 1)
+                    j0 = max(0, int(np.floor((o["world_y"] - ry - self.origin[1]) / hs)))
+                    j1 = min(ny, int(np.ceil((o["world_y"] + ry - self.origin[1]) / hs)) + 1)
+                    dx = self.origin[0] + hs * np.arange(i0, i1)[:, None] - o["world_x"]
+                    dy = self.origin[1] + hs * np.arange(j0, j1)[None, :] - o["world_y"]
+                    eps = 1e-6  # a sample on the footprint's edge is inside, as in the generator
+                    if o["kind"] == "cylinder":
+                        inside = dx**2 + dy**2 <= (rx + eps) ** 2
+                    else:
+                        inside = (np.abs(dx) <= rx + eps) & (np.abs(dy) <= ry + eps)
+                    out[i0:i1, j0:j1] |= inside
+        return out & self.obstacle_mask
+
     @staticmethod
     def type_id(name: str) -> int:
         return TERRAIN_TYPES.index(name)

@@ -66,6 +66,7 @@ def test_sensors_see_the_terrain_and_curriculum_is_logged(terrain_env):
     assert int(log["Sensors/depth_reset_overflow"]) == 0, "a few resets fit the depth refill capacity"
     ranges = env.log_value_ranges()  # what the logger checks every iteration
     obstacles = 2 if env.terrain.obstacle_mask.any() else 0  # Obstacles/met_share, Obstacles/collided_share
+    obstacles += 2 if env.terrain.tall_obstacle_mask().any() else 0  # Obstacles/tall_met_share, ..._collided_share
     assert set(ranges) <= set(log) and len(ranges) == 6 + 1 + len(set(env.curriculum.type_names)) + 1 + obstacles
     assert ranges["Curriculum/terrain_level"] == (0.0, env.curriculum.num_rows - 1)
     assert ranges["Episode_Termination/diverged"] == (0.0, env.num_envs)

@@ -8,6 +8,7 @@ import torch
 from sim.newton_env.rewards import (
     PAPER_REWARD_WEIGHTS,
     REWARD_FUNCTIONS,
+    REWARD_WEIGHTS,
     RewardManager,
     RewardsCfg,
     RewardState,
@@ -60,6 +61,7 @@ def test_every_term_matches_its_formula():
         # |tau qd| = (6, 4, 0 x 10): mean 10/12, var = mean(x^2) - mean^2
         "power_distribution": [(36.0 + 16.0) / 12.0 - (10.0 / 12.0) ** 2, 0.0],
         "collision": [0.0, 3.0],
+        "obstacle_approach": [0.0, 0.0],  # None in the state: no tall obstacle
         "action_rate": [0.25, 0.0],
         "smoothness": [(1.0 - 1.0 - 0.5) ** 2, 0.0],
     }
@@ -73,16 +75,29 @@ def test_manager_weights_by_dt_and_logs_episode_sums():
     dt = 0.02
     mgr = RewardManager(RewardsCfg(), num_envs=2, dt=dt, device="cpu")
     s = hand_state()
+    s.obstacle_approach = torch.tensor([0.4, 0.0])  # m/s towards a tall obstacle x proximity
     total = mgr.compute(s)
-    manual = sum(PAPER_REWARD_WEIGHTS[n] * dt * REWARD_FUNCTIONS[n](s) for n in PAPER_REWARD_WEIGHTS)
+    manual = sum(REWARD_WEIGHTS[n] * dt * REWARD_FUNCTIONS[n](s) for n in REWARD_WEIGHTS)
     assert torch.allclose(total, manual)
     mgr.compute(s)
     done = torch.tensor([True, False])
     log = mgr.pop_episode_means(done, episode_length_s=20.0)
     expected = 2 * PAPER_REWARD_WEIGHTS["joint_torque"] * dt * 50.0 / 20.0
     assert log["Episode_Reward/joint_torque"].item() == pytest.approx(expected, rel=1e-5)
+    approach = 2 * REWARD_WEIGHTS["obstacle_approach"] * dt * 0.4 / 20.0
+    assert log["Episode_Reward/obstacle_approach"].item() == pytest.approx(approach, rel=1e-5) and approach < 0
     assert mgr.episode_sums["joint_torque"][0] == 0.0 and mgr.episode_sums["joint_torque"][1] == 0.0
     assert mgr.episode_sums["joint_acc"][1] != 0.0, "an env not done keeps its sums"
+
+
+def test_paper_preset_is_the_table_alone():
+    """``RewardsCfg.paper()`` drops the project's own terms; the defaults are the table plus them."""
+    assert RewardsCfg.paper().weights == PAPER_REWARD_WEIGHTS
+    assert RewardsCfg().weights == REWARD_WEIGHTS
+    assert set(REWARD_WEIGHTS) - set(PAPER_REWARD_WEIGHTS) == {"obstacle_approach"}
+    assert "obstacle_approach" not in RewardManager(RewardsCfg.paper(), 2, 0.02, "cpu").terms
+    with pytest.raises(ValueError, match="obstacle_radius"):
+        RewardsCfg(obstacle_radius=0.0)
 
 
 def test_paper_weights_table():

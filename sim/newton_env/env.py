@@ -27,6 +27,7 @@ from sim.newton_env.episode_end import EpisodeEnd
 from sim.newton_env.episode_start import EpisodeStart
 from sim.newton_env.leg_contacts import LegHeightfieldContacts
 from sim.newton_env.observations import ObservationBuilder
+from sim.newton_env.obstacle_field import TallObstacleField
 from sim.newton_env.pd_control import pd_torque_kernel
 from sim.newton_env.randomization import DomainRandomizer, RandomizationCfg
 from sim.newton_env.rewards import RewardManager, RewardsCfg, RewardState
@@ -72,6 +73,7 @@ class KiViEnv(VecEnv):
         self._directional = self._make_directional_envs()
         self._episode_start = self._make_episode_start()
         self._near_obstacle = self._make_obstacle_proximity()
+        self._tall_field = TallObstacleField.of(self.terrain, self.rewards_cfg.obstacle_radius, self.device)
         self._episode_end = self._make_episode_end()
         self.sensors = self._make_sensors()
         self.obs_builder = ObservationBuilder(self)
@@ -233,6 +235,10 @@ class KiViEnv(VecEnv):
         self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
         self.met_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode came near an obstacle
         self.hit_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... and touched it with a non-foot body
+        self.met_tall_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... came near a tall obstacle
+        self.hit_tall_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # ... and touched it (non-foot body)
+        self.tall_obstacle_distance = torch.full((n,), float("inf"), device=dev)
+        """``(N,)`` m: this step's distance from the base to the nearest tall obstacle (inf on terrains without)."""
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
         self._terminated = torch.zeros(n, dtype=torch.bool, device=dev)
         self._in_contact = torch.zeros(n, L.bodies_per_world, dtype=torch.bool, device=dev)
@@ -318,8 +324,13 @@ class KiViEnv(VecEnv):
         i = ((self.base_pos[:, 0] - t.origin[0]) / t.horizontal_scale).round().long().clamp(0, nx - 1)
         j = ((self.base_pos[:, 1] - t.origin[1]) / t.horizontal_scale).round().long().clamp(0, ny - 1)
         near = self._near_obstacle[i, j]
+        touching = self._in_contact[:, self._non_feet].any(dim=1)
         self.met_obstacle |= near
-        self.hit_obstacle |= near & self._in_contact[:, self._non_feet].any(dim=1)
+        self.hit_obstacle |= near & touching
+        if self._tall_field is not None:  # the same for tall obstacles alone, by the distance field (Euclidean)
+            near_tall = self.tall_obstacle_distance <= self.OBSTACLE_NEAR_M
+            self.met_tall_obstacle |= near_tall
+            self.hit_tall_obstacle |= near_tall & touching
 
     def _make_episode_start(self) -> EpisodeStart:
         t, c, L = self.cfg.terrain, self.cfg.commands, self.layout
@@ -506,6 +517,10 @@ class KiViEnv(VecEnv):
             counts = self._episode_end.update()
             self.nan_resets += counts[0].long()
         with section("rewards"):
+            approach = None
+            if self._tall_field is not None:  # world-frame base velocity: the free joint's linear qd
+                approach, distance = self._tall_field.approach(self.base_pos[:, :2], self._qd[:, 0:2])
+                self.tall_obstacle_distance.copy_(distance)
             rewards = self.reward_manager.compute(
                 RewardState(
                     lin_vel_b=self.base_lin_vel,
@@ -518,6 +533,7 @@ class KiViEnv(VecEnv):
                     prev_action=self.last_actions,
                     prev_prev_action=self.last_last_actions,
                     body_in_contact=self._in_contact[:, self._non_feet],
+                    obstacle_approach=approach,
                 )
             )
             rewards = torch.where(finite, rewards, 0.0)
@@ -573,6 +589,9 @@ class KiViEnv(VecEnv):
             finished = done.sum().clamp(min=1).float()
             log["Obstacles/met_share"] = (self.met_obstacle & done).sum() / finished
             log["Obstacles/collided_share"] = (self.hit_obstacle & done).sum() / finished
+            if self._tall_field is not None:
+                log["Obstacles/tall_met_share"] = (self.met_tall_obstacle & done).sum() / finished
+                log["Obstacles/tall_collided_share"] = (self.hit_tall_obstacle & done).sum() / finished
         return log
 
     def log_value_ranges(self) -> dict[str, tuple[float, float]]:
@@ -591,6 +610,9 @@ class KiViEnv(VecEnv):
         if self._near_obstacle is not None:
             ranges["Obstacles/met_share"] = (0.0, 1.0)
             ranges["Obstacles/collided_share"] = (0.0, 1.0)
+        if self._tall_field is not None:
+            ranges["Obstacles/tall_met_share"] = (0.0, 1.0)
+            ranges["Obstacles/tall_collided_share"] = (0.0, 1.0)
         return ranges
 
     def _update_curriculum(self, done: torch.Tensor) -> None:
@@ -630,6 +652,8 @@ class KiViEnv(VecEnv):
         section = self._section
         self.met_obstacle &= ~mask
         self.hit_obstacle &= ~mask
+        self.met_tall_obstacle &= ~mask
+        self.hit_tall_obstacle &= ~mask
         with section("resets/randomize"):
             self.randomizer.sample(mask)
             self._apply_randomization(mask)

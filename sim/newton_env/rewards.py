@@ -15,6 +15,18 @@
 | smoothness          | ||a_t - 2 a_{t-1} + a_{t-2}||^2  | -0.01 dt    |
 
 phi(x) = exp(-||x||^2 / sigma). Every function takes a :class:`RewardState` and returns ``(num_envs,)``.
+
+Not in the paper (``REWARD_WEIGHTS`` adds it to the table; ``RewardsCfg.paper()`` leaves it out):
+
+| term                | r_i                                        | weight |
+|---------------------|--------------------------------------------|--------|
+| obstacle_approach   | max(0, -v_xy . g) max(0, 1 - d / radius)   | -5 dt  |
+
+d (m) and g: the distance to the nearest tall obstacle and the unit vector away from it
+(``sim.newton_env.obstacle_field``); v_xy the base's world velocity. The paper's collision term only counts the
+step of a contact (with a tall obstacle, the base's contact ends the episode); this one costs every step of walking
+into one within ``radius`` (1 m), and nothing for walking past it: a dense signal towards leaving the commanded
+heading for a tall obstacle (``docs/TRAINING.md``, "Obstacles").
 """
 
 from __future__ import annotations
@@ -39,6 +51,7 @@ class RewardState:
     prev_action: torch.Tensor  # (N, 12) a_{t-1}
     prev_prev_action: torch.Tensor  # (N, 12) a_{t-2}
     body_in_contact: torch.Tensor  # (N, num_non_foot_bodies) bool
+    obstacle_approach: torch.Tensor | None = None  # (N,) m/s, closing speed on a tall obstacle x proximity; None: 0
     tracking_sigma: float = 0.25
 
 
@@ -80,6 +93,12 @@ def collision(s: RewardState) -> torch.Tensor:
     return torch.sum(s.body_in_contact.float(), dim=1)
 
 
+def obstacle_approach(s: RewardState) -> torch.Tensor:
+    if s.obstacle_approach is None:
+        return torch.zeros_like(s.lin_vel_b[:, 0])
+    return s.obstacle_approach
+
+
 def action_rate(s: RewardState) -> torch.Tensor:
     return torch.sum((s.action - s.prev_action) ** 2, dim=1)
 
@@ -98,6 +117,7 @@ REWARD_FUNCTIONS: dict[str, Callable[[RewardState], torch.Tensor]] = {
     "joint_torque": joint_torque,
     "power_distribution": power_distribution,
     "collision": collision,
+    "obstacle_approach": obstacle_approach,
     "action_rate": action_rate,
     "smoothness": smoothness,
 }
@@ -117,13 +137,18 @@ PAPER_REWARD_WEIGHTS: dict[str, float] = {
     "smoothness": -0.01,
 }
 
+# The defaults: the paper's table plus the terms this project adds (module docstring).
+REWARD_WEIGHTS: dict[str, float] = {**PAPER_REWARD_WEIGHTS, "obstacle_approach": -5.0}
+
 
 @dataclass
 class RewardsCfg:
-    """Reward weights (per second; multiplied by the policy dt) and the tracking kernel width sigma."""
+    """Reward weights (per second; multiplied by the policy dt), the tracking kernel width sigma and the radius
+    (m) of ``obstacle_approach``. ``paper()``: the paper's table alone."""
 
-    weights: dict[str, float] = field(default_factory=lambda: dict(PAPER_REWARD_WEIGHTS))
+    weights: dict[str, float] = field(default_factory=lambda: dict(REWARD_WEIGHTS))
     tracking_sigma: float = 0.25
+    obstacle_radius: float = 1.0
     only_positive_total: bool = False  # clip the summed reward at 0 (legged_gym option; off in the paper)
 
     def __post_init__(self) -> None:
@@ -134,6 +159,13 @@ class RewardsCfg:
             )
         if self.tracking_sigma <= 0:
             raise ValueError(f"RewardsCfg.tracking_sigma must be > 0, got {self.tracking_sigma}")
+        if not self.obstacle_radius > 0:
+            raise ValueError(f"RewardsCfg.obstacle_radius must be > 0 m, got {self.obstacle_radius}")
+
+    @classmethod
+    def paper(cls) -> RewardsCfg:
+        """The paper's reward table, without the terms this project adds."""
+        return cls(weights=dict(PAPER_REWARD_WEIGHTS))
 
 
 class RewardManager:
