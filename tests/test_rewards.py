@@ -62,6 +62,7 @@ def test_every_term_matches_its_formula():
         "power_distribution": [(36.0 + 16.0) / 12.0 - (10.0 / 12.0) ** 2, 0.0],
         "collision": [0.0, 3.0],
         "obstacle_approach": [0.0, 0.0],  # None in the state: no tall obstacle
+        "heading_hold": [0.0, 0.0],  # None in the state: no held heading
         "action_rate": [0.25, 0.0],
         "smoothness": [(1.0 - 1.0 - 0.5) ** 2, 0.0],
     }
@@ -76,6 +77,7 @@ def test_manager_weights_by_dt_and_logs_episode_sums():
     mgr = RewardManager(RewardsCfg(), num_envs=2, dt=dt, device="cpu")
     s = hand_state()
     s.obstacle_approach = torch.tensor([0.4, 0.0])  # m/s towards a tall obstacle x proximity
+    s.heading_error = torch.tensor([0.0, 0.25])  # rad off the held heading
     total = mgr.compute(s)
     manual = sum(REWARD_WEIGHTS[n] * dt * REWARD_FUNCTIONS[n](s) for n in REWARD_WEIGHTS)
     assert torch.allclose(total, manual)
@@ -94,7 +96,7 @@ def test_paper_preset_is_the_table_alone():
     """``RewardsCfg.paper()`` drops the project's own terms; the defaults are the table plus them."""
     assert RewardsCfg.paper().weights == PAPER_REWARD_WEIGHTS
     assert RewardsCfg().weights == REWARD_WEIGHTS
-    assert set(REWARD_WEIGHTS) - set(PAPER_REWARD_WEIGHTS) == {"obstacle_approach"}
+    assert set(REWARD_WEIGHTS) - set(PAPER_REWARD_WEIGHTS) == {"obstacle_approach", "heading_hold"}
     assert "obstacle_approach" not in RewardManager(RewardsCfg.paper(), 2, 0.02, "cpu").terms
     with pytest.raises(ValueError, match="obstacle_radius"):
         RewardsCfg(obstacle_radius=0.0)

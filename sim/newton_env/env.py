@@ -231,6 +231,8 @@ class KiViEnv(VecEnv):
         self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
         self.heading_target = torch.zeros(n, device=dev)  # rad, world: the heading commands' targets
         self.heading_steered = torch.zeros(n, dtype=torch.bool, device=dev)  # whose draw steers to its target
+        self.heading_held = torch.zeros(n, dtype=torch.bool, device=dev)  # unsteered draw with a zero yaw rate
+        self.held_heading = torch.zeros(n, device=dev)  # rad, world: the yaw at that draw (the heading to hold)
         self.aimed_spawn = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode spawned facing an obstacle
         self.commanded_disp = torch.zeros(n, 2, device=dev)  # m, world xy: what this episode's commands asked for
         self.met_obstacle = torch.zeros(n, dtype=torch.bool, device=dev)  # this episode came near an obstacle
@@ -534,6 +536,7 @@ class KiViEnv(VecEnv):
                     prev_prev_action=self.last_last_actions,
                     body_in_contact=self._in_contact[:, self._non_feet],
                     obstacle_approach=approach,
+                    heading_error=self.heading_error(),
                 )
             )
             rewards = torch.where(finite, rewards, 0.0)
@@ -743,6 +746,15 @@ class KiViEnv(VecEnv):
         heading env (legged_gym's heading command) and, with ``integrate`` (once per step), the commanded
         displacement: one launch."""
         self._episode_start.resample_commands(mask, integrate=integrate)
+        # The draws that are not steered and ask for a zero yaw rate hold the heading of the draw (heading_hold).
+        held = mask & ~self.heading_steered & (self.commands[:, 2] == 0.0)
+        self.heading_held.copy_(torch.where(mask, held, self.heading_held))
+        self.held_heading.copy_(torch.where(held, self.base_rpy[:, 2], self.held_heading))
+
+    def heading_error(self) -> torch.Tensor:
+        """``(N,)`` rad: ``|wrap(yaw - held_heading)|`` on the envs whose draw holds its heading, else 0."""
+        err = torch.remainder(self.base_rpy[:, 2] - self.held_heading + math.pi, 2.0 * math.pi) - math.pi
+        return torch.where(self.heading_held, err.abs(), 0.0)
 
     def _directional_envs(self) -> torch.Tensor | None:
         """``(N,) bool``: envs on tiles of ``TerrainSceneCfg.directional_types`` (None without a curriculum or

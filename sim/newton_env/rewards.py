@@ -21,12 +21,19 @@ Not in the paper (``REWARD_WEIGHTS`` adds it to the table; ``RewardsCfg.paper()`
 | term                | r_i                                        | weight |
 |---------------------|--------------------------------------------|--------|
 | obstacle_approach   | max(0, -v_xy . g) max(0, 1 - d / radius)   | -5 dt  |
+| heading_hold        | |wrap(yaw - yaw_draw)| on held draws        | -1 dt  |
 
 d (m) and g: the distance to the nearest tall obstacle and the unit vector away from it
 (``sim.newton_env.obstacle_field``); v_xy the base's world velocity. The paper's collision term only counts the
 step of a contact (with a tall obstacle, the base's contact ends the episode); this one costs every step of walking
 into one within ``radius`` (1 m), and nothing for walking past it: a dense signal towards leaving the commanded
 heading for a tall obstacle (``docs/TRAINING.md``, "Obstacles").
+
+heading_hold: on the command draws that are not heading-steered and ask for a zero yaw rate (forward, standing; the
+paper's test command ``[vx, 0, 0]``), the base's yaw error (rad) from its yaw at the draw. The tracking kernel
+barely sees a steady yaw-rate bias (3 deg/s costs 1 % of tracking_ang_vel), while under a constant command the
+bias adds up to a heading error that walks the robot off a test field; this term grows with that error, and brings
+the robot back to its heading after it left it for an obstacle (``docs/TRAINING.md``, "Heading hold").
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ class RewardState:
     prev_prev_action: torch.Tensor  # (N, 12) a_{t-2}
     body_in_contact: torch.Tensor  # (N, num_non_foot_bodies) bool
     obstacle_approach: torch.Tensor | None = None  # (N,) m/s, closing speed on a tall obstacle x proximity; None: 0
+    heading_error: torch.Tensor | None = None  # (N,) rad, |yaw - yaw at the draw| on held draws, else 0; None: 0
     tracking_sigma: float = 0.25
 
 
@@ -99,6 +107,12 @@ def obstacle_approach(s: RewardState) -> torch.Tensor:
     return s.obstacle_approach
 
 
+def heading_hold(s: RewardState) -> torch.Tensor:
+    if s.heading_error is None:
+        return torch.zeros_like(s.lin_vel_b[:, 0])
+    return s.heading_error
+
+
 def action_rate(s: RewardState) -> torch.Tensor:
     return torch.sum((s.action - s.prev_action) ** 2, dim=1)
 
@@ -118,6 +132,7 @@ REWARD_FUNCTIONS: dict[str, Callable[[RewardState], torch.Tensor]] = {
     "power_distribution": power_distribution,
     "collision": collision,
     "obstacle_approach": obstacle_approach,
+    "heading_hold": heading_hold,
     "action_rate": action_rate,
     "smoothness": smoothness,
 }
@@ -138,7 +153,7 @@ PAPER_REWARD_WEIGHTS: dict[str, float] = {
 }
 
 # The defaults: the paper's table plus the terms this project adds (module docstring).
-REWARD_WEIGHTS: dict[str, float] = {**PAPER_REWARD_WEIGHTS, "obstacle_approach": -5.0}
+REWARD_WEIGHTS: dict[str, float] = {**PAPER_REWARD_WEIGHTS, "obstacle_approach": -5.0, "heading_hold": -1.0}
 
 
 @dataclass

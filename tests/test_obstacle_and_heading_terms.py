@@ -1,6 +1,7 @@
-"""The tall-obstacle distance field and the ``obstacle_approach`` term: distances and directions on hand-made masks,
-the closing speed for walking into, past and away from an obstacle, the tall footprints of a generated terrain,
-and the env's term and logs at its own state."""
+"""The two reward terms this project adds to the paper's table. ``obstacle_approach``: the tall-obstacle distance
+field's distances and directions on hand-made masks, the closing speed for walking into, past and away from an
+obstacle, the tall footprints of a generated terrain, the env's term and logs at its own state. ``heading_hold``:
+the yaw error from each held draw."""
 
 from types import SimpleNamespace
 
@@ -121,3 +122,42 @@ def test_env_term_and_logs_at_its_own_state():
     paper.reset_all()
     _, _, _, extras = paper.step(actions)
     assert "Episode_Reward/obstacle_approach" not in extras["log"] and "Obstacles/tall_met_share" in extras["log"]
+
+
+def test_heading_hold_measures_the_yaw_error_from_each_draw():
+    """Unsteered draws with a zero yaw rate hold the yaw they were drawn at: ``heading_hold`` grows by weight x dt x
+    |wrap(yaw - that yaw)| every step; heading-steered draws hold nothing."""
+    from sim.newton_env.config import CommandsCfg
+
+    def env_with(heading_share: float) -> KiViEnv:
+        return KiViEnv(
+            EnvCfg(
+                sim=SimCfg(num_envs=8, seed=0),
+                terrain=TerrainSceneCfg(kind="generated", generator=small_obstacle_terrain()),
+                randomization=RandomizationCfg.nominal(),
+                commands=CommandsCfg(heading_share=heading_share, forward_share=1.0, standing_share=0.0),
+            )
+        )
+
+    env = env_with(0.0)
+    env.reset_all()
+    assert env.heading_held.all() and torch.allclose(env.held_heading, env.base_rpy[:, 2])
+    drawn = env.held_heading.clone()
+    weight = REWARD_WEIGHTS["heading_hold"] * env.dt
+    actions = 0.5 * torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(2))
+    seen = 0.0
+    for _ in range(15):
+        before = env.reward_manager.episode_sums["heading_hold"].clone()
+        _, _, done, _ = env.step(actions)
+        live = ~done
+        err = torch.remainder(env.base_rpy[:, 2] - drawn + np.pi, 2 * np.pi) - np.pi
+        got = env.reward_manager.episode_sums["heading_hold"] - before
+        assert torch.allclose(got[live], weight * err[live].abs(), atol=1e-6)
+        assert torch.equal(env.held_heading[live], drawn[live])  # no new draw within the 10 s
+        seen += float(err[live].abs().sum())
+    assert seen > 0, "no base turned: the check above compared zeros"
+    steered = env_with(1.0)
+    steered.reset_all()
+    assert not steered.heading_held.any()
+    steered.step(actions)
+    assert torch.all(steered.reward_manager.episode_sums["heading_hold"] == 0.0)
