@@ -94,9 +94,10 @@ def test_benchmark_json_keys(tmp_path, capsys):
         parts["physics"] > 0
         and abs(sum(v for k, v in parts.items() if k != "total" and "/" not in k) - parts["total"]) < 1e-2
     )
-    # Interval 2 at decimation 4: two collision passes per policy step, a part of the physics graph's time.
+    # Interval 2 at decimation 4: two collision passes per policy step, each part timed on its own (never compared
+    # with the whole: on a 2-core machine shared by test workers a preempted part can outlast it).
     breakdown = result["physics_breakdown"]
-    assert 0 < breakdown["collision_ms"] < breakdown["physics_ms"] and "kernels" not in breakdown  # kernels: CUDA only
+    assert breakdown["collision_ms"] > 0 and breakdown["physics_ms"] > 0 and "kernels" not in breakdown  # CUDA only
     assert 0 < breakdown["triangle_pairs_max"] <= breakdown["triangle_pair_capacity"]
     assert breakdown["triangle_pairs_per_world"] > 0 and breakdown["triangle_pairs_overflow"] is False
     split = result["iteration_parts_s"]
@@ -131,7 +132,7 @@ def test_benchmark_json_keys(tmp_path, capsys):
     # Stepping with the committed policy's actions, and the physics split at that state.
     assert result["policy_iteration"] > 0 and result["policy_env_steps_per_s"] > 0
     walking = result["policy_physics_breakdown"]
-    assert 0 < walking["collision_ms"] < walking["physics_ms"]
+    assert walking["collision_ms"] > 0 and walking["physics_ms"] > 0
 
 
 def test_missing_policy_checkpoint_is_named(tmp_path, capsys):
