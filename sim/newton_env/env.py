@@ -744,7 +744,7 @@ class KiViEnv(VecEnv):
     def _resample_commands(self, mask: torch.Tensor, integrate: bool = False) -> None:
         """New commands for the envs in ``mask (N,) bool`` (``CommandsCfg``), the heading-steered yaw rate of every
         heading env (legged_gym's heading command) and, with ``integrate`` (once per step), the commanded
-        displacement: one launch."""
+        displacement: one launch; then which new draws hold their heading, and that heading (``heading_hold``)."""
         self._episode_start.resample_commands(mask, integrate=integrate)
         # The draws that are not steered and ask for a zero yaw rate hold the heading of the draw (heading_hold).
         held = mask & ~self.heading_steered & (self.commands[:, 2] == 0.0)
