@@ -21,13 +21,14 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from evaluation.policy_io import EvalInputError, load_policy, read_checkpoint_info, uses_vision  # noqa: E402
+from evaluation.policy_io import EvalInputError, load_policy, read_checkpoint_info  # noqa: E402
 from sim.runtime import source_commit  # noqa: E402
-from sim.task import TERRAIN_PRESETS, terrain_preset  # noqa: E402
+from sim.task import TERRAIN_PRESETS  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -45,17 +46,13 @@ def main(argv=None) -> int:
     if a.num_envs < 1 or a.steps < 1:
         print("reward_terms.py: --num-envs and --steps must be >= 1", file=sys.stderr)
         return 2
-    from sim.newton_env import EnvCfg, KiViEnv, SimCfg
-    from sim.newton_env.sensors import SensorsCfg
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import train as train_script
 
-    _, terrain = terrain_preset(a.terrain, seed=a.seed)
-    env = KiViEnv(
-        EnvCfg(
-            sim=SimCfg(num_envs=a.num_envs, device=a.device, seed=a.seed),
-            terrain=terrain,
-            sensors=SensorsCfg() if uses_vision(a.variant) else None,
-        )
+    env_args = argparse.Namespace(
+        num_envs=a.num_envs, device=a.device, terrain=a.terrain, variant=a.variant, seed=a.seed
     )
+    env = train_script.make_env(env_args)  # the training env, as scripts/train.py builds it
     if env.curriculum is not None:
         top = env.curriculum.num_rows - 1
         if not 0 <= a.level <= top:

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from sim.newton_env import EnvCfg, KiViEnv, SimCfg, TerrainSceneCfg
+from sim.newton_env.config import CommandsCfg
 from sim.newton_env.obstacle_field import TallObstacleField, distance_and_direction
 from sim.newton_env.randomization import RandomizationCfg
 from sim.newton_env.rewards import REWARD_WEIGHTS, RewardsCfg
@@ -80,15 +81,25 @@ def test_tall_footprints_of_a_generated_terrain():
     )
 
 
-def make_env(rewards: RewardsCfg | None = None) -> KiViEnv:
+def make_env(rewards: RewardsCfg | None = None, commands: CommandsCfg | None = None, aim_share: float = 1.0):
+    """8 envs on the small obstacle terrain (nominal randomization); ``aim_share`` 1: every episode that can spawns
+    facing a tall obstacle."""
     return KiViEnv(
         EnvCfg(
             sim=SimCfg(num_envs=8, seed=0),
-            terrain=TerrainSceneCfg(kind="generated", generator=small_obstacle_terrain(), aim_share=1.0),
+            terrain=TerrainSceneCfg(kind="generated", generator=small_obstacle_terrain(), aim_share=aim_share),
             randomization=RandomizationCfg.nominal(),
             rewards=rewards,
+            commands=commands if commands is not None else CommandsCfg(),
         )
     )
+
+
+def step_term(env: KiViEnv, name: str, actions: torch.Tensor):
+    """One env step: ``(increment of term name's episode sums (N,), live (N,) bool: not ended, extras)``."""
+    before = env.reward_manager.episode_sums[name].clone()
+    _, _, done, extras = env.step(actions)
+    return env.reward_manager.episode_sums[name] - before, ~done, extras
 
 
 def test_env_term_and_logs_at_its_own_state():
@@ -104,11 +115,8 @@ def test_env_term_and_logs_at_its_own_state():
     actions = 0.3 * torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(1))
     seen = 0.0
     for _ in range(20):
-        before = env.reward_manager.episode_sums["obstacle_approach"].clone()
-        _, _, done, extras = env.step(actions)
-        live = ~done
+        got, live, extras = step_term(env, "obstacle_approach", actions)
         expected, _ = env._tall_field.approach(env.base_pos[:, :2], env._qd[:, 0:2])
-        got = env.reward_manager.episode_sums["obstacle_approach"] - before
         assert torch.allclose(got[live], weight * expected[live], atol=1e-6)
         seen += float(expected[live].sum())
     assert seen > 0, "no base closed in on a tall obstacle: the check above compared zeros"
@@ -127,17 +135,10 @@ def test_env_term_and_logs_at_its_own_state():
 def test_heading_hold_measures_the_yaw_error_from_each_draw():
     """Unsteered draws with a zero yaw rate hold the yaw they were drawn at: ``heading_hold`` grows by weight x dt x
     |wrap(yaw - that yaw)| every step; heading-steered draws hold nothing."""
-    from sim.newton_env.config import CommandsCfg
 
     def env_with(heading_share: float) -> KiViEnv:
-        return KiViEnv(
-            EnvCfg(
-                sim=SimCfg(num_envs=8, seed=0),
-                terrain=TerrainSceneCfg(kind="generated", generator=small_obstacle_terrain()),
-                randomization=RandomizationCfg.nominal(),
-                commands=CommandsCfg(heading_share=heading_share, forward_share=1.0, standing_share=0.0),
-            )
-        )
+        commands = CommandsCfg(heading_share=heading_share, forward_share=1.0, standing_share=0.0)
+        return make_env(commands=commands, aim_share=TerrainSceneCfg().aim_share)
 
     env = env_with(0.0)
     env.reset_all()
@@ -147,11 +148,8 @@ def test_heading_hold_measures_the_yaw_error_from_each_draw():
     actions = 0.5 * torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(2))
     seen = 0.0
     for _ in range(15):
-        before = env.reward_manager.episode_sums["heading_hold"].clone()
-        _, _, done, _ = env.step(actions)
-        live = ~done
+        got, live, _ = step_term(env, "heading_hold", actions)
         err = torch.remainder(env.base_rpy[:, 2] - drawn + np.pi, 2 * np.pi) - np.pi
-        got = env.reward_manager.episode_sums["heading_hold"] - before
         assert torch.allclose(got[live], weight * err[live].abs(), atol=1e-6)
         assert torch.equal(env.held_heading[live], drawn[live])  # no new draw within the 10 s
         seen += float(err[live].abs().sum())

@@ -46,22 +46,25 @@ class TallObstacleField:
     reaches 0.
     """
 
-    def __init__(self, terrain, radius: float, device: torch.device | str):
+    def __init__(self, terrain, radius: float, device: torch.device | str, mask: np.ndarray | None = None):
+        """``mask``: the terrain's ``tall_obstacle_mask()`` where the caller has it already (else computed here)."""
         if not radius > 0:
             raise ValueError(f"TallObstacleField: radius must be > 0 m, got {radius}")
         self.radius = float(radius)
         self.spacing = float(terrain.horizontal_scale)
         self.origin = (float(terrain.origin[0]), float(terrain.origin[1]))
         # Two samples beyond the radius keep the gradient exact up to it.
-        field = distance_and_direction(terrain.tall_obstacle_mask(), self.spacing, self.radius + 2 * self.spacing)
+        mask = terrain.tall_obstacle_mask() if mask is None else mask
+        field = distance_and_direction(mask, self.spacing, self.radius + 2 * self.spacing)
         self.field = torch.as_tensor(field, device=device)
 
     @staticmethod
     def of(terrain, radius: float, device) -> TallObstacleField | None:
         """The field, or None where the terrain has no tall obstacle (the evaluation scenes, flat ground)."""
-        if terrain is None or not hasattr(terrain, "tall_obstacle_mask") or not terrain.tall_obstacle_mask().any():
+        if terrain is None or not hasattr(terrain, "tall_obstacle_mask"):
             return None
-        return TallObstacleField(terrain, radius, device)
+        mask = terrain.tall_obstacle_mask()
+        return TallObstacleField(terrain, radius, device, mask) if mask.any() else None
 
     def lookup(self, xy: torch.Tensor) -> torch.Tensor:
         """``(N, 3)`` ``[d, g_x, g_y]`` at the samples nearest the world points ``xy (N, 2)`` m (clamped to grid)."""
